@@ -1,0 +1,58 @@
+"""omnirobot: trajectory-tracking control of omnidirectional mobile robots.
+
+Simulate, compare and tune sliding mode (SMC), RBF-neural-network adaptive SMC and
+computed-torque controllers on the three-wheeled omni robot of Pham, Le & Nguyen
+(see ``docs/``), or on a plant of your own.
+"""
+
+from ._version import __version__
+from .controllers import (
+    AdaptiveRBFSlidingModeController,
+    ComputedTorqueController,
+    Controller,
+    SlidingModeController,
+)
+from .disturbances import (
+    ConstantDisturbance,
+    Disturbance,
+    NoDisturbance,
+    RandomDisturbance,
+    SinusoidalDisturbance,
+)
+from .model import OmniRobot, ParameterChange, RobotParams, SecondOrderPlant
+from .references import (
+    CurveReference,
+    Heading,
+    Reference,
+    SplineReference,
+    StepReference,
+    make_reference,
+)
+from .simulator import MeasurementNoise, SimulationDiverged, SimulationResult, simulate
+
+__all__ = [
+    "AdaptiveRBFSlidingModeController",
+    "ComputedTorqueController",
+    "ConstantDisturbance",
+    "Controller",
+    "CurveReference",
+    "Disturbance",
+    "Heading",
+    "MeasurementNoise",
+    "NoDisturbance",
+    "OmniRobot",
+    "ParameterChange",
+    "RandomDisturbance",
+    "Reference",
+    "RobotParams",
+    "SecondOrderPlant",
+    "SimulationDiverged",
+    "SimulationResult",
+    "SinusoidalDisturbance",
+    "SlidingModeController",
+    "SplineReference",
+    "StepReference",
+    "__version__",
+    "make_reference",
+    "simulate",
+]

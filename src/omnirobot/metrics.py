@@ -1,0 +1,603 @@
+"""Quality indicators of a tracking run (NOTES.md section 5).
+
+Everything here works on sampled arrays (the output of a simulation) and is
+pure NumPy.  The indicators are:
+
+* :func:`step_info` -- a re-implementation, for sampled data, of
+  python-control's ``control.step_info`` for one SISO signal (same keys, same
+  values, same quirks; see its Notes).
+* :func:`error_transient` -- step_info-style figures of a tracking error
+  ``e(t)`` (overshoot past zero, 2 % settling, rise and peak time).
+* :func:`tracking_indicators` -- the paper's POT, ``t_ss`` and ``e_ss``
+  (Tables I-IV), defined relative to the reference amplitude.
+* :func:`error_integrals` -- RMSE, IAE, ISE, ITAE and the maximum error.
+* :func:`control_energy`, :func:`chattering_index` -- effort and chattering of
+  the control input.
+* :func:`reaching_time` -- first time a sliding variable reaches zero.
+* :func:`compute_metrics` -- all of the above per axis, as a JSON-ready dict.
+
+All integrals use the trapezoid rule on the sample grid.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "chattering_index",
+    "compute_metrics",
+    "control_energy",
+    "error_integrals",
+    "error_transient",
+    "reaching_time",
+    "step_info",
+    "tracking_indicators",
+]
+
+ZERO_AMPLITUDE_NOTE = "reference amplitude is zero: POT and t_ss undefined"
+
+# Relative slack used when selecting the samples of the last ``ss_fraction`` of
+# the run: ``t_end - ss_fraction * (t_end - t0)`` is computed in floating point
+# and a grid point that equals it mathematically may land one ulp below it.
+_SS_WINDOW_RTOL = 1e-9
+
+
+# ---------------------------------------------------------------------------
+# input handling
+# ---------------------------------------------------------------------------
+
+
+def _as_time(t: ArrayLike, name: str = "t") -> NDArray[np.float64]:
+    """Validate a time vector: 1-D, finite, >= 2 samples, strictly increasing."""
+    arr = np.asarray(t, dtype=float)
+    if arr.ndim != 1:
+        raise ValueError(f"{name} must be a 1-D array, got shape {arr.shape}")
+    if arr.size < 2:
+        raise ValueError(f"{name} must have at least 2 samples, got {arr.size}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must contain only finite values")
+    if not np.all(np.diff(arr) > 0):
+        raise ValueError(f"{name} must be strictly increasing")
+    return arr
+
+
+def _as_signal(x: ArrayLike, n: int, name: str) -> NDArray[np.float64]:
+    """Validate a 1-D signal of ``n`` samples (matching the time vector)."""
+    arr = np.asarray(x, dtype=float)
+    if arr.ndim != 1 or arr.shape[0] != n:
+        raise ValueError(f"{name} must have shape ({n},) to match t, got shape {arr.shape}")
+    return arr
+
+
+def _as_matrix(x: ArrayLike, n: int, name: str, ncols: int | None = None) -> NDArray[np.float64]:
+    """Validate an ``(n, m)`` array; a 1-D input of length ``n`` is one channel."""
+    arr = np.asarray(x, dtype=float)
+    if arr.ndim == 1 and ncols in (None, 1):
+        arr = arr[:, np.newaxis]
+    if arr.ndim != 2 or arr.shape[0] != n or (ncols is not None and arr.shape[1] != ncols):
+        want = f"({n}, {ncols})" if ncols is not None else f"({n}, m)"
+        raise ValueError(f"{name} must have shape {want} to match t, got shape {arr.shape}")
+    if arr.shape[1] < 1:
+        raise ValueError(f"{name} must have at least one channel, got shape {arr.shape}")
+    return arr
+
+
+def _trapezoid(f: NDArray[np.float64], t: NDArray[np.float64]) -> float | NDArray[np.float64]:
+    """Trapezoid rule along axis 0 (``np.trapz`` was renamed across NumPy versions)."""
+    dt = np.diff(t)
+    mid = 0.5 * (f[1:] + f[:-1])
+    if mid.ndim == 1:
+        return float(np.dot(dt, mid))
+    return dt @ mid
+
+
+def _json_float(x: Any) -> float | None:
+    """Plain Python float, or ``None`` for None/NaN/inf (strict JSON has neither)."""
+    if x is None:
+        return None
+    v = float(x)
+    return v if math.isfinite(v) else None
+
+
+# ---------------------------------------------------------------------------
+# step_info
+# ---------------------------------------------------------------------------
+
+
+def step_info(
+    y: ArrayLike,
+    t: ArrayLike,
+    yfinal: float | None = None,
+    settling_threshold: float = 0.02,
+    rise_time_limits: tuple[float, float] = (0.1, 0.9),
+) -> dict[str, float]:
+    """Step-response characteristics of a sampled SISO signal.
+
+    Re-implementation of ``control.step_info(sysdata=y, T=t, yfinal=yfinal,
+    SettlingTimeThreshold=settling_threshold, RiseTimeLimits=rise_time_limits)``
+    (python-control 0.10) for one time series, with the same keys and values.
+
+    Parameters
+    ----------
+    y : array_like, shape (N,)
+        Sampled response.
+    t : array_like, shape (N,)
+        Sample times, strictly increasing.
+    yfinal : float, optional
+        Steady-state value ``y_inf``.  If ``None`` -- or any falsy value such
+        as ``0``, exactly as in python-control -- the last sample ``y[-1]`` is
+        used.
+    settling_threshold : float, optional
+        Relative band for the settling time (default 2 %).
+    rise_time_limits : tuple of float, optional
+        Lower and upper fraction of ``y_inf`` for the rise time.
+
+    Returns
+    -------
+    dict
+        ``RiseTime``
+            ``t[i_hi] - t[i_lo]``, first samples with
+            ``sign(y_inf) * (y - lim * y_inf) >= 0`` for the upper and lower limit.
+        ``SettlingTime``
+            Time of the sample after the last one with
+            ``|y / y_inf - 1| >= settling_threshold`` (``t[0]`` if none; NaN
+            if the last sample itself is outside the band).
+        ``SettlingMin``, ``SettlingMax``
+            Min / max of ``y`` from the upper rise-time sample on, each also
+            compared with ``y_inf``.
+        ``Overshoot``
+            ``100 * (|max(sign(y_inf) y)| - |y_inf|) / |y_inf|`` if positive, else 0.
+        ``Undershoot``
+            ``-100 * y_us / y_inf`` with ``y_us`` the sample minimising
+            ``sign(y_inf) * y``, if it is on the opposite side of zero, else 0.
+        ``Peak``, ``PeakTime``
+            ``max |y|`` and the time of its first occurrence.
+        ``SteadyStateValue``
+            ``y_inf``.
+
+        All values are Python floats.  If ``y_inf`` is NaN or infinite, every
+        entry is NaN except ``Peak`` and ``PeakTime``, which are ``inf``.
+
+    Notes
+    -----
+    Behaviour of python-control that is reproduced on purpose:
+
+    * The initial value is ignored: levels are fractions of ``y_inf`` measured
+      from **zero**, not from ``y[0]``, and the settling band is relative to
+      ``|y_inf|``, not to the step size ``|y_inf - y[0]|``.  For a response
+      from ``y0 != 0`` (or with ``y_inf == y[0]``) the figures are therefore
+      not those of MATLAB's ``stepinfo``; normalise the signal first (as
+      :func:`error_transient` does) when that matters.
+    * ``Overshoot`` and ``Undershoot`` are relative to ``y_inf``; ``Peak`` is
+      the peak of ``|y|``, not of ``y - y[0]``.
+    * ``yfinal=0`` is treated as "not given" (python-control tests
+      ``if yfinal:``).  With ``y_inf == 0`` (final sample zero) ``RiseTime``
+      is 0, ``Overshoot`` and ``Undershoot`` are 0, and ``SettlingTime`` is
+      the time after the last non-zero sample.
+
+    One deliberate difference: python-control raises ``IndexError`` when the
+    signal never reaches a rise-time level (possible with an explicit
+    ``yfinal``); here ``RiseTime`` -- and, if the upper level is never
+    reached, ``SettlingMin`` and ``SettlingMax`` -- are NaN instead.
+    """
+    tt = _as_time(t)
+    yy = _as_signal(y, tt.size, "y")
+    if not settling_threshold > 0:
+        raise ValueError(f"settling_threshold must be > 0, got {settling_threshold}")
+    if len(rise_time_limits) != 2:
+        raise ValueError(f"rise_time_limits must be a pair, got {rise_time_limits!r}")
+    lo_lim, hi_lim = (float(v) for v in rise_time_limits)
+
+    # python-control: ``InfValues = np.atleast_2d(yfinal) if yfinal else Yout[..., -1]``
+    y_inf = float(yfinal) if yfinal else float(yy[-1])
+
+    nan = float("nan")
+    out: dict[str, float] = {
+        "RiseTime": nan,
+        "SettlingTime": nan,
+        "SettlingMin": nan,
+        "SettlingMax": nan,
+        "Overshoot": nan,
+        "Undershoot": nan,
+        "Peak": float("inf"),
+        "PeakTime": float("inf"),
+        "SteadyStateValue": nan,
+    }
+    if not math.isfinite(y_inf):
+        return out
+
+    sgn = float(np.sign(y_inf))
+
+    # rise time: first samples at/above the lower and upper levels
+    lo_idx = np.flatnonzero(sgn * (yy - lo_lim * y_inf) >= 0)
+    hi_idx = np.flatnonzero(sgn * (yy - hi_lim * y_inf) >= 0)
+    if lo_idx.size and hi_idx.size:
+        out["RiseTime"] = float(tt[hi_idx[0]] - tt[lo_idx[0]])
+
+    # settling time: the sample after the last one outside the band
+    with np.errstate(divide="ignore", invalid="ignore"):
+        outside = np.flatnonzero(np.abs(yy / y_inf - 1.0) >= settling_threshold)
+    settled = 0 if outside.size == 0 else int(outside[-1]) + 1
+    if settled < tt.size:
+        out["SettlingTime"] = float(tt[settled])
+
+    if hi_idx.size:
+        tail = yy[hi_idx[0] :]
+        out["SettlingMin"] = float(min(tail.min(), y_inf))
+        out["SettlingMax"] = float(max(tail.max(), y_inf))
+
+    # overshoot, relative to |y_inf|
+    dy_os = abs(float((sgn * yy).max())) - abs(y_inf)
+    out["Overshoot"] = float(abs(100.0 * dy_os / y_inf)) if dy_os > 0 else 0.0
+
+    # undershoot: the extreme sample on the opposite side of zero
+    y_us = float(yy[int((sgn * yy).argmin())])
+    out["Undershoot"] = float(-100.0 * y_us / y_inf) if sgn * y_us < 0 else 0.0
+
+    peak_index = int(np.abs(yy).argmax())
+    out["Peak"] = float(abs(yy[peak_index]))
+    out["PeakTime"] = float(tt[peak_index])
+    out["SteadyStateValue"] = y_inf
+    return out
+
+
+# ---------------------------------------------------------------------------
+# tracking-error figures
+# ---------------------------------------------------------------------------
+
+
+def error_transient(
+    t: ArrayLike, e: ArrayLike, settling_threshold: float = 0.02
+) -> dict[str, float | None]:
+    """Step_info-style transient figures of a tracking error.
+
+    The error is normalised to ``z = 1 - e / e(0)``, a unit step from 0 to 1
+    (``z -> 1`` as ``e -> 0``), and :func:`step_info` is applied with
+    ``yfinal=1``.
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Sample times, strictly increasing.
+    e : array_like, shape (N,)
+        Tracking error ``y - y_ref``.
+    settling_threshold : float, optional
+        Band, as a fraction of ``|e(0)|``, for the settling time (default 2 %).
+
+    Returns
+    -------
+    dict
+        ``overshoot_pct``
+            How far ``e`` goes past zero (to the side opposite ``e(0)``), in
+            % of ``|e(0)|``; 0 if it never crosses.
+        ``settling_time``
+            First sample time after which ``|e| < settling_threshold * |e(0)|``
+            for the rest of the run; ``None`` if not settled at the end.
+        ``rise_time``
+            Time for ``|e|`` to fall from 90 % to 10 % of ``|e(0)|`` (first
+            crossings); ``None`` if it never falls to 10 %.
+        ``peak_time``
+            Time of the first maximum of ``|z| = |1 - e / e(0)|``: the deepest
+            excursion past zero if ``e`` crosses zero, the first sample of the
+            smallest ``|e|`` (often near the end) if it decays without
+            crossing, or the worst growth if ``e`` first grows beyond
+            ``2 |e(0)|`` (step_info's ``PeakTime`` of ``z``).
+
+        All four are ``None`` when ``e(0) == 0``: the normalisation divides by
+        ``e(0)``, and an error that starts at zero has no transient to
+        measure (a step of size zero).
+    """
+    tt = _as_time(t)
+    ee = _as_signal(e, tt.size, "e")
+    keys = ("overshoot_pct", "settling_time", "rise_time", "peak_time")
+    e0 = float(ee[0])
+    if e0 == 0.0 or not math.isfinite(e0):
+        return dict.fromkeys(keys)
+    z = 1.0 - ee / e0
+    info = step_info(z, tt, yfinal=1.0, settling_threshold=settling_threshold)
+    return {
+        "overshoot_pct": _json_float(info["Overshoot"]),
+        "settling_time": _json_float(info["SettlingTime"]),
+        "rise_time": _json_float(info["RiseTime"]),
+        "peak_time": _json_float(info["PeakTime"]),
+    }
+
+
+def tracking_indicators(
+    t: ArrayLike,
+    y: ArrayLike,
+    y_ref: ArrayLike,
+    band: float = 0.02,
+    ss_fraction: float = 0.1,
+) -> dict[str, float | str | None]:
+    """The paper's quality indicators POT, ``t_ss`` and ``e_ss`` for one axis.
+
+    Definitions follow NOTES.md section 5, with ``e = y - y_ref``.
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Sample times, strictly increasing.
+    y : array_like, shape (N,)
+        Actual trajectory of the axis (true state).
+    y_ref : array_like, shape (N,)
+        Reference trajectory of the axis.
+    band : float, optional
+        Settling band as a fraction of the reference amplitude (default 2 %).
+    ss_fraction : float, optional
+        Fraction of the run, at its end, over which ``e_ss`` is averaged
+        (default 10 %), in ``[0, 1]``.
+
+    Returns
+    -------
+    dict
+        ``amplitude``
+            ``A = (max y_ref - min y_ref) / 2``.
+        ``POT``
+            ``100 * max(0, max y - max y_ref, min y_ref - min y) / A`` (%):
+            how far ``y`` goes beyond the reference's extent.
+        ``t_ss``
+            First sample time after which ``|e| <= band * A`` for the rest of
+            the run; ``t[0]`` if that holds at every sample; ``None`` ("not
+            settled") if the last sample is outside the band.
+        ``e_ss``
+            Mean ``|e|`` over the samples with
+            ``t >= t_end - ss_fraction * (t_end - t[0])`` (with a relative
+            slack of 1e-9 of the duration against rounding of that bound).
+        ``note``
+            ``None``, or ``"reference amplitude is zero: POT and t_ss
+            undefined"`` when ``A == 0`` (e.g. a constant heading); then
+            ``POT`` and ``t_ss`` are ``None`` while ``e_ss`` is still given.
+    """
+    tt = _as_time(t)
+    yy = _as_signal(y, tt.size, "y")
+    rr = _as_signal(y_ref, tt.size, "y_ref")
+    if not band > 0:
+        raise ValueError(f"band must be > 0, got {band}")
+    if not 0 <= ss_fraction <= 1:
+        raise ValueError(f"ss_fraction must be in [0, 1], got {ss_fraction}")
+
+    err = np.abs(yy - rr)
+    duration = float(tt[-1] - tt[0])
+    t_start_ss = float(tt[-1]) - ss_fraction * duration - _SS_WINDOW_RTOL * duration
+    e_ss = float(np.mean(err[tt >= t_start_ss]))
+
+    amplitude = 0.5 * float(rr.max() - rr.min())
+    result: dict[str, float | str | None] = {
+        "amplitude": amplitude,
+        "POT": None,
+        "t_ss": None,
+        "e_ss": e_ss,
+        "note": None,
+    }
+    if amplitude == 0.0:
+        result["note"] = ZERO_AMPLITUDE_NOTE
+        return result
+
+    beyond = max(0.0, float(yy.max() - rr.max()), float(rr.min() - yy.min()))
+    result["POT"] = 100.0 * beyond / amplitude
+
+    outside = np.flatnonzero(~(err <= band * amplitude))  # NaN counts as outside
+    if outside.size == 0:
+        result["t_ss"] = float(tt[0])
+    elif outside[-1] + 1 < tt.size:
+        result["t_ss"] = float(tt[outside[-1] + 1])
+    return result
+
+
+def error_integrals(t: ArrayLike, e: ArrayLike) -> dict[str, float]:
+    """Integral error criteria over the run (trapezoid rule on the sample grid).
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Sample times, strictly increasing.
+    e : array_like, shape (N,)
+        Tracking error.
+
+    Returns
+    -------
+    dict
+        ``rmse``
+            ``sqrt(ISE / (t_end - t[0]))``, the time-weighted RMS error (equal
+            to the sample RMS on a uniform grid up to the end-point weights).
+        ``iae``
+            ``int |e| dt``.
+        ``ise``
+            ``int e^2 dt``.
+        ``itae``
+            ``int (t - t[0]) |e| dt``: time measured from the start of the run.
+        ``max_abs_error``
+            ``max |e|``.
+    """
+    tt = _as_time(t)
+    ee = _as_signal(e, tt.size, "e")
+    abs_e = np.abs(ee)
+    ise = float(_trapezoid(ee * ee, tt))
+    return {
+        "rmse": math.sqrt(ise / float(tt[-1] - tt[0])) if ise >= 0 else float("nan"),
+        "iae": float(_trapezoid(abs_e, tt)),
+        "ise": ise,
+        "itae": float(_trapezoid((tt - tt[0]) * abs_e, tt)),
+        "max_abs_error": float(abs_e.max()),
+    }
+
+
+# ---------------------------------------------------------------------------
+# control input and sliding variable
+# ---------------------------------------------------------------------------
+
+
+def control_energy(t: ArrayLike, u: ArrayLike) -> float:
+    """Control energy ``int sum_i u_i(t)^2 dt`` (trapezoid rule).
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Sample times, strictly increasing.
+    u : array_like, shape (N, m) or (N,)
+        Control input; a 1-D array is one channel.
+
+    Returns
+    -------
+    float
+        The energy, in (units of u)^2 * s.
+    """
+    tt = _as_time(t)
+    uu = _as_matrix(u, tt.size, "u")
+    return float(_trapezoid(np.sum(uu * uu, axis=1), tt))
+
+
+def chattering_index(t: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+    """Chattering index per channel: total variation of ``u`` per second.
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Sample times, strictly increasing.
+    u : array_like, shape (N, m) or (N,)
+        Control input; a 1-D array is one channel.
+
+    Returns
+    -------
+    ndarray, shape (m,)
+        ``sum_k |u[k+1] - u[k]| / (t_end - t[0])`` for each channel (units of
+        u per second).  A smooth input scores its mean slope; a switching
+        input scores roughly twice its amplitude times its switching rate.
+    """
+    tt = _as_time(t)
+    uu = _as_matrix(u, tt.size, "u")
+    total_variation = np.sum(np.abs(np.diff(uu, axis=0)), axis=0)
+    return total_variation / float(tt[-1] - tt[0])
+
+
+def reaching_time(t: ArrayLike, s: ArrayLike) -> float | None:
+    """First sample time at which a sliding variable reaches zero.
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Sample times, strictly increasing.
+    s : array_like, shape (N,)
+        One component of the sliding variable.
+
+    Returns
+    -------
+    float or None
+        ``t[0]`` if ``s[0] == 0``; otherwise the first ``t[k]`` with
+        ``s[k] == 0`` or ``sign(s[k]) != sign(s[0])`` (the sample at or just
+        after the first crossing); ``None`` if ``s`` never reaches zero (or
+        ``s[0]`` is not finite).  NaN samples are never counted as a crossing.
+    """
+    tt = _as_time(t)
+    ss = _as_signal(s, tt.size, "s")
+    s0 = float(ss[0])
+    if s0 == 0.0:
+        return float(tt[0])
+    if not math.isfinite(s0):
+        return None
+    # for s0 != 0, sign(s) != sign(s0) means sign(s) is 0 or -sign(s0); this
+    # form also keeps NaN samples (sign NaN) from counting as a crossing
+    reached = np.flatnonzero((ss == 0) | (np.sign(ss) == -np.sign(s0)))
+    return float(tt[reached[0]]) if reached.size else None
+
+
+# ---------------------------------------------------------------------------
+# everything, per axis
+# ---------------------------------------------------------------------------
+
+
+def compute_metrics(
+    t: ArrayLike,
+    q: ArrayLike,
+    q_ref: ArrayLike,
+    u: ArrayLike | None = None,
+    s: ArrayLike | None = None,
+    axes: Sequence[str] = ("x", "y", "phi"),
+    band: float = 0.02,
+    ss_fraction: float = 0.1,
+) -> dict[str, Any]:
+    """All quality indicators of a run, per axis, as a JSON-ready dict.
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Sample times, strictly increasing, N >= 2.
+    q : array_like, shape (N, len(axes))
+        Actual pose (true state), one column per axis.
+    q_ref : array_like, shape (N, len(axes))
+        Reference pose.
+    u : array_like, shape (N, m), optional
+        Control input (e.g. wheel torques or voltages).
+    s : array_like, shape (N, len(axes)), optional
+        Sliding variable, column ``j`` for axis ``j``.
+    axes : sequence of str, optional
+        Axis names, used as keys (default ``("x", "y", "phi")``).
+    band : float, optional
+        Settling band for ``t_ss`` as a fraction of the reference amplitude;
+        also the band of the ``transient_settling_time`` (fraction of
+        ``|e(0)|``).
+    ss_fraction : float, optional
+        Final fraction of the run averaged for ``e_ss``.
+
+    Returns
+    -------
+    dict
+        ``{axis: {...}, ..., "control": {...}}`` containing only plain Python
+        floats, strings, lists and ``None`` (``json.dumps(..., allow_nan=False)``
+        works; non-finite numbers become ``None``).  Per axis: ``amplitude``,
+        ``POT``, ``t_ss``, ``e_ss``, ``note`` (see :func:`tracking_indicators`),
+        ``rmse``, ``iae``, ``ise``, ``itae``, ``max_abs_error`` (see
+        :func:`error_integrals`), ``transient_overshoot_pct``,
+        ``transient_settling_time``, ``transient_rise_time``,
+        ``transient_peak_time`` (see :func:`error_transient`), and, if ``s`` is
+        given, ``reaching_time`` (see :func:`reaching_time`).  ``"control"`` is
+        present only if ``u`` is given: ``energy``, and per-channel lists
+        ``chattering_index``, ``max_abs`` and ``rms`` (time-weighted,
+        ``sqrt(int u_i^2 dt / duration)``).
+    """
+    axes = tuple(axes)
+    if len(axes) == 0:
+        raise ValueError("axes must name at least one axis")
+    if not all(isinstance(a, str) for a in axes):
+        raise ValueError(f"axes must be strings, got {axes!r}")
+    if len(set(axes)) != len(axes) or "control" in axes:
+        raise ValueError(f"axes must be distinct and not 'control', got {axes!r}")
+    tt = _as_time(t)
+    n, k = tt.size, len(axes)
+    qq = _as_matrix(q, n, "q", ncols=k)
+    rr = _as_matrix(q_ref, n, "q_ref", ncols=k)
+    sv = None if s is None else _as_matrix(s, n, "s", ncols=k)
+    uu = None if u is None else _as_matrix(u, n, "u")
+
+    out: dict[str, Any] = {}
+    for j, name in enumerate(axes):
+        e = qq[:, j] - rr[:, j]
+        row: dict[str, Any] = {}
+        for key, val in tracking_indicators(
+            tt, qq[:, j], rr[:, j], band=band, ss_fraction=ss_fraction
+        ).items():
+            row[key] = val if isinstance(val, str) else _json_float(val)
+        for key, val in error_integrals(tt, e).items():
+            row[key] = _json_float(val)
+        for key, val in error_transient(tt, e, settling_threshold=band).items():
+            row[f"transient_{key}"] = _json_float(val)
+        if sv is not None:
+            row["reaching_time"] = _json_float(reaching_time(tt, sv[:, j]))
+        out[name] = row
+
+    if uu is not None:
+        duration = float(tt[-1] - tt[0])
+        sq = _trapezoid(uu * uu, tt)
+        out["control"] = {
+            "energy": _json_float(control_energy(tt, uu)),
+            "chattering_index": [_json_float(v) for v in chattering_index(tt, uu)],
+            "max_abs": [_json_float(v) for v in np.max(np.abs(uu), axis=0)],
+            "rms": [_json_float(math.sqrt(v / duration)) for v in np.atleast_1d(sq)],
+        }
+    return out
