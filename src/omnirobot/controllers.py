@@ -160,7 +160,8 @@ class AdaptiveRBFSlidingModeController(_SlidingBase):
     centres : (n_units, 5) or (3, n_units, 5) array, optional
         Centres ``c_ij`` (default :func:`default_centres`).
     widths : float or array, optional
-        Widths ``b_ij`` (default 2.0).
+        Widths ``b_ij`` (default 10.0: wide units, so each net is a smooth, nearly
+        constant function of its input over the references' range; see docs/controllers.md).
     gamma : float or (3,) array
         Learning rates ``gamma_i``.
     leakage : float
@@ -170,6 +171,10 @@ class AdaptiveRBFSlidingModeController(_SlidingBase):
         ``nominal``: they estimate the correction to the nominal model's value.
     w0 : float or array
         Initial weights.
+    dead_zone : float
+        Adaptation is switched off on axes with ``|S_i| <= dead_zone`` (0: the pure law).
+        A dead zone of a few ``eta Ts`` keeps the chattering of a sampled ``sign`` law
+        from driving the weights (parameter drift).
     """
 
     name = "asmc-rbf"
@@ -186,11 +191,12 @@ class AdaptiveRBFSlidingModeController(_SlidingBase):
         form: str = "structured",
         n_units: int = 5,
         centres: np.ndarray | None = None,
-        widths: float | np.ndarray = 2.0,
+        widths: float | np.ndarray = 10.0,
         gamma: float | Sequence[float] = (50.0, 50.0, 50.0),
         leakage: float = 0.0,
         prior: str = "zero",
         w0: float | np.ndarray = 0.0,
+        dead_zone: float = 0.0,
     ) -> None:
         super().__init__(model, k, eta, switching, boundary)
         if form not in self.FORMS:
@@ -225,6 +231,9 @@ class AdaptiveRBFSlidingModeController(_SlidingBase):
         if not (np.isfinite(leakage) and leakage >= 0):
             raise ValueError(f"controller.rbf.leakage: must be >= 0, got {leakage!r}")
         self.leakage = float(leakage)
+        if not (np.isfinite(dead_zone) and dead_zone >= 0):
+            raise ValueError(f"controller.rbf.dead_zone: must be >= 0, got {dead_zone!r}")
+        self.dead_zone = float(dead_zone)
         w = np.broadcast_to(np.asarray(w0, dtype=float), (3, self.n_units)).copy()
         if not np.all(np.isfinite(w)):
             raise ValueError(f"controller.rbf.w0: must be finite, got {w0!r}")
@@ -259,13 +268,14 @@ class AdaptiveRBFSlidingModeController(_SlidingBase):
         h = self.activations(e, ed, qr, qrd, qrdd)
         net = np.sum(w * h, axis=1)
         wdot = np.empty((3, self.n_units))
+        s_learn = maths.dead_zone(s, self.dead_zone, np.empty(3))
         if self.form == "structured":
             a_hat = self.prior_values + net
             f_hat = maths.structured_drift(a_hat, qd, np.empty(3))
-            maths.structured_weight_rates(h, s, qd, self.gamma, self.leakage, w, wdot)
+            maths.structured_weight_rates(h, s_learn, qd, self.gamma, self.leakage, w, wdot)
         else:
             f_hat = net + (self.model.drift(q, qd) if self.prior == "nominal" else 0.0)
-            maths.unstructured_weight_rates(h, s, self.gamma, self.leakage, w, wdot)
+            maths.unstructured_weight_rates(h, s_learn, self.gamma, self.leakage, w, wdot)
         v = maths.smc_virtual_input(
             s, ed, qrdd, f_hat, self.k, self.eta, self.switch_kind, self.boundary, np.empty(3)
         )
@@ -291,6 +301,7 @@ class AdaptiveRBFSlidingModeController(_SlidingBase):
                 "leakage": self.leakage,
                 "prior": self.prior,
                 "w0": self.w0.tolist(),
+                "dead_zone": self.dead_zone,
             },
             "nominal": self._nominal_describe(),
         }

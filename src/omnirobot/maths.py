@@ -19,6 +19,8 @@ Conventions
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: Body angles of the three wheel assemblies (rad), NOTES §1.
@@ -111,6 +113,21 @@ def switch(s, kind, boundary):
     return np.tanh(s / boundary)
 
 
+def switch_scalar(s, kind, boundary):
+    """:func:`switch` for one scalar ``s`` (what the control laws call).
+
+    Same values as :func:`switch`, but ``tanh`` is ``math.tanh`` (the C library's),
+    which is also what compiled code calls; NumPy's SIMD ``np.tanh`` can differ from
+    it in the last bit, and the compiled engine must agree with the Python path
+    to the bit.
+    """
+    if kind == 0:
+        return np.sign(s)
+    if kind == 1:
+        return np.minimum(1.0, np.maximum(-1.0, s / boundary))
+    return math.tanh(s / boundary)
+
+
 def gaussian_rbf(x, centres, widths, out):
     """Gaussian hidden layer of eq. (16): ``h_j = exp(-|x - c_j|^2 / (2 b_j^2))``.
 
@@ -131,7 +148,9 @@ def gaussian_rbf(x, centres, widths, out):
         for m in range(n_in):
             dm = x[m] - centres[j, m]
             d2 += dm * dm
-        out[j] = np.exp(-d2 / (2.0 * widths[j] * widths[j]))
+        # math.exp (the C library's), not NumPy's SIMD np.exp: compiled code calls the
+        # same function, so the compiled engine and the Python path agree to the bit.
+        out[j] = math.exp(-d2 / (2.0 * widths[j] * widths[j]))
     return out
 
 
@@ -153,7 +172,7 @@ def smc_virtual_input(s, ed, qrdd, f_hat, k, eta, kind, boundary, out):
     disturbance estimate ``D_f`` is taken as zero (the disturbance is unknown).
     """
     for i in range(s.shape[0]):
-        out[i] = f_hat[i] - qrdd[i] + k[i] * ed[i] + eta[i] * switch(s[i], kind, boundary[i])
+        out[i] = f_hat[i] - qrdd[i] + k[i] * ed[i] + eta[i] * switch_scalar(s[i], kind, boundary[i])
     return out
 
 
@@ -182,6 +201,14 @@ def structured_drift(a_hat, qd, out):
     out[0] = fx
     out[1] = fy
     out[2] = fphi
+    return out
+
+
+def dead_zone(s, width, out):
+    """``s`` with the entries inside ``|s_i| <= width`` set to zero (robust adaptation:
+    no learning from the chattering band of a discrete sliding mode)."""
+    for i in range(s.shape[0]):
+        out[i] = 0.0 if abs(s[i]) <= width else s[i]
     return out
 
 
