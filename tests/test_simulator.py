@@ -206,20 +206,22 @@ def test_ctc_has_the_designed_error_dynamics():
 
 def test_adaptation_lowers_tracking_error_under_model_error():
     """The nominal model is 30 % light in M, Iv, Iw and has half the friction; with
-    measurement noise the adaptive law lowers the steady tracking error of SMC on
-    every reference (see docs/controllers.md for the settings where it does not)."""
+    measurement noise the adaptive law (default settings) lowers the steady tracking
+    error of SMC on every reference. Without noise both sit at the chattering floor and
+    the comparison is mixed: docs/controllers.md gives the numbers."""
     true = o.RobotParams()
     nominal = o.OmniRobot(true.scaled(M=-0.3, Iv=-0.3, Iw=-0.3, c=-0.5))
-    noise = o.MeasurementNoise(0.005, 0.005)
-    for ref in ("circle", "eight"):
+    noise = o.MeasurementNoise(0.01, 0.01)
+    for ref in ("circle", "rose", "astroid", "eight"):
         out = {}
         for ctrl in (
             o.SlidingModeController(model=nominal),
             o.AdaptiveRBFSlidingModeController(model=nominal),
         ):
-            r = o.simulate(o.OmniRobot(true), ctrl, o.make_reference(ref), duration=10.0,
-                           noise=noise, seed=1)  # fmt: skip
+            r = o.simulate(
+                o.OmniRobot(true), ctrl, o.make_reference(ref), duration=10.0, noise=noise, seed=0
+            )
             out[ctrl.name] = np.sqrt(np.mean(r.e[5000:, :2] ** 2))
-        # measured: ratio ~0.4-0.6; 0.8 leaves room for other noise draws yet fails if
-        # the law does nothing (ratio 1) or hurts
+        # measured ratios 0.36-0.51 (seed 0); 0.8 leaves room for other noise draws yet
+        # fails if the law does nothing (ratio ~1) or hurts
         assert out["asmc-rbf"] < 0.8 * out["smc"], (ref, out)

@@ -192,7 +192,7 @@ class AdaptiveRBFSlidingModeController(_SlidingBase):
         n_units: int = 5,
         centres: np.ndarray | None = None,
         widths: float | np.ndarray = 10.0,
-        gamma: float | Sequence[float] = (50.0, 50.0, 50.0),
+        gamma: float | Sequence[float] = (10.0, 10.0, 10.0),
         leakage: float = 0.0,
         prior: str = "zero",
         w0: float | np.ndarray = 0.0,
