@@ -1,0 +1,1435 @@
+"""The configuration of one run: a validated, serialisable :class:`RunConfig`.
+
+A run is described by a TOML file (every table optional, every field defaulted)::
+
+    [controller]
+    type = "asmc-rbf"
+    k = [25.0, 25.0, 58.0]
+
+    [reference]
+    type = "rose"
+
+    [simulation]
+    duration = 10.0
+    seed = 0
+
+:func:`load_config` reads and validates such a file, :func:`apply_overrides` applies
+``key=value`` overrides with dotted keys (the CLI's ``--set``), :meth:`RunConfig.build`
+turns a configuration into the objects of the library and :func:`run_config` runs it.
+:func:`config_to_toml` writes the fully resolved configuration back as TOML.
+
+Every problem is reported as a :class:`ConfigError` whose message is one line that
+names the dotted field and what is allowed, e.g.
+``simulation.duration: must be > 0 s (got -5)``.
+
+Defaults are the paper's values where the paper gives them (robot parameters,
+``k``, ``eta``) and the project's documented choices (NOTES §6) elsewhere.
+"""
+
+from __future__ import annotations
+
+import copy
+import inspect
+import math
+import re
+import sys
+import typing
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    model_validator,
+)
+
+from .model import RobotParams
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+__all__ = [
+    "ConfigError",
+    "ControllerConfig",
+    "DisturbanceConfig",
+    "HeadingConfig",
+    "MetricsConfig",
+    "ModelErrorConfig",
+    "NoiseConfig",
+    "ParameterChangeConfig",
+    "PlantConfig",
+    "RBFConfig",
+    "ReferenceConfig",
+    "RobotConfig",
+    "RunConfig",
+    "SimulationConfig",
+    "SplineConfig",
+    "StepConfig",
+    "apply_overrides",
+    "config_to_toml",
+    "load_config",
+    "load_config_data",
+    "parse_value",
+    "run_config",
+    "set_field",
+    "validate_config",
+]
+
+REFERENCE_TYPES = ("circle", "rose", "astroid", "eight", "step", "spline")
+CONTROLLER_TYPES = ("smc", "asmc-rbf", "ctc")
+AXIS_ACCEL_UNITS = ("m/s^2", "m/s^2", "rad/s^2")
+POSE_UNITS = ("m", "m", "rad")
+VELOCITY_UNITS = ("m/s", "m/s", "rad/s")
+_DEFAULT_ROBOT = RobotParams()
+
+
+class ConfigError(ValueError):
+    """An invalid configuration; the message is one line naming the dotted field."""
+
+
+# ---------------------------------------------------------------------------
+# field helpers
+# ---------------------------------------------------------------------------
+
+
+def _field(
+    default: Any = ...,
+    *,
+    doc: str,
+    unit: str | tuple[str, ...] = "none",
+    allowed: str,
+    factory: Any = None,
+    **constraints: Any,
+) -> Any:
+    """A pydantic ``Field`` whose description states the unit and the allowed range.
+
+    ``unit`` may be a tuple of per-entry units (x, y, phi); it is also stored in the
+    JSON schema (``"unit"``) and used in error messages.
+    """
+    unit_text = ", ".join(unit) if isinstance(unit, tuple) else unit
+    if isinstance(unit, tuple):
+        unit_text = f"{unit_text} (per entry)"
+    description = f"{doc} Unit: {unit_text}. Allowed: {allowed}."
+    extra = {"unit": list(unit) if isinstance(unit, tuple) else unit}
+    if factory is not None:
+        return Field(
+            default_factory=factory, description=description, json_schema_extra=extra, **constraints
+        )
+    return Field(default, description=description, json_schema_extra=extra, **constraints)
+
+
+def _plain(value: Any) -> Any:
+    """NumPy scalars and arrays -> Python numbers and lists; tuples -> lists."""
+    if hasattr(value, "tolist") and not isinstance(value, (int, float)):
+        value = value.tolist()
+    return list(value) if isinstance(value, tuple) else value
+
+
+def _broadcast(n: int):
+    """Before-validator: a single number means the same value on all ``n`` entries."""
+
+    def convert(value: Any) -> Any:
+        value = _plain(value)
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return [value] * n
+        return value
+
+    return convert
+
+
+def _as_list(value: Any) -> Any:
+    value = _plain(value)
+    return [_plain(v) for v in value] if isinstance(value, list) else value
+
+
+_Positive = Annotated[float, Field(gt=0)]
+_NonNegative = Annotated[float, Field(ge=0)]
+
+#: three numbers (per axis x, y, phi); a single number is broadcast
+Vec3 = Annotated[list[float], BeforeValidator(_broadcast(3)), Field(min_length=3, max_length=3)]
+PositiveVec3 = Annotated[
+    list[_Positive], BeforeValidator(_broadcast(3)), Field(min_length=3, max_length=3)
+]
+NonNegativeVec3 = Annotated[
+    list[_NonNegative], BeforeValidator(_broadcast(3)), Field(min_length=3, max_length=3)
+]
+#: a pose or velocity (x, y, phi): exactly three numbers, no broadcasting
+Pose3 = Annotated[list[float], BeforeValidator(_as_list), Field(min_length=3, max_length=3)]
+Point2 = Annotated[list[float], BeforeValidator(_as_list), Field(min_length=2, max_length=2)]
+
+
+class _Model(BaseModel):
+    """Base of all configuration tables: strict types, no unknown keys, finite floats."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        strict=True,
+        allow_inf_nan=False,
+        validate_default=True,
+        validate_assignment=True,
+    )
+
+
+# ---------------------------------------------------------------------------
+# the robot and the controller's nominal model
+# ---------------------------------------------------------------------------
+
+
+class RobotConfig(_Model):
+    """Parameters of the TRUE plant (the robot the simulator integrates).
+
+    Defaults are :class:`~omnirobot.model.RobotParams` (the paper, section IV).
+    """
+
+    M: float = _field(_DEFAULT_ROBOT.M, doc="Body mass.", unit="kg", allowed="> 0", gt=0)
+    Iv: float = _field(
+        _DEFAULT_ROBOT.Iv,
+        doc="Yaw moment of inertia of the body.",
+        unit="kg m^2",
+        allowed="> 0",
+        gt=0,
+    )
+    Iw: float = _field(
+        _DEFAULT_ROBOT.Iw,
+        doc="Moment of inertia of one wheel about its shaft.",
+        unit="kg m^2",
+        allowed="> 0",
+        gt=0,
+    )
+    r: float = _field(_DEFAULT_ROBOT.r, doc="Wheel radius.", unit="m", allowed="> 0", gt=0)
+    L: float = _field(
+        _DEFAULT_ROBOT.L,
+        doc="Distance from the centre to each wheel.",
+        unit="m",
+        allowed="> 0",
+        gt=0,
+    )
+    c: float = _field(
+        _DEFAULT_ROBOT.c,
+        doc="Viscous friction factor of a wheel.",
+        unit="N m s/rad",
+        allowed=">= 0 (0 = no friction)",
+        ge=0,
+    )
+    k: float = _field(
+        _DEFAULT_ROBOT.k,
+        doc="Driving gain, wheel torque per volt.",
+        unit="N m/V",
+        allowed="> 0",
+        gt=0,
+    )
+
+    def params(self) -> RobotParams:
+        """The parameters as :class:`~omnirobot.model.RobotParams`."""
+        return RobotParams(**self.model_dump())
+
+
+def _rel_error(name: str) -> Any:
+    return _field(
+        0.0,
+        doc=f"Relative error of the controller's nominal {name}: "
+        f"nominal = true * (1 + error), e.g. 0.3 = 30 % too large.",
+        unit="1 (relative)",
+        allowed="> -1",
+        gt=-1,
+    )
+
+
+class ModelErrorConfig(_Model):
+    """Relative error of the controller's nominal model with respect to the true robot.
+
+    The controller is given ``OmniRobot(true_params.scaled(**model_error))``; the plant
+    keeps the true parameters.
+    """
+
+    M: float = _rel_error("M")
+    Iv: float = _rel_error("Iv")
+    Iw: float = _rel_error("Iw")
+    r: float = _rel_error("r")
+    L: float = _rel_error("L")
+    c: float = _rel_error("c")
+    k: float = _rel_error("k")
+
+
+# ---------------------------------------------------------------------------
+# plant options
+# ---------------------------------------------------------------------------
+
+
+class DisturbanceConfig(_Model):
+    """Additive disturbance ``D_f(t)`` of eq. (1), in acceleration units."""
+
+    kind: Literal["none", "constant", "sinusoid", "random"] = _field(
+        "none",
+        doc="Disturbance type.",
+        allowed="'none', 'constant', 'sinusoid', 'random'",
+    )
+    value: Vec3 = _field(
+        factory=lambda: [0.0, 0.0, 0.0],
+        doc="Constant disturbance (kind 'constant').",
+        unit=AXIS_ACCEL_UNITS,
+        allowed="three finite numbers (or one, used for all axes)",
+    )
+    amplitude: Vec3 = _field(
+        factory=lambda: [0.0, 0.0, 0.0],
+        doc="Amplitude of the sinusoid (kind 'sinusoid').",
+        unit=AXIS_ACCEL_UNITS,
+        allowed="three finite numbers (or one, used for all axes)",
+    )
+    frequency: NonNegativeVec3 = _field(
+        factory=lambda: [1.0, 1.0, 1.0],
+        doc="Frequency of the sinusoid (kind 'sinusoid').",
+        unit="Hz",
+        allowed="three numbers >= 0 (or one, used for all axes)",
+    )
+    phase: Vec3 = _field(
+        factory=lambda: [0.0, 0.0, 0.0],
+        doc="Phase of the sinusoid (kind 'sinusoid').",
+        unit="rad",
+        allowed="three finite numbers (or one, used for all axes)",
+    )
+    std: NonNegativeVec3 = _field(
+        factory=lambda: [0.0, 0.0, 0.0],
+        doc="Standard deviation of the white disturbance, constant over each control "
+        "period (kind 'random').",
+        unit=AXIS_ACCEL_UNITS,
+        allowed="three numbers >= 0 (or one, used for all axes)",
+    )
+
+    def build(self):
+        """The :class:`~omnirobot.disturbances.Disturbance` object."""
+        from .disturbances import (
+            ConstantDisturbance,
+            NoDisturbance,
+            RandomDisturbance,
+            SinusoidalDisturbance,
+        )
+
+        if self.kind == "constant":
+            return ConstantDisturbance(self.value)
+        if self.kind == "sinusoid":
+            return SinusoidalDisturbance(self.amplitude, self.frequency, self.phase)
+        if self.kind == "random":
+            return RandomDisturbance(self.std)
+        return NoDisturbance()
+
+
+def _new_value(name: str, unit: str, allowed: str, **constraints: Any) -> Any:
+    return _field(
+        None,
+        doc=f"New value of {name} from time t on (unset: keep the value in force).",
+        unit=unit,
+        allowed=f"{allowed}, or unset",
+        **constraints,
+    )
+
+
+class ParameterChangeConfig(_Model):
+    """A step change of the true robot's parameters at time ``t``.
+
+    Values are absolute.  Changes apply in order of ``t`` and accumulate: a field left
+    unset keeps the value in force just before the change (the robot's own value if no
+    earlier change set it).
+    """
+
+    t: float = _field(
+        ...,
+        doc="Time of the change (takes effect from the first control period starting "
+        "at or after t).",
+        unit="s",
+        allowed=">= 0",
+        ge=0,
+    )
+    M: float | None = _new_value("M", "kg", "> 0", gt=0)
+    Iv: float | None = _new_value("Iv", "kg m^2", "> 0", gt=0)
+    Iw: float | None = _new_value("Iw", "kg m^2", "> 0", gt=0)
+    r: float | None = _new_value("r", "m", "> 0", gt=0)
+    L: float | None = _new_value("L", "m", "> 0", gt=0)
+    c: float | None = _new_value("c", "N m s/rad", ">= 0", ge=0)
+    k: float | None = _new_value("k", "N m/V", "> 0", gt=0)
+
+    def values(self) -> dict[str, float]:
+        """The parameters this change sets."""
+        return {n: v for n, v in self.model_dump(exclude={"t"}).items() if v is not None}
+
+
+class PlantConfig(_Model):
+    """Options of the true plant: actuator limit, disturbance, parameter changes."""
+
+    u_max: float | None = _field(
+        None,
+        doc="Actuator voltage limit: each wheel voltage is clipped to [-u_max, u_max] "
+        "(unset or none: unlimited).",
+        unit="V",
+        allowed="> 0, or none",
+        gt=0,
+    )
+    disturbance: DisturbanceConfig = _field(
+        factory=DisturbanceConfig,
+        doc="Additive disturbance D_f(t).",
+        unit="see the table",
+        allowed="a [plant.disturbance] table",
+    )
+    changes: list[ParameterChangeConfig] = _field(
+        factory=list,
+        doc="Step changes of the robot's parameters during the run.",
+        unit="see the table",
+        allowed="a list of [[plant.changes]] tables",
+    )
+
+
+# ---------------------------------------------------------------------------
+# controller
+# ---------------------------------------------------------------------------
+
+
+def _rbf_default(name: str, fallback: Any) -> Any:
+    """Default of an :class:`~omnirobot.controllers.AdaptiveRBFSlidingModeController`
+    argument (the paper does not give them; the class is the one source of truth)."""
+    from .controllers import AdaptiveRBFSlidingModeController
+
+    param = inspect.signature(AdaptiveRBFSlidingModeController).parameters.get(name)
+    if param is None or param.default is inspect.Parameter.empty:
+        return fallback
+    value = param.default
+    return list(value) if isinstance(value, tuple) else value
+
+
+def _rbf_accepts(name: str) -> bool:
+    from .controllers import AdaptiveRBFSlidingModeController
+
+    return name in inspect.signature(AdaptiveRBFSlidingModeController).parameters
+
+
+class RBFConfig(_Model):
+    """The RBF networks of the adaptive SMC (``controller.type = "asmc-rbf"``), NOTES §4.
+
+    The paper gives none of these values except 5 units per net; the defaults are those
+    of :class:`~omnirobot.controllers.AdaptiveRBFSlidingModeController`.
+    """
+
+    form: Literal["structured", "unstructured"] = _field(
+        "structured",
+        doc="'structured' (the paper: the nets estimate a1, a2, a3 of A_w) or "
+        "'unstructured' (textbook: one net per axis estimates the whole drift).",
+        allowed="'structured', 'unstructured'",
+    )
+    n_units: int = _field(
+        5, doc="Gaussian units per net (paper: 5).", unit="1", allowed="integer >= 1", ge=1
+    )
+    centre_span: float = _field(
+        1.0,
+        doc="Centres of unit j at c_j (1, ..., 1), c_j evenly spaced in "
+        "[-centre_span, centre_span] (controllers.default_centres).",
+        unit="units of the net inputs X_i = [e, edot, beta_d, beta_d', beta_d'']",
+        allowed="> 0",
+        gt=0,
+    )
+    width: float = _field(
+        float(_rbf_default("widths", 2.0)),
+        doc="Width b_ij of every Gaussian unit.",
+        unit="units of the net inputs X_i",
+        allowed="> 0",
+        gt=0,
+    )
+    gamma: NonNegativeVec3 = _field(
+        factory=lambda: _rbf_default("gamma", [50.0, 50.0, 50.0]),
+        doc="Learning rates gamma_i of the three nets.",
+        unit="per-axis adaptation units (NOTES §4)",
+        allowed="three numbers >= 0 (or one, used for all nets)",
+    )
+    leakage: float = _field(
+        float(_rbf_default("leakage", 0.0)),
+        doc="Sigma-modification (leakage) of the weight update (0: pure gradient law).",
+        unit="1/s",
+        allowed=">= 0",
+        ge=0,
+    )
+    prior: Literal["zero", "nominal"] = _field(
+        "zero",
+        doc="'zero' (the paper: the nets alone estimate the terms) or 'nominal' (they "
+        "estimate the correction to the nominal model).",
+        allowed="'zero', 'nominal'",
+    )
+    w0: float = _field(
+        float(_rbf_default("w0", 0.0)),
+        doc="Initial value of every weight.",
+        unit="units of the estimated term",
+        allowed="finite number",
+    )
+    dead_zone: float = _field(
+        float(_rbf_default("dead_zone", 0.0)),
+        doc="Adaptation is switched off on axes with |S_i| <= dead_zone (0: the pure law).",
+        unit="units of S (m/s, m/s, rad/s)",
+        allowed=">= 0",
+        ge=0,
+    )
+
+
+class ControllerConfig(_Model):
+    """The controller and its gains (paper's values by default)."""
+
+    type: Literal["smc", "asmc-rbf", "ctc"] = _field(
+        "smc",
+        doc="'smc' (classical SMC, eq. 14), 'asmc-rbf' (RBF-adaptive SMC, section III.B) "
+        "or 'ctc' (computed-torque PD baseline).",
+        allowed="'smc', 'asmc-rbf', 'ctc'",
+    )
+    k: PositiveVec3 = _field(
+        factory=lambda: [25.0, 25.0, 58.0],
+        doc="Sliding-surface slopes S = edot + k e (smc, asmc-rbf; paper: 25, 25, 58).",
+        unit="1/s",
+        allowed="three numbers > 0 (or one, used for all axes)",
+    )
+    eta: NonNegativeVec3 = _field(
+        factory=lambda: [20.0, 20.0, 20.0],
+        doc="Switching gains (smc, asmc-rbf; paper: 20, 20, 20).",
+        unit=AXIS_ACCEL_UNITS,
+        allowed="three numbers >= 0 (or one, used for all axes)",
+    )
+    switching: Literal["sign", "sat", "tanh"] = _field(
+        "sign",
+        doc="Switching function: 'sign' (the paper) or a boundary layer 'sat' / 'tanh'.",
+        allowed="'sign', 'sat', 'tanh'",
+    )
+    boundary: float = _field(
+        0.05,
+        doc="Boundary-layer half-width for 'sat' and 'tanh'.",
+        unit="units of S (m/s, m/s, rad/s)",
+        allowed="> 0",
+        gt=0,
+    )
+    kp: PositiveVec3 = _field(
+        factory=lambda: [400.0, 400.0, 400.0],
+        doc="Proportional gains (ctc only).",
+        unit="1/s^2",
+        allowed="three numbers > 0 (or one, used for all axes)",
+    )
+    kd: PositiveVec3 = _field(
+        factory=lambda: [40.0, 40.0, 40.0],
+        doc="Derivative gains (ctc only).",
+        unit="1/s",
+        allowed="three numbers > 0 (or one, used for all axes)",
+    )
+    rbf: RBFConfig = _field(
+        factory=RBFConfig,
+        doc="RBF networks (asmc-rbf only).",
+        unit="see the table",
+        allowed="a [controller.rbf] table",
+    )
+
+    def build(self, nominal):
+        """The controller, given its nominal model ``nominal``."""
+        from .controllers import (
+            AdaptiveRBFSlidingModeController,
+            ComputedTorqueController,
+            SlidingModeController,
+            default_centres,
+        )
+
+        if self.type == "ctc":
+            return ComputedTorqueController(nominal, kp=self.kp, kd=self.kd)
+        gains = dict(k=self.k, eta=self.eta, switching=self.switching, boundary=self.boundary)
+        if self.type == "smc":
+            return SlidingModeController(nominal, **gains)
+        rbf = self.rbf
+        extra = {}
+        if _rbf_accepts("dead_zone"):
+            extra["dead_zone"] = rbf.dead_zone
+        elif rbf.dead_zone != 0:
+            raise ConfigError("controller.rbf.dead_zone: not supported by this controller version")
+        return AdaptiveRBFSlidingModeController(
+            nominal,
+            **gains,
+            form=rbf.form,
+            n_units=rbf.n_units,
+            centres=default_centres(rbf.n_units, 5, rbf.centre_span),
+            widths=rbf.width,
+            gamma=rbf.gamma,
+            leakage=rbf.leakage,
+            prior=rbf.prior,
+            w0=rbf.w0,
+            **extra,
+        )
+
+
+# ---------------------------------------------------------------------------
+# reference
+# ---------------------------------------------------------------------------
+
+
+class HeadingConfig(_Model):
+    """Heading profile ``phi_d(t)`` of the curves (see :class:`~omnirobot.references.Heading`)."""
+
+    kind: Literal["constant", "ramp", "sinusoid"] = _field(
+        "constant",
+        doc="'constant': phi_d = value; 'ramp': value + rate t; "
+        "'sinusoid': value + amplitude sin(omega t + phase).",
+        allowed="'constant', 'ramp', 'sinusoid'",
+    )
+    value: float = _field(0.0, doc="Constant part of phi_d.", unit="rad", allowed="finite")
+    rate: float = _field(0.0, doc="Rate of the ramp.", unit="rad/s", allowed="finite")
+    amplitude: float = _field(0.0, doc="Amplitude of the sinusoid.", unit="rad", allowed="finite")
+    omega: float = _field(
+        1.0, doc="Angular frequency of the sinusoid.", unit="rad/s", allowed="> 0", gt=0
+    )
+    phase: float = _field(0.0, doc="Phase of the sinusoid.", unit="rad", allowed="finite")
+
+
+class StepConfig(_Model):
+    """A step in pose (``reference.type = "step"``)."""
+
+    target: Pose3 = _field(
+        factory=lambda: [1.0, 1.0, 0.0],
+        doc="Pose from t_step on.",
+        unit=POSE_UNITS,
+        allowed="three finite numbers",
+    )
+    start: Pose3 = _field(
+        factory=lambda: [0.0, 0.0, 0.0],
+        doc="Pose before t_step.",
+        unit=POSE_UNITS,
+        allowed="three finite numbers",
+    )
+    t_step: float = _field(0.0, doc="Time of the step.", unit="s", allowed=">= 0", ge=0)
+
+
+class SplineConfig(_Model):
+    """A C2 cubic spline through sample poses (``reference.type = "spline"``)."""
+
+    times: list[float] = _field(
+        factory=list,
+        doc="Sample times (used when reference.type = 'spline').",
+        unit="s",
+        allowed="at least two, strictly increasing",
+    )
+    poses: list[Pose3] = _field(
+        factory=list,
+        doc="Poses (x, y, phi) at the sample times, one per time.",
+        unit=POSE_UNITS,
+        allowed="one [x, y, phi] per time",
+    )
+    bc_type: Literal["clamped", "natural", "not-a-knot", "periodic"] = _field(
+        "clamped",
+        doc="Boundary condition of scipy's CubicSpline ('clamped': start and end at rest).",
+        allowed="'clamped', 'natural', 'not-a-knot', 'periodic'",
+    )
+
+
+class ReferenceConfig(_Model):
+    """The reference trajectory ``beta_d(t)``."""
+
+    type: Literal["circle", "rose", "astroid", "eight", "step", "spline"] = _field(
+        "circle",
+        doc="Reference trajectory (curves: centre + amplitude * P(omega t + phase)).",
+        allowed="'circle', 'rose', 'astroid', 'eight', 'step', 'spline'",
+    )
+    amplitude: float = _field(1.0, doc="Amplitude A of the curves.", unit="m", allowed="> 0", gt=0)
+    omega: float = _field(
+        1.0,
+        doc="Rate of the curves' phase variable (period 2 pi / omega).",
+        unit="rad/s",
+        allowed="> 0",
+        gt=0,
+    )
+    centre: Point2 = _field(
+        factory=lambda: [0.0, 0.0],
+        doc="Centre of the curves.",
+        unit=("m", "m"),
+        allowed="two finite numbers",
+    )
+    phase: float = _field(0.0, doc="Phase offset of the curves.", unit="rad", allowed="finite")
+    petals: float = _field(
+        2.0,
+        doc="n of the rose r = A cos(n s) (2n petals for even n).",
+        unit="1",
+        allowed="> 0",
+        gt=0,
+    )
+    heading: HeadingConfig = _field(
+        factory=HeadingConfig,
+        doc="Heading profile phi_d(t) of the curves.",
+        unit="see the table",
+        allowed="a [reference.heading] table",
+    )
+    step: StepConfig = _field(
+        factory=StepConfig,
+        doc="Step reference (type 'step').",
+        unit="see the table",
+        allowed="a [reference.step] table",
+    )
+    spline: SplineConfig = _field(
+        factory=SplineConfig,
+        doc="Spline reference (type 'spline').",
+        unit="see the table",
+        allowed="a [reference.spline] table",
+    )
+
+    @model_validator(mode="after")
+    def _check_spline(self) -> ReferenceConfig:
+        if self.type != "spline":
+            return self
+        times, poses = self.spline.times, self.spline.poses
+        if len(times) < 2:
+            raise ValueError(
+                f"spline.times: need at least 2 points for type 'spline' (got {len(times)})"
+            )
+        bad = [i for i in range(1, len(times)) if not times[i] > times[i - 1]]
+        if bad:
+            i = bad[0]
+            raise ValueError(
+                f"spline.times: must be strictly increasing (got {_num(times[i - 1])} "
+                f"then {_num(times[i])} at index {i})"
+            )
+        if len(poses) != len(times):
+            raise ValueError(
+                f"spline.poses: need one [x, y, phi] per time ({len(times)}, got {len(poses)})"
+            )
+        return self
+
+    def build(self):
+        """The :class:`~omnirobot.references.Reference` object."""
+        from .references import Heading, make_reference
+
+        if self.type == "step":
+            return make_reference("step", **self.step.model_dump())
+        if self.type == "spline":
+            return make_reference("spline", **self.spline.model_dump())
+        return make_reference(
+            self.type,
+            amplitude=self.amplitude,
+            omega=self.omega,
+            centre=tuple(self.centre),
+            phase=self.phase,
+            petals=self.petals,
+            heading=Heading(**self.heading.model_dump()),
+        )
+
+
+# ---------------------------------------------------------------------------
+# simulation and metrics
+# ---------------------------------------------------------------------------
+
+
+class NoiseConfig(_Model):
+    """Additive Gaussian measurement noise (standard deviations)."""
+
+    position_std: float = _field(
+        0.0, doc="Noise on x, y and phi.", unit="m, m, rad", allowed=">= 0", ge=0
+    )
+    velocity_std: float = _field(
+        0.0,
+        doc="Noise on xdot, ydot and phidot.",
+        unit="m/s, m/s, rad/s",
+        allowed=">= 0",
+        ge=0,
+    )
+
+
+class SimulationConfig(_Model):
+    """Timing, initial state, randomness of the sampled-data loop (NOTES §3)."""
+
+    duration: float = _field(10.0, doc="Run length T.", unit="s", allowed="> 0", gt=0)
+    dt: float = _field(
+        0.001, doc="Controller period Ts.", unit="s", allowed="> 0 and <= duration", gt=0
+    )
+    substeps: int = _field(
+        1, doc="RK4 steps per control period.", unit="1", allowed="integer >= 1", ge=1
+    )
+    seed: int = _field(
+        0,
+        doc="Seed of the run's numpy.random.Generator (noise, random disturbance).",
+        unit="1",
+        allowed="integer >= 0",
+        ge=0,
+    )
+    q0: Pose3 = _field(
+        factory=lambda: [0.0, 0.0, 0.0],
+        doc="Initial pose (x, y, phi).",
+        unit=POSE_UNITS,
+        allowed="three finite numbers",
+    )
+    qd0: Pose3 = _field(
+        factory=lambda: [0.0, 0.0, 0.0],
+        doc="Initial velocity (xdot, ydot, phidot).",
+        unit=VELOCITY_UNITS,
+        allowed="three finite numbers",
+    )
+    divergence_limit: float = _field(
+        1e6,
+        doc="A state entry whose magnitude exceeds this stops the run as diverged.",
+        unit="m, m/s, rad or rad/s",
+        allowed="> 0",
+        gt=0,
+    )
+    noise: NoiseConfig = _field(
+        factory=NoiseConfig,
+        doc="Measurement noise.",
+        unit="see the table",
+        allowed="a [simulation.noise] table",
+    )
+
+    @model_validator(mode="after")
+    def _check_dt(self) -> SimulationConfig:
+        if self.dt > self.duration:
+            raise ValueError(
+                f"dt: must be <= simulation.duration = {_num(self.duration)} s "
+                f"(got {_num(self.dt)})"
+            )
+        return self
+
+
+class MetricsConfig(_Model):
+    """Parameters of the quality indicators (NOTES §5)."""
+
+    band: float = _field(
+        0.02,
+        doc="Settling band of t_ss as a fraction of the reference amplitude.",
+        unit="1 (fraction)",
+        allowed="in (0, 1)",
+        gt=0,
+        lt=1,
+    )
+    ss_fraction: float = _field(
+        0.1,
+        doc="Final fraction of the run averaged for e_ss.",
+        unit="1 (fraction)",
+        allowed="in (0, 1]",
+        gt=0,
+        le=1,
+    )
+
+
+# ---------------------------------------------------------------------------
+# the run
+# ---------------------------------------------------------------------------
+
+
+class RunConfig(_Model):
+    """The complete configuration of one closed-loop run.
+
+    Attributes
+    ----------
+    robot : RobotConfig
+        The true plant's parameters.
+    model_error : ModelErrorConfig
+        Relative error of the controller's nominal model.
+    plant : PlantConfig
+        Actuator limit, disturbance and parameter changes of the true plant.
+    controller : ControllerConfig
+        Controller type and gains.
+    reference : ReferenceConfig
+        Reference trajectory.
+    simulation : SimulationConfig
+        Timing, initial state, seed and measurement noise.
+    metrics : MetricsConfig
+        Parameters of the quality indicators.
+    """
+
+    robot: RobotConfig = _field(
+        factory=RobotConfig,
+        doc="True plant parameters.",
+        unit="see the table",
+        allowed="a [robot] table",
+    )
+    model_error: ModelErrorConfig = _field(
+        factory=ModelErrorConfig,
+        doc="Relative error of the controller's nominal model.",
+        unit="see the table",
+        allowed="a [model_error] table",
+    )
+    plant: PlantConfig = _field(
+        factory=PlantConfig,
+        doc="True plant options.",
+        unit="see the table",
+        allowed="a [plant] table",
+    )
+    controller: ControllerConfig = _field(
+        factory=ControllerConfig,
+        doc="Controller.",
+        unit="see the table",
+        allowed="a [controller] table",
+    )
+    reference: ReferenceConfig = _field(
+        factory=ReferenceConfig,
+        doc="Reference trajectory.",
+        unit="see the table",
+        allowed="a [reference] table",
+    )
+    simulation: SimulationConfig = _field(
+        factory=SimulationConfig,
+        doc="Simulation options.",
+        unit="see the table",
+        allowed="a [simulation] table",
+    )
+    metrics: MetricsConfig = _field(
+        factory=MetricsConfig,
+        doc="Quality-indicator options.",
+        unit="see the table",
+        allowed="a [metrics] table",
+    )
+
+    def build(self) -> tuple[Any, Any, Any, dict[str, Any]]:
+        """The objects of one run.
+
+        Returns
+        -------
+        plant : OmniRobot
+            The true plant (true parameters, disturbance, parameter changes, u_max).
+        controller : Controller
+            The controller; its only model is the nominal
+            ``OmniRobot(true_params.scaled(**model_error))``.
+        reference : Reference
+            The reference trajectory.
+        sim_kwargs : dict
+            Keyword arguments of :func:`omnirobot.simulator.simulate`: ``duration``,
+            ``dt``, ``substeps``, ``noise``, ``seed``, ``q0``, ``qd0``,
+            ``divergence_limit``.
+
+        Raises
+        ------
+        ConfigError
+            If a library constructor rejects a value the schema let through.
+        """
+        from .model import OmniRobot, ParameterChange
+        from .simulator import MeasurementNoise
+
+        section = "plant"
+        try:
+            true_params = self.robot.params()
+            changes = []
+            params = true_params
+            for ch in sorted(self.plant.changes, key=lambda c: c.t):
+                params = replace(params, **ch.values())
+                changes.append(ParameterChange(ch.t, params))
+            plant = OmniRobot(
+                true_params,
+                disturbance=self.plant.disturbance.build(),
+                changes=changes,
+                u_max=self.plant.u_max,
+            )
+            section = "model_error"
+            nominal = OmniRobot(true_params.scaled(**self.model_error.model_dump()))
+            section = "controller"
+            controller = self.controller.build(nominal)
+            section = "reference"
+            if self.reference.type in ("step", "spline"):
+                section = f"reference.{self.reference.type}"
+            reference = self.reference.build()
+            section = "simulation"
+            sim = self.simulation
+            sim_kwargs = {
+                "duration": sim.duration,
+                "dt": sim.dt,
+                "substeps": sim.substeps,
+                "noise": MeasurementNoise(sim.noise.position_std, sim.noise.velocity_std),
+                "seed": sim.seed,
+                "q0": list(sim.q0),
+                "qd0": list(sim.qd0),
+                "divergence_limit": sim.divergence_limit,
+            }
+        except ConfigError:
+            raise
+        except ValueError as exc:
+            msg = _one_line(str(exc))
+            top = section.split(".")[0]
+            if not (msg.startswith(top + ".") or msg.startswith(top + ":")):
+                msg = f"{section}: {msg}"
+            raise ConfigError(msg) from exc
+        return plant, controller, reference, sim_kwargs
+
+
+def run_config(cfg: RunConfig):
+    """Run one configuration.
+
+    Parameters
+    ----------
+    cfg : RunConfig
+        The configuration.
+
+    Returns
+    -------
+    SimulationResult
+        The result; ``result.config["config"]`` is ``cfg.model_dump(mode="json")``.
+
+    Raises
+    ------
+    ConfigError
+        If the configuration cannot be built.
+    SimulationDiverged
+        If the closed loop diverges.
+    """
+    from .simulator import simulate
+
+    plant, controller, reference, sim_kwargs = cfg.build()
+    return simulate(plant, controller, reference, **sim_kwargs, config=cfg.model_dump(mode="json"))
+
+
+# ---------------------------------------------------------------------------
+# validation errors -> one line
+# ---------------------------------------------------------------------------
+
+
+def _num(value: Any) -> str:
+    """Short text of a value for messages (``-5.0`` -> ``-5``)."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, float):
+        if math.isfinite(value) and value.is_integer() and abs(value) < 1e15:
+            return str(int(value))
+        return repr(value)
+    if isinstance(value, int):
+        return str(value)
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())
+
+
+def _unwrap(tp: Any) -> Any:
+    """Strip ``Annotated`` and ``Optional`` from a type."""
+    while True:
+        origin = typing.get_origin(tp)
+        if origin is Annotated:
+            tp = typing.get_args(tp)[0]
+            continue
+        args = typing.get_args(tp)
+        if args and type(None) in args and len(args) == 2:
+            tp = next(a for a in args if a is not type(None))
+            continue
+        return tp
+
+
+def _is_model(tp: Any) -> bool:
+    return isinstance(tp, type) and issubclass(tp, BaseModel)
+
+
+def _walk(loc: Sequence[Any]) -> tuple[Any, Any, int | None]:
+    """Follow ``loc`` from :class:`RunConfig`: ``(type at loc, FieldInfo of the last named
+    field, last list index)``; the type is None where the path leaves the schema."""
+    tp: Any = RunConfig
+    info = None
+    index = None
+    for part in loc:
+        tp = _unwrap(tp)
+        if isinstance(part, int):
+            args = typing.get_args(tp)
+            tp = args[0] if typing.get_origin(tp) is list and args else None
+            index = part
+        elif _is_model(tp) and part in tp.model_fields:
+            info = tp.model_fields[part]
+            tp = info.annotation
+            index = None
+        else:
+            return None, info, index
+    return _unwrap(tp) if tp is not None else None, info, index
+
+
+def _unit_of(loc: Sequence[Any]) -> str:
+    """The unit of the field at ``loc`` (the entry's unit for per-axis vectors)."""
+    _, info, index = _walk(loc)
+    extra = getattr(info, "json_schema_extra", None)
+    if not isinstance(extra, dict):
+        return ""
+    unit = extra.get("unit", "")
+    if isinstance(unit, list):
+        unit = unit[index] if index is not None and index < len(unit) else ", ".join(unit)
+    if unit in ("none", "1", "see the table") or not isinstance(unit, str):
+        return ""
+    if unit.startswith("1 "):
+        return ""
+    if unit[0].isalpha() and " " not in unit and "," not in unit:
+        return " " + unit
+    return f" ({unit})"
+
+
+def _dotted(loc: Sequence[Any]) -> str:
+    return ".".join(str(p) for p in loc)
+
+
+def _allowed_keys(loc: Sequence[Any]) -> list[str]:
+    tp, _, _ = _walk(loc)
+    return list(tp.model_fields) if _is_model(tp) else []
+
+
+def _describe_error(err: dict[str, Any]) -> str:
+    loc = tuple(err.get("loc", ()))
+    kind = err.get("type", "")
+    ctx = err.get("ctx") or {}
+    value = err.get("input")
+    name = _dotted(loc) or "config"
+    unit = _unit_of(loc)
+    got = f" (got {_num(value)})"
+    bounds = {
+        "greater_than": ("> ", "gt"),
+        "greater_than_equal": (">= ", "ge"),
+        "less_than": ("< ", "lt"),
+        "less_than_equal": ("<= ", "le"),
+    }
+    if kind in bounds:
+        op, key = bounds[kind]
+        return f"{name}: must be {op}{_num(ctx.get(key))}{unit}{got}"
+    if kind == "extra_forbidden":
+        parent = loc[:-1]
+        where = f"in [{_dotted(parent)}]" if parent else "at the top level"
+        keys = ", ".join(_allowed_keys(parent))
+        return f"{name}: unknown field; allowed {where}: {keys}"
+    if kind == "literal_error":
+        return f"{name}: must be one of {ctx.get('expected', '?')}{got}"
+    if kind in ("too_short", "too_long"):
+        info = _walk(loc)[1]
+        meta = {type(m).__name__: m for m in getattr(info, "metadata", [])}
+        lo = getattr(meta.get("MinLen"), "min_length", ctx.get("min_length"))
+        hi = getattr(meta.get("MaxLen"), "max_length", ctx.get("max_length"))
+        n = ctx.get("actual_length")
+        if lo is not None and lo == hi:
+            return f"{name}: must have exactly {lo} entries (got {n})"
+        if kind == "too_short":
+            return f"{name}: must have at least {lo} entries (got {n})"
+        return f"{name}: must have at most {hi} entries (got {n})"
+    in_unit = f" ({unit.strip(' ()')})" if unit else ""
+    if kind == "finite_number":
+        return f"{name}: must be a finite number{in_unit}{got}"
+    if kind in ("float_type", "float_parsing"):
+        return f"{name}: must be a number{in_unit}{got}"
+    if kind in ("int_type", "int_parsing", "int_from_float"):
+        return f"{name}: must be an integer{got}"
+    if kind in ("string_type", "string_too_short"):
+        return f"{name}: must be a string{got}"
+    if kind in ("list_type", "tuple_type"):
+        return f"{name}: must be a list{got}"
+    if kind in ("model_type", "dict_type", "model_attributes_type"):
+        return f"{name}: must be a table{got}"
+    if kind == "missing":
+        return f"{name}: required field is missing"
+    if kind == "value_error":
+        msg = str(err.get("msg", "")).removeprefix("Value error, ")
+        m = re.match(r"^([A-Za-z_][\w.]*): (.*)$", msg)
+        if m:
+            return f"{_dotted(loc + tuple(m.group(1).split('.')))}: {m.group(2)}"
+        return f"{name}: {msg}"
+    return f"{name}: {err.get('msg', 'invalid value')}{got}"
+
+
+def _from_validation_error(exc: ValidationError, prefix: str = "") -> ConfigError:
+    errors = exc.errors(include_url=False)
+    parts = [_one_line(_describe_error(e)) for e in errors[:5]]
+    if len(errors) > 5:
+        parts.append(f"... and {len(errors) - 5} more")
+    return ConfigError(prefix + "; ".join(parts))
+
+
+def validate_config(data: dict[str, Any], *, source: str | None = None) -> RunConfig:
+    """Validate a configuration mapping (e.g. parsed TOML) into a :class:`RunConfig`.
+
+    Parameters
+    ----------
+    data : dict
+        The configuration tables; missing tables and fields take their defaults.
+    source : str, optional
+        Name of the file the data came from (prefixes the error message).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the dotted field(s) and what is allowed.
+    """
+    if not isinstance(data, dict):
+        raise ConfigError(f"config: must be a table (got {_num(data)})")
+    try:
+        return RunConfig.model_validate(data)
+    except ValidationError as exc:
+        raise _from_validation_error(exc, f"{source}: " if source else "") from None
+
+
+# ---------------------------------------------------------------------------
+# TOML in and out
+# ---------------------------------------------------------------------------
+
+
+def load_config_data(path: str | Path) -> dict[str, Any]:
+    """Read a TOML file into a dict, without validating it.
+
+    Raises
+    ------
+    ConfigError
+        ``config file not found: PATH``, or the file name and the line and column of
+        a TOML syntax error.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"config file not found: {path}")
+    if not path.is_file():
+        raise ConfigError(f"config file is not a regular file: {path}")
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {_one_line(str(exc))}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: not UTF-8 text ({exc.reason})") from None
+    except OSError as exc:
+        raise ConfigError(f"cannot read config file {path}: {exc.strerror or exc}") from None
+
+
+def load_config(path: str | Path) -> RunConfig:
+    """Read and validate a TOML run configuration.
+
+    Parameters
+    ----------
+    path : str or Path
+        The TOML file; every table and field is optional.
+
+    Raises
+    ------
+    ConfigError
+        Missing file, TOML syntax error (with file name and line) or an invalid value
+        (with file name and dotted field).
+    """
+    return validate_config(load_config_data(path), source=str(path))
+
+
+_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+def _toml_key(key: str) -> str:
+    return key if _BARE_KEY.match(key) else _toml_string(key)
+
+
+def _toml_string(text: str) -> str:
+    out = ['"']
+    for ch in text:
+        code = ord(ch)
+        if ch == '"':
+            out.append('\\"')
+        elif ch == "\\":
+            out.append("\\\\")
+        elif ch == "\n":
+            out.append("\\n")
+        elif ch == "\t":
+            out.append("\\t")
+        elif ch == "\r":
+            out.append("\\r")
+        elif code < 0x20 or code == 0x7F:
+            out.append(f"\\u{code:04x}")
+        else:
+            out.append(ch)
+    out.append('"')
+    return "".join(out)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return _toml_string(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value if v is not None) + "]"
+    if isinstance(value, dict):
+        items = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items() if v is not None]
+        return "{" + ", ".join(items) + "}"
+    raise TypeError(f"cannot write {type(value).__name__} as TOML")
+
+
+def _is_table_array(value: Any) -> bool:
+    return isinstance(value, list) and bool(value) and all(isinstance(v, dict) for v in value)
+
+
+def _comment(loc: Sequence[Any], table: bool = False) -> list[str]:
+    """Comment lines with the description of the field at ``loc``."""
+    import textwrap
+
+    _, info, _ = _walk(loc)
+    text = getattr(info, "description", None) if info is not None else None
+    if not text:
+        return []
+    if table:
+        text = text.split(" Unit: ")[0]
+    return ["# " + line for line in textwrap.wrap(text, 96)]
+
+
+def _toml_table(
+    data: dict[str, Any], loc: list[Any], lines: list[str], comments: bool = False
+) -> None:
+    """Append the TOML of table ``data`` at ``loc`` (keys and list indices) to ``lines``."""
+    header = ".".join(_toml_key(str(p)) for p in loc if not isinstance(p, int))
+    for key, value in data.items():
+        if isinstance(value, dict) or _is_table_array(value):
+            continue
+        if comments:
+            lines.extend(_comment([*loc, key]))
+        if value is None:
+            if comments:
+                lines.append(f"# {_toml_key(key)} is unset")
+            continue
+        lines.append(f"{_toml_key(key)} = {_toml_value(value)}")
+    for key, value in data.items():
+        sub_header = f"{header}.{_toml_key(key)}" if header else _toml_key(key)
+        if isinstance(value, dict):
+            lines.append("")
+            if comments:
+                lines.extend(_comment([*loc, key], table=True))
+            lines.append(f"[{sub_header}]")
+            _toml_table(value, [*loc, key], lines, comments)
+        elif _is_table_array(value):
+            for i, item in enumerate(value):
+                lines.append("")
+                if comments and i == 0:
+                    lines.extend(_comment([*loc, key], table=True))
+                lines.append(f"[[{sub_header}]]")
+                _toml_table(item, [*loc, key, i], lines, comments)
+
+
+def config_to_toml(cfg: RunConfig | dict[str, Any], comments: bool = False) -> str:
+    """The configuration as TOML text (``None`` values are omitted).
+
+    Parameters
+    ----------
+    cfg : RunConfig or dict
+        The configuration (a dict is written as it is).
+    comments : bool
+        Precede every field by a comment with its description, unit and allowed range.
+
+    Returns
+    -------
+    str
+        TOML text with ``RunConfig.model_validate(tomllib.loads(text)) == cfg``.
+    """
+    data = cfg.model_dump(mode="json") if isinstance(cfg, BaseModel) else cfg
+    lines = ["# omnirobot run configuration (fully resolved)"]
+    _toml_table(data, [], lines, comments)
+    return "\n".join(lines).strip("\n") + "\n"
+
+
+# ---------------------------------------------------------------------------
+# --set key=value
+# ---------------------------------------------------------------------------
+
+
+def parse_value(text: str) -> Any:
+    """Parse an override value: a TOML literal (``5``, ``1e-3``, ``[30, 30, 60]``,
+    ``"rose"``, ``true``, ``{kind = "ramp"}``), ``none``/``null`` -> ``None``, anything
+    else is taken as a string."""
+    stripped = text.strip()
+    if stripped.lower() in ("none", "null"):
+        return None
+    try:
+        parsed = tomllib.loads("v = " + stripped)
+    except tomllib.TOMLDecodeError:
+        return stripped
+    if set(parsed) != {"v"}:
+        return stripped
+    return parsed["v"]
+
+
+def _level_keys(model: type[BaseModel]) -> str:
+    return ", ".join(model.model_fields)
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """Apply ``key=value`` overrides with dotted keys to a configuration mapping.
+
+    Parameters
+    ----------
+    data : dict
+        Configuration tables (e.g. parsed TOML); not modified.
+    overrides : sequence of str
+        ``"controller.k=[30,30,60]"``, ``"simulation.duration=5"``,
+        ``"plant.u_max=none"``, ``"reference.type=rose"``, ``"controller.k.2=60"``
+        (one entry of a list).  Values are parsed by :func:`parse_value`.
+
+    Returns
+    -------
+    dict
+        A new mapping (validate it with :func:`validate_config`).
+
+    Raises
+    ------
+    ConfigError
+        Malformed item (no ``=``), or an unknown key (the message names the key and
+        lists the allowed keys at that level).
+    """
+    out = copy.deepcopy(data)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set: expected key=value, got {item!r}")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        if not key or any(not p for p in key.split(".")):
+            raise ConfigError(f"--set: expected key=value with a dotted key, got {item!r}")
+        set_field(out, key, parse_value(text))
+    return out
+
+
+def set_field(data: dict[str, Any], key: str, value: Any) -> dict[str, Any]:
+    """Set the field with dotted ``key`` (e.g. ``"simulation.duration"``, or
+    ``"controller.k.2"`` for one list entry) in the mapping ``data``, in place.
+
+    Returns ``data``.  Raises :class:`ConfigError` for a key the schema does not have
+    (naming the key and listing the allowed keys at that level).
+    """
+    parts = key.split(".")
+    if not key or any(not p for p in parts):
+        raise ConfigError(f"--set: expected a dotted key such as simulation.duration, got {key!r}")
+    _set_path(data, parts, value, key)
+    return data
+
+
+def _set_path(root: dict[str, Any], parts: list[str], value: Any, key: str) -> None:
+    model: type[BaseModel] = RunConfig
+    node = root
+    for i, part in enumerate(parts):
+        here = ".".join(parts[:i]) or None
+        if part not in model.model_fields:
+            where = f"in [{here}]" if here else "at the top level"
+            raise ConfigError(
+                f"{'.'.join(parts[: i + 1])}: unknown key; allowed {where}: {_level_keys(model)}"
+            )
+        info = model.model_fields[part]
+        tp = _unwrap(info.annotation)
+        last = i == len(parts) - 1
+        if last:
+            node[part] = value
+            return
+        if _is_model(tp):
+            child = node.get(part)
+            if not isinstance(child, dict):
+                child = {}
+                node[part] = child
+            node, model = child, tp
+            continue
+        rest = parts[i + 1 :]
+        dotted = ".".join(parts[: i + 1])
+        if typing.get_origin(tp) is list and len(rest) == 1 and rest[0].isdigit():
+            current = node.get(part)
+            if not isinstance(current, list):
+                current = info.get_default(call_default_factory=True)
+                current = list(current) if isinstance(current, (list, tuple)) else []
+            else:
+                current = list(current)
+            index = int(rest[0])
+            if index >= len(current):
+                raise ConfigError(
+                    f"{key}: index {index} out of range ({dotted} has {len(current)} entries)"
+                )
+            current[index] = value
+            node[part] = current
+            return
+        raise ConfigError(f"{key}: {dotted} is a value, not a table; set it as {dotted}=...")

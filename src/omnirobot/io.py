@@ -1,0 +1,248 @@
+"""Result files of a run, written atomically.
+
+A run folder holds:
+
+``timeseries.csv``
+    one row per sample, the columns of :meth:`SimulationResult.columns`
+    (``t, x, y, phi, x_ref, y_ref, phi_ref, u1, u2, u3`` first), written with
+    ``%.10g`` (10 significant digits); optionally ``timeseries.npz`` (full precision);
+``metrics.json``
+    :meth:`SimulationResult.metrics`: per-axis tables ``"x"``, ``"y"``, ``"phi"``
+    (``POT``, ``e_ss``, ``t_ss``, ``rmse``, ...) and ``"control"``;
+``config.json``
+    ``result.config``: the fully resolved configuration, the seed and the package
+    version.
+
+Every file is written to a temporary file in the same folder and then moved into
+place with :func:`os.replace`, so a killed run never leaves a half-written file.
+``config.json`` is written last.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+__all__ = ["FORMATS", "RunFiles", "read_run", "write_run"]
+
+#: time-series formats ``write_run`` can write
+FORMATS = ("csv", "npz")
+CSV_FORMAT = "%.10g"
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+def _clean(obj: Any) -> Any:
+    """Replace non-finite floats by None (strict JSON has no NaN or Infinity)."""
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, (float, np.floating)) and not math.isfinite(float(obj)):
+        return None
+    return obj
+
+
+def _file_mode() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def _atomic_write(path: Path, write: Callable[[IO[Any]], None], binary: bool = False) -> None:
+    """Write ``path`` through a temporary file in the same folder and ``os.replace``."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        if binary:
+            fh = os.fdopen(fd, "wb")
+        else:
+            fh = os.fdopen(fd, "w", encoding="utf-8", newline="\n")
+        with fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, _file_mode())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def _write_json(path: Path, data: Any) -> None:
+    text = json.dumps(_clean(data), indent=2, allow_nan=False, default=_json_default) + "\n"
+    _atomic_write(path, lambda fh: fh.write(text))
+
+
+def _metrics_options(result: Any) -> tuple[float, float]:
+    cfg = getattr(result, "config", None) or {}
+    metrics = (cfg.get("config") or {}).get("metrics") or {}
+    return float(metrics.get("band", 0.02)), float(metrics.get("ss_fraction", 0.1))
+
+
+def write_run(
+    result: Any,
+    out_dir: str | os.PathLike[str],
+    fmt: str | Iterable[str] = ("csv",),
+    *,
+    metrics: dict[str, Any] | None = None,
+    band: float | None = None,
+    ss_fraction: float | None = None,
+) -> dict[str, Path]:
+    """Write the files of one run into ``out_dir`` (created if needed).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run.
+    out_dir : path
+        Folder of the run.
+    fmt : str or iterable of str
+        Time-series formats: ``"csv"`` (``timeseries.csv``, 10 significant digits)
+        and/or ``"npz"`` (``timeseries.npz``, full precision).
+    metrics : dict, optional
+        Metrics already computed (default: ``result.metrics(band, ss_fraction)``).
+    band, ss_fraction : float, optional
+        Options of the metrics; default: those of the run's configuration
+        (``result.config["config"]["metrics"]``), else 0.02 and 0.1.
+
+    Returns
+    -------
+    dict
+        ``{"timeseries.csv": path, ..., "metrics.json": path, "config.json": path}``.
+
+    Raises
+    ------
+    ValueError
+        Unknown format.
+    OSError
+        The folder or a file cannot be written.
+    """
+    formats = (fmt,) if isinstance(fmt, str) else tuple(fmt)
+    unknown = [f for f in formats if f not in FORMATS]
+    if unknown or not formats:
+        raise ValueError(f"fmt: must be one or more of {', '.join(FORMATS)}, got {formats!r}")
+    if metrics is None:
+        default_band, default_ss = _metrics_options(result)
+        metrics = result.metrics(
+            band=default_band if band is None else band,
+            ss_fraction=default_ss if ss_fraction is None else ss_fraction,
+        )
+    cols = result.columns()
+    names = list(cols)
+    bad = [n for n in names if "," in n or not n]
+    if bad:
+        raise ValueError(f"column names must be non-empty and contain no comma: {bad!r}")
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written: dict[str, Path] = {}
+    if "csv" in formats:
+        table = np.column_stack([np.asarray(cols[n], dtype=float) for n in names])
+        path = out / "timeseries.csv"
+        _atomic_write(
+            path,
+            lambda fh: np.savetxt(
+                fh, table, fmt=CSV_FORMAT, delimiter=",", header=",".join(names), comments=""
+            ),
+        )
+        written[path.name] = path
+    if "npz" in formats:
+        arrays = {n: np.asarray(cols[n], dtype=float) for n in names}
+        path = out / "timeseries.npz"
+        _atomic_write(path, lambda fh: np.savez(fh, **arrays), binary=True)
+        written[path.name] = path
+    path = out / "metrics.json"
+    _write_json(path, metrics)
+    written[path.name] = path
+    path = out / "config.json"
+    _write_json(path, getattr(result, "config", {}) or {})
+    written[path.name] = path
+    return written
+
+
+@dataclass
+class RunFiles:
+    """The files of a run folder, loaded.
+
+    Attributes
+    ----------
+    path : Path
+        The folder.
+    columns : dict of str to ndarray
+        The time series, in file order.
+    metrics : dict
+        ``metrics.json``.
+    config : dict
+        ``config.json``.
+    """
+
+    path: Path
+    columns: dict[str, np.ndarray] = field(default_factory=dict)
+    metrics: dict[str, Any] = field(default_factory=dict)
+    config: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+
+def _read_csv(path: Path) -> dict[str, np.ndarray]:
+    with path.open(encoding="utf-8") as fh:
+        header = fh.readline().strip()
+        names = header.lstrip("# ").split(",")
+        data = np.loadtxt(fh, delimiter=",", ndmin=2)
+    if data.size and data.shape[1] != len(names):
+        raise ValueError(f"{path}: {len(names)} column names but {data.shape[1]} columns")
+    if not data.size:
+        data = np.empty((0, len(names)))
+    return {n: data[:, j].copy() for j, n in enumerate(names)}
+
+
+def read_run(out_dir: str | os.PathLike[str], source: str | None = None) -> RunFiles:
+    """Load a run folder written by :func:`write_run`.
+
+    Parameters
+    ----------
+    out_dir : path
+        The run folder.
+    source : {"csv", "npz"}, optional
+        Which time-series file to read; default: ``timeseries.npz`` if present (full
+        precision), else ``timeseries.csv``.
+
+    Raises
+    ------
+    FileNotFoundError
+        If the folder has no time series, ``metrics.json`` or ``config.json``.
+    """
+    folder = Path(out_dir)
+    npz, csv = folder / "timeseries.npz", folder / "timeseries.csv"
+    if source not in (None, *FORMATS):
+        raise ValueError(f"source: must be one of {', '.join(FORMATS)} or None, got {source!r}")
+    if source == "npz" or (source is None and npz.is_file()):
+        with np.load(npz) as data:
+            columns = {n: data[n].copy() for n in data.files}
+    elif csv.is_file() or source == "csv":
+        columns = _read_csv(csv)
+    else:
+        raise FileNotFoundError(f"no timeseries.csv or timeseries.npz in {folder}")
+    metrics = json.loads((folder / "metrics.json").read_text(encoding="utf-8"))
+    config = json.loads((folder / "config.json").read_text(encoding="utf-8"))
+    return RunFiles(path=folder, columns=columns, metrics=metrics, config=config)

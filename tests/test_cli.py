@@ -1,0 +1,422 @@
+"""Tests of the command line (omnirobot.cli) and the result files (omnirobot.io)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import omnirobot
+from omnirobot.cli import app
+from omnirobot.config import RunConfig, validate_config
+from omnirobot.io import read_run, write_run
+from omnirobot.metrics import compute_metrics
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+FIRST_COLUMNS = ["t", "x", "y", "phi", "x_ref", "y_ref", "phi_ref", "u1", "u2", "u3"]
+RUN_ARGS = ["--reference", "circle", "--controller", "smc", "--duration", "1", "--noise", "0.01"]
+
+
+def cli(*args: str, cwd: Path | None = None, env: dict | None = None):
+    """Run ``python -m omnirobot.cli ARGS`` in a fresh interpreter."""
+    full_env = dict(os.environ)
+    full_env["PYTHONPATH"] = os.pathsep.join(
+        [str(SRC)] + ([full_env["PYTHONPATH"]] if full_env.get("PYTHONPATH") else [])
+    )
+    full_env.update(env or {})
+    return subprocess.run(
+        [sys.executable, "-m", "omnirobot.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=full_env,
+        timeout=120,
+    )
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Three runs of the same command: seed 0 twice and seed 1 once."""
+    root = tmp_path_factory.mktemp("runs")
+    out = {}
+    for name, seed in (("a", "0"), ("b", "0"), ("c", "1")):
+        proc = cli("run", *RUN_ARGS, "--seed", seed, "--out", str(root / name), "--json")
+        out[name] = (proc, root / name)
+    return out
+
+
+# ---------------------------------------------------------------------------
+# omnirobot run --out DIR --json
+# ---------------------------------------------------------------------------
+
+
+def test_run_writes_the_three_files(runs):
+    proc, folder = runs["a"]
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ""
+    names = sorted(p.name for p in folder.iterdir())
+    assert names == ["config.json", "metrics.json", "timeseries.csv"]  # no temporary files left
+    header = (folder / "timeseries.csv").read_text().splitlines()[0].split(",")
+    assert header[: len(FIRST_COLUMNS)] == FIRST_COLUMNS
+    assert {"e_x", "s_x", "x_meas", "u1_cmd"} <= set(header)
+    # --json prints exactly the metrics that were written
+    assert json.loads(proc.stdout) == json.loads((folder / "metrics.json").read_text())
+
+
+def test_timeseries_has_one_row_per_sample(runs):
+    files = read_run(runs["a"][1])
+    t = files["t"]
+    assert len(t) == 1001  # 1 s at 1 ms, rows k = 0..N
+    np.testing.assert_allclose(t, np.arange(1001) * 1e-3, rtol=0, atol=1e-12)
+    # measurement noise of 0.01 on the positions: x_meas - x has std ~ 0.01
+    assert 0.008 < np.std(files["x_meas"] - files["x"]) < 0.012
+
+
+def test_metrics_json_matches_metrics_recomputed_from_the_csv(runs):
+    files = read_run(runs["a"][1], source="csv")
+    metrics = files.metrics
+    cols = files.columns
+    t = cols["t"]
+    q = np.column_stack([cols[a] for a in ("x", "y", "phi")])
+    q_ref = np.column_stack([cols[a + "_ref"] for a in ("x", "y", "phi")])
+    again = compute_metrics(t, q, q_ref, band=0.02, ss_fraction=0.1)
+    # Tolerances: %.10g keeps 10 significant digits, a relative error <= 5e-10 per
+    # value; positions are <= ~1.1 m (rad), so each of y, y_ref is off by <= 6e-10
+    # and e = y - y_ref by <= 1.2e-9.  e_ss (a mean of |e|) is then off by <= 1.2e-9;
+    # POT = 100 * beyond / A with A ~ 0.5 m is off by <= 100 * (1.2e-9 + 6e-10) / 0.5
+    # ~ 4e-7 %.  t_ss can only move if some |e| lies within 1.2e-9 of the band edge
+    # (checked below not to be the case), and the times themselves are multiples of
+    # 1 ms, exact to 10 digits.
+    for axis, j in (("x", 0), ("y", 1), ("phi", 2)):
+        written, fresh = metrics[axis], again[axis]
+        for key in ("POT", "e_ss", "t_ss"):
+            assert key in written
+        assert written["e_ss"] == pytest.approx(fresh["e_ss"], rel=0, abs=2e-9)
+        assert written["note"] == fresh["note"]
+        if written["note"] is None:
+            assert written["POT"] == pytest.approx(fresh["POT"], rel=0, abs=1e-6)
+            amplitude = fresh["amplitude"]
+            margin = np.min(np.abs(np.abs(q[:, j] - q_ref[:, j]) - 0.02 * amplitude))
+            assert margin > 1e-8
+            if written["t_ss"] is None:
+                assert fresh["t_ss"] is None
+            else:
+                assert written["t_ss"] == pytest.approx(fresh["t_ss"], rel=0, abs=1e-12)
+        else:
+            assert written["POT"] is None and fresh["POT"] is None
+
+
+def test_config_json_records_seed_version_and_resolved_config(runs):
+    config = read_run(runs["a"][1]).config
+    assert config["seed"] == 0
+    assert config["omnirobot_version"] == omnirobot.__version__
+    resolved = validate_config(config["config"])
+    expected = validate_config(
+        {
+            "reference": {"type": "circle"},
+            "controller": {"type": "smc"},
+            "simulation": {
+                "duration": 1.0,
+                "seed": 0,
+                "noise": {"position_std": 0.01, "velocity_std": 0.01},
+            },
+        }
+    )
+    assert resolved == expected
+    assert config["config"] == expected.model_dump(mode="json")  # every field, resolved
+    assert config["controller"]["k"] == [25.0, 25.0, 58.0]
+
+
+def test_same_seed_same_timeseries_other_seed_differs(runs):
+    a = (runs["a"][1] / "timeseries.csv").read_bytes()
+    b = (runs["b"][1] / "timeseries.csv").read_bytes()
+    c = (runs["c"][1] / "timeseries.csv").read_bytes()
+    assert runs["c"][0].returncode == 0, runs["c"][0].stderr
+    assert a == b
+    assert a != c
+    assert runs["a"][0].stdout == runs["b"][0].stdout
+
+
+# ---------------------------------------------------------------------------
+# bad input: exit 2, one line on stderr, no traceback, nothing written
+# ---------------------------------------------------------------------------
+
+BAD_INPUTS = [
+    (["--set", "robot.M=-1"], "robot.M"),
+    (["--set", "robot.c=-0.1"], "robot.c"),
+    (["--set", "model_error.k=-2"], "model_error.k"),
+    (["--reference", "square"], "reference.type"),
+    (["--controller", "pid"], "controller.type"),
+    (["--form", "dense"], "controller.rbf.form"),
+    (["--duration", "-5"], "simulation.duration"),
+    (["--duration", "abc"], "simulation.duration"),
+    (["--dt", "-0.001"], "simulation.dt"),
+    (["--dt", "2", "--duration", "1"], "simulation.dt"),
+    (["--seed", "-1"], "simulation.seed"),
+    (["--noise", "-0.1"], "simulation.noise.position_std"),
+    (["--velocity-noise", "-0.1"], "simulation.noise.velocity_std"),
+    (["--set", "reference.omega=0"], "reference.omega"),
+    (["--set", "controller.k=[1,2]"], "controller.k"),
+    (["--set", "controller.foo=1"], "controller.foo"),
+    (["--set", "simulation.bogus.x=1"], "simulation.bogus"),
+    (["--set", "controller.k"], "--set"),
+    (["--config", "missing.toml"], "config file not found: missing.toml"),
+    (["--config", "bad.toml"], "bad.toml"),
+    (["--config", "invalid.toml"], "invalid.toml: controller.k.0"),
+]
+
+
+def _bad_input_files(folder: Path) -> None:
+    (folder / "bad.toml").write_text('[controller]\ntype = "smc"\nk = [1, 2\n')
+    (folder / "invalid.toml").write_text("[controller]\nk = [-1, 25, 58]\n")
+
+
+def _check_one_error_line(stderr: str, field: str) -> None:
+    lines = stderr.splitlines()
+    assert len(lines) == 1, stderr
+    assert lines[0].startswith("error: ")
+    assert field in lines[0]
+    assert "Traceback" not in stderr
+
+
+@pytest.mark.parametrize("args, field", BAD_INPUTS, ids=[" ".join(a) for a, _ in BAD_INPUTS])
+def test_bad_input_exits_2_with_one_line(tmp_path, monkeypatch, args, field):
+    """In-process (fast): exit code 2, one stderr line naming the field, nothing written."""
+    _bad_input_files(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "out"
+    quick = [] if "--duration" in args else ["--duration", "0.5"]
+    result = CliRunner().invoke(app, ["run", *args, *quick, "--out", str(out)])
+    assert result.exit_code == 2, (result.stdout, result.stderr)
+    assert isinstance(result.exception, SystemExit)  # no other exception escaped
+    _check_one_error_line(result.stderr, field)
+    assert result.stdout == ""
+    assert not out.exists()
+
+
+SUBPROCESS_BAD_INPUTS = [
+    (["--set", "robot.M=-1"], "robot.M: must be > 0 kg (got -1)"),
+    (["--reference", "square"], "reference.type"),
+    (["--duration", "-5"], "simulation.duration: must be > 0 s (got -5)"),
+    (["--set", "nope.x=1"], "nope: unknown key"),
+    (["--set", "controller.k"], "--set"),
+    (["--config", "bad.toml"], "bad.toml: invalid TOML"),
+]
+
+
+@pytest.mark.parametrize(
+    "args, field", SUBPROCESS_BAD_INPUTS, ids=[" ".join(a) for a, _ in SUBPROCESS_BAD_INPUTS]
+)
+def test_bad_input_in_a_real_process(tmp_path, args, field):
+    """The console script itself: exit status 2 and one stderr line, no traceback."""
+    _bad_input_files(tmp_path)
+    out = tmp_path / "out"
+    proc = cli("run", *args, "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 2, (proc.stdout, proc.stderr)
+    _check_one_error_line(proc.stderr, field)
+    assert proc.stdout == ""
+    assert not out.exists()
+
+
+def test_bad_toml_error_names_the_line(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text("[simulation]\nduration = 1\nseed = = 3\n")
+    proc = cli("run", "--config", str(path))
+    assert proc.returncode == 2
+    assert "bad.toml" in proc.stderr and "line 3" in proc.stderr
+    assert len(proc.stderr.splitlines()) == 1
+
+
+def test_unknown_option_is_a_usage_error(tmp_path):
+    proc = cli("run", "--bogus", "--out", str(tmp_path / "out"))
+    assert proc.returncode == 2
+    assert "--bogus" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_divergence_exits_1_and_writes_nothing(tmp_path):
+    out = tmp_path / "out"
+    proc = cli(
+        "run", "--duration", "0.5", "--set", "simulation.divergence_limit=0.5", "--out", str(out)
+    )
+    assert proc.returncode == 1
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1
+    assert lines[0].startswith("error: simulation diverged at t=")
+    assert "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
+def test_out_must_not_be_a_file(tmp_path):
+    target = tmp_path / "file"
+    target.write_text("keep me")
+    proc = cli("run", "--duration", "0.5", "--out", str(target))
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error: --out") and len(proc.stderr.splitlines()) == 1
+    assert target.read_text() == "keep me"
+
+
+# ---------------------------------------------------------------------------
+# options and overrides (in-process, fast)
+# ---------------------------------------------------------------------------
+
+runner = CliRunner()
+
+
+def _resolved(*args: str) -> RunConfig:
+    result = runner.invoke(app, ["run", *args, "--print-config"])
+    assert result.exit_code == 0, result.output
+    return validate_config(tomllib.loads(result.stdout))
+
+
+def test_print_config_without_options_is_the_default():
+    assert _resolved() == RunConfig()
+
+
+def test_options_set_their_fields():
+    cfg = _resolved(
+        "--reference", "rose", "--controller", "asmc-rbf", "--form", "unstructured",
+        "--duration", "2.5", "--dt", "0.002", "--seed", "9", "--noise", "0.01",
+    )  # fmt: skip
+    assert cfg.reference.type == "rose"
+    assert cfg.controller.type == "asmc-rbf" and cfg.controller.rbf.form == "unstructured"
+    assert (cfg.simulation.duration, cfg.simulation.dt, cfg.simulation.seed) == (2.5, 0.002, 9)
+    assert cfg.simulation.noise.position_std == 0.01
+    assert cfg.simulation.noise.velocity_std == 0.01  # defaults to --noise
+    cfg = _resolved("--noise", "0.01", "--velocity-noise", "0.5")
+    assert cfg.simulation.noise.velocity_std == 0.5
+
+
+def test_config_file_then_options_then_set(tmp_path):
+    path = tmp_path / "run.toml"
+    path.write_text(
+        '[controller]\ntype = "ctc"\nkp = [100, 100, 100]\n\n[simulation]\nduration = 4\nseed = 3\n'
+    )
+    cfg = _resolved("--config", str(path), "--duration", "2", "--set", "simulation.seed=4")
+    assert cfg.controller.type == "ctc" and cfg.controller.kp == [100.0] * 3  # from the file
+    assert cfg.simulation.duration == 2.0  # option over file
+    assert cfg.simulation.seed == 4  # --set over file
+    cfg = _resolved("--duration", "2", "--set", "simulation.duration=3")
+    assert cfg.simulation.duration == 3.0  # --set after the options
+    cfg = _resolved("--set", "controller.k=[30,30,60]", "--set", "plant.u_max=none")
+    assert cfg.controller.k == [30.0, 30.0, 60.0] and cfg.plant.u_max is None
+
+
+def test_print_config_writes_nothing(tmp_path):
+    result = runner.invoke(app, ["run", "--print-config", "--out", str(tmp_path / "o")])
+    assert result.exit_code == 0
+    assert not (tmp_path / "o").exists()
+    assert "Unit: kg" in result.stdout  # fields are commented with units
+
+
+def test_table_output():
+    result = runner.invoke(app, ["run", "--duration", "0.5", "--controller", "ctc"])
+    assert result.exit_code == 0, result.output
+    for word in ("POT", "e_ss", "t_ss", "RMSE", "x", "y", "phi", "ctc on circle"):
+        assert word in result.stdout
+
+
+def test_help_documents_every_option():
+    result = runner.invoke(app, ["run", "--help"], env={"COLUMNS": "200", "TERM": "dumb"})
+    assert result.exit_code == 0
+    text = " ".join(result.stdout.split())
+    for option in (
+        "--config", "--reference", "--controller", "--form", "--duration", "--dt", "--seed",
+        "--noise", "--velocity-noise", "--set", "--out", "--json", "--print-config",
+    ):  # fmt: skip
+        assert option in text, option
+    for words in (
+        "circle, rose, astroid, eight, step or spline",
+        "smc",
+        "asmc-rbf",
+        "ctc",
+        "structured",
+        "unstructured",
+        "Run length in s, > 0",
+        "Controller period in s",
+        "integer >= 0",
+        "in m (x, y) and rad (phi)",
+        "in m/s (xdot, ydot) and rad/s (phidot)",
+    ):
+        assert words in text, words
+
+
+def test_version():
+    result = runner.invoke(app, ["--version"])
+    assert result.exit_code == 0
+    assert result.stdout.strip() == f"omnirobot {omnirobot.__version__}"
+
+
+# ---------------------------------------------------------------------------
+# omnirobot demo
+# ---------------------------------------------------------------------------
+
+
+def test_demo_writes_every_run(tmp_path):
+    result = runner.invoke(app, ["demo", "--duration", "0.2", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    folders = sorted(p.name for p in tmp_path.iterdir())
+    expected = sorted(
+        f"{r}-{c}" for r in ("circle", "rose", "astroid", "eight") for c in ("smc", "asmc-rbf")
+    )
+    assert folders == expected
+    for ref in ("circle", "rose", "astroid", "eight"):
+        assert ref in result.stdout
+    cfg = read_run(tmp_path / "eight-asmc-rbf").config["config"]
+    assert cfg["reference"]["type"] == "eight" and cfg["controller"]["type"] == "asmc-rbf"
+    assert cfg["simulation"]["noise"] == {"position_std": 0.0, "velocity_std": 0.0}
+    assert cfg["controller"]["k"] == [25.0, 25.0, 58.0]
+
+
+def test_demo_bad_duration():
+    proc = cli("demo", "--duration", "-1")
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error: simulation.duration")
+    assert len(proc.stderr.splitlines()) == 1
+
+
+# ---------------------------------------------------------------------------
+# io
+# ---------------------------------------------------------------------------
+
+
+def test_write_run_npz_round_trip_and_atomicity(tmp_path, monkeypatch):
+    from omnirobot.config import run_config
+
+    result = run_config(validate_config({"simulation": {"duration": 0.1}}))
+    written = write_run(result, tmp_path / "r", fmt=("csv", "npz"))
+    assert set(written) == {"timeseries.csv", "timeseries.npz", "metrics.json", "config.json"}
+    files = read_run(tmp_path / "r", source="npz")
+    for name, values in result.columns().items():
+        np.testing.assert_array_equal(files[name], values)
+    assert list(files.columns)[: len(FIRST_COLUMNS)] == FIRST_COLUMNS
+    csv = read_run(tmp_path / "r", source="csv")
+    np.testing.assert_allclose(csv["x"], result.q[:, 0], rtol=1e-9, atol=1e-12)
+
+    # a failure while writing leaves the old file in place and no temporary file
+    before = (tmp_path / "r" / "metrics.json").read_text()
+
+    def broken(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "fsync", broken)  # fails after the temporary file is written
+    with pytest.raises(OSError, match="disk full"):
+        write_run(result, tmp_path / "r", metrics={"x": {}})
+    assert (tmp_path / "r" / "metrics.json").read_text() == before
+    assert not [p for p in (tmp_path / "r").iterdir() if p.name.startswith(".")]
+
+    with pytest.raises(ValueError, match="fmt"):
+        write_run(result, tmp_path / "s", fmt="xlsx")
+    assert not (tmp_path / "s").exists()
