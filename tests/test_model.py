@@ -107,8 +107,8 @@ def test_B_w_matches_paper_gammas_and_determinant():
         B = robot.B_w([0, 0, phi])
         # entries are O(0.3) products of sines: round-off is ~1e-16
         np.testing.assert_allclose(B, paper, atol=1e-14)
-        # eq. (15) up to sign: the paper prints |det|; the sign depends on column order
-        assert abs(np.linalg.det(B)) == pytest.approx(6 * np.sqrt(3) * b1**2 * b2, rel=1e-12)
+        # eq. (15): det B_w = 6 sqrt(3) b1^2 b2 for every phi (this wheel order gives +)
+        assert np.linalg.det(B) == pytest.approx(6 * np.sqrt(3) * b1**2 * b2, rel=1e-12)
 
 
 def test_closed_form_inverse():
@@ -134,6 +134,13 @@ def test_closed_form_inverse():
 def test_non_physical_parameters_are_rejected(field, value, match):
     with pytest.raises(ValueError, match=match):
         RobotParams(**{field: value})
+
+
+def test_numpy_numbers_are_accepted():
+    p = RobotParams(M=np.int64(9), Iv=np.float32(11.25))
+    assert p.M == 9.0 and isinstance(p.M, float)
+    with pytest.raises(ValueError, match="RobotParams.k: must be a number"):
+        RobotParams(k="fast")
 
 
 def test_parameter_changes_and_saturation():

@@ -11,6 +11,7 @@ The built-in :class:`OmniRobot` implements it with the coefficients of NOTES §1
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields, replace
 
@@ -58,7 +59,7 @@ class RobotParams:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
                 raise ValueError(f"RobotParams.{f.name}: must be a number, got {value!r}")
             if not math.isfinite(float(value)):
                 raise ValueError(f"RobotParams.{f.name}: must be finite, got {value!r}")
