@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv test lint demo clean
+.PHONY: venv test lint demo reproduce bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,16 @@ lint: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/omnirobot demo
+
+# the paper's experiments (Tables I-IV, Figs. 4-7, conditions beyond the paper) with a
+# report: results/paper/report.md and report.html
+reproduce: $(STAMP)
+	$(BIN)/omnirobot reproduce paper --out results/paper
+
+# engine benchmark (compiled vs Python path vs OpenSMC vs python-control); a few minutes
+bench: $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[bench]'
+	$(BIN)/python benchmarks/bench.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info src/*.egg-info .pytest_cache

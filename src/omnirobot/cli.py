@@ -492,6 +492,201 @@ def demo(
         console.print(f"wrote {len(rows)} runs to {out_root}")
 
 
+# ---------------------------------------------------------------------------
+# omnirobot reproduce
+# ---------------------------------------------------------------------------
+
+REPRODUCE_FORMATS = ("csv", "mat")
+
+
+def _check_out_writable(out: str | None) -> Path:
+    """The output folder, checked before anything is written: not a file, and the
+    nearest existing ancestor is a writable folder."""
+    import os
+
+    if out is None:
+        raise _fail("--out: missing; give the output folder, e.g. --out results/paper")
+    path = _check_out(out)
+    probe = path
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise _fail(f"--out: {probe} is not a folder")
+    if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
+        raise _fail(f"--out: cannot write in {probe} (permission denied)")
+    return path
+
+
+@app.command()
+def reproduce(
+    experiment: Annotated[
+        str,
+        typer.Argument(
+            metavar="[NAME_OR_FILE]",
+            help="An experiment TOML file, or the name of a shipped experiment "
+            "(default: paper, the paper's Tables I-IV and Figs. 4-7 and conditions beyond "
+            "the paper).",
+        ),
+    ] = "paper",
+    out: Annotated[
+        str | None,
+        typer.Option(
+            "--out",
+            metavar="DIR",
+            help="Output folder (created if needed; files of the same names are replaced "
+            "atomically, others left alone). Required unless --print-config.",
+        ),
+    ] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            metavar="KEY=VALUE",
+            help="Override a field of the experiment's base run configuration (every "
+            "run), dotted key as for `omnirobot run --set`, e.g. --set simulation.duration=5 "
+            "--set controller.rbf.gamma=20. Repeatable. simulation.seed and reference.type "
+            "come from the experiment's seeds and references and cannot be set.",
+        ),
+    ] = None,
+    formats: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--format",
+            metavar="FMT",
+            help="Run files: csv (timeseries.csv, always written) and/or mat (also a "
+            "MATLAB run.mat per run, scipy.io.savemat). Repeatable.",
+        ),
+    ] = None,
+    only: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--only",
+            metavar="CONDITION",
+            help="Run only this condition of the experiment (e.g. nominal). Repeatable.",
+        ),
+    ] = None,
+    no_figures: Annotated[
+        bool,
+        typer.Option("--no-figures", help="Skip the figures (much faster)."),
+    ] = False,
+    jobs: Annotated[
+        str | None,
+        typer.Option(
+            "--jobs",
+            metavar="N",
+            help="Worker processes writing files and figures (default: the cores "
+            "available; 1: none).",
+        ),
+    ] = None,
+    print_config: Annotated[
+        bool,
+        typer.Option(
+            "--print-config",
+            help="Print the resolved experiment as TOML (base fully resolved and "
+            "commented) and exit without running; edit a copy and pass it as "
+            "NAME_OR_FILE.",
+        ),
+    ] = False,
+) -> None:
+    """Run an experiment (default: the paper's) and write tables, figures and a report.
+
+    Runs = conditions x references x controllers x seeds; each run's configuration is
+    the experiment's base + the condition's settings + the reference + the controller's
+    settings + the seed. Writes, under --out: experiment.toml, runs/.../{timeseries.csv,
+    metrics.json, config.json, run.toml[, run.mat]}, tables/ (Tables I-IV per
+    condition, Markdown and CSV, and summary.csv), figures/, report.md, report.html and
+    provenance.json.
+
+    Everything is validated before anything is written. Exit codes: 0 done (runs that
+    diverge are reported as failed in the report), 1 files could not be written, 2 bad
+    input (one line naming the key).
+    """
+    from .config import ConfigError
+    from .experiments import load_experiment, run_experiment
+
+    fmts = formats or ["csv"]
+    bad = [f for f in fmts if f not in REPRODUCE_FORMATS]
+    if bad:
+        raise _fail(f"--format: must be csv or mat (got {bad[0]!r})")
+    workers = None
+    if jobs is not None:
+        try:
+            workers = int(jobs)
+        except ValueError:
+            workers = 0
+        if workers < 1:
+            raise _fail(f"--jobs: must be an integer >= 1 (got {jobs!r})")
+    try:
+        exp = load_experiment(
+            experiment,
+            overrides=set_ or [],
+            only=only or [],
+            figures=False if no_figures else None,
+            mat=True if "mat" in fmts else None,
+        )
+    except ConfigError as exc:
+        raise _fail(str(exc)) from None
+    if print_config:
+        typer.echo(exp.to_toml(), nl=False)
+        raise typer.Exit(0)
+    out_dir = _check_out_writable(out)
+
+    import time
+
+    start = time.perf_counter()
+    try:
+        result = _run_with_progress(run_experiment, exp, out_dir, workers)
+    except OSError as exc:
+        raise _fail(f"cannot write results to {out_dir}: {exc.strerror or exc}", code=1) from None
+    wall = time.perf_counter() - start
+    n_runs, n_failed = len(result.records), len(result.failed)
+    n_figs = sum(len(paths) for figs in result.figures.values() for paths in figs.values())
+    typer.echo(
+        f"{exp.name}: {n_runs} runs ({n_failed} failed), {n_figs} figure files, in "
+        f"{wall:.1f} s; report: {out_dir / 'report.md'}"
+    )
+    if n_failed:
+        typer.echo(f"warning: {n_failed} of {n_runs} runs failed; see the report", err=True)
+
+
+def _run_with_progress(run_experiment, exp, out_dir: Path, workers: int | None):
+    """``run_experiment`` with a rich progress bar on stderr (when it is a terminal)."""
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    console = Console(stderr=True)
+    columns = (
+        TextColumn("{task.description:<24}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+    )
+    figures = exp.config.outputs.figures
+    with Progress(*columns, console=console, disable=not console.is_terminal) as bar:
+        tasks = {
+            "runs": bar.add_task("simulations", total=len(exp.runs)),
+            "files": bar.add_task(
+                "figures and files" if figures else "run files", total=len(exp.groups())
+            ),
+        }
+
+        def progress(task: str, done: int, total: int) -> None:
+            bar.update(tasks[task], completed=done, total=total)
+
+        return run_experiment(exp, out_dir, workers=workers, progress=progress, argv=sys.argv)
+
+
 def main() -> None:
     """Entry point of the ``omnirobot`` console script."""
     app(prog_name="omnirobot")

@@ -1,0 +1,1097 @@
+"""Experiments: many runs described by one TOML file, run, recorded and reported.
+
+An experiment file (e.g. the shipped ``omnirobot/experiments/paper.toml``) holds::
+
+    name = "paper"
+    description = "..."
+    references = ["circle", "rose", "astroid", "eight"]
+    seeds = [0]
+
+    [outputs]
+    figures = true
+    formats = ["png", "svg"]
+    mat = false
+
+    [[controllers]]             # one table per controller
+    name = "smc"                # folder-safe name (run folders, CSV columns)
+    label = "SMC"               # shown in tables, figures and the report
+    paper = "smc"               # the paper's column it is compared with ("none": none)
+    [controllers.set]
+    "controller.type" = "smc"
+
+    [[conditions]]              # one table per condition
+    name = "noise"
+    label = "Measurement noise"
+    description = "..."
+    paper = "noise"             # "nominal" (Tables I-IV), "noise" (Figs. 4-7) or "none"
+    [conditions.set]
+    "simulation.noise.position_std" = 0.01
+
+    [base.controller]           # a run configuration (omnirobot.config.RunConfig)
+    k = [25.0, 25.0, 58.0]
+
+The runs are ``conditions x references x controllers x seeds``; the configuration of
+a run is, in this order: ``base``, the condition's ``set``, ``reference.type``, the
+controller's ``set`` and ``simulation.seed``.
+
+``set`` tables
+    Keys are dotted field names of a run configuration (``"plant.u_max" = 24``, or
+    the TOML form ``plant.u_max = 24``, which is the nested table
+    ``{plant = {u_max = 24}}``); nested tables are flattened to dotted keys, so a table
+    value *merges* into the configuration (``"plant.disturbance" = {kind =
+    "constant"}`` keeps the other disturbance fields).  Lists, including lists of
+    tables such as ``"plant.changes" = [{t = 5.0, M = 14.4}]``, replace the value.
+    ``"controller.k.2" = 60`` sets one entry of a list.  ``reference.type`` and
+    ``simulation.seed`` may not be set (they come from ``references`` and ``seeds``).
+
+``--set KEY=VALUE`` (:func:`load_experiment`'s ``overrides``)
+    applies to ``base`` (dotted keys into the run configuration), i.e. to every run.
+
+Everything is validated -- the experiment's own keys, ``base``, and every expanded
+run configuration -- by :func:`load_experiment` before anything runs; every problem
+is a :class:`~omnirobot.config.ConfigError` whose one-line message names the key in
+the experiment file, e.g. ``conditions[2].set.plant.u_max: must be > 0 V (got -1)``.
+
+:func:`run_experiment` runs an experiment into an output folder::
+
+    experiment.toml              the resolved experiment (re-loadable)
+    provenance.json              versions, command line, start/end and wall time
+    runs/<condition>/<reference>/<controller>[-s<seed>]/
+        timeseries.csv, metrics.json, config.json, run.toml [, run.mat]
+    tables/<condition>/table_<I..IV>_<reference>.{md,csv}, tables/summary.csv
+    figures/<condition>/<reference>/<figure>.{png,svg}
+    report.md, report.html
+
+Every file is written atomically (temporary file + ``os.replace``); ``report.md``,
+``report.html`` and the final ``provenance.json`` (``"status": "complete"``) are
+written last.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import platform
+import re
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from ._version import __version__
+from .config import (
+    ConfigError,
+    RunConfig,
+    apply_overrides,
+    config_to_toml,
+    load_config_data,
+    set_field,
+)
+
+__all__ = [
+    "ConditionSpec",
+    "ControllerSpec",
+    "Experiment",
+    "ExperimentConfig",
+    "ExperimentResult",
+    "OutputsSpec",
+    "RunRecord",
+    "RunSpec",
+    "experiment_to_toml",
+    "find_experiment",
+    "load_experiment",
+    "parse_experiment",
+    "run_experiment",
+    "shipped_experiments",
+]
+
+#: keys a ``set`` table may not touch: they are set per run
+RESERVED_KEYS = {
+    "reference.type": "each run's reference type comes from the experiment's `references`",
+    "simulation.seed": "each run's seed comes from the experiment's `seeds`",
+}
+FIGURE_FORMATS = ("png", "svg", "pdf")
+_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$"
+_NAME_RULE = "a folder-safe name: letters, digits and _ . + - (not starting with one of those)"
+
+
+# ---------------------------------------------------------------------------
+# the experiment file (pydantic)
+# ---------------------------------------------------------------------------
+
+
+class _Spec(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+
+def _flatten(table: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    """Nested tables -> ``(dotted key, value)`` pairs (lists and scalars are leaves)."""
+    items: list[tuple[str, Any]] = []
+    for key, value in table.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(value, dict):
+            items.extend(_flatten(value, dotted + "."))
+        else:
+            items.append((dotted, value))
+    return items
+
+
+def _reserved(key: str) -> str | None:
+    """The reserved key that ``key`` is or lies under (None: not reserved)."""
+    return next((k for k in RESERVED_KEYS if key == k or key.startswith(k + ".")), None)
+
+
+def _normalise_set(value: Any) -> Any:
+    """A ``set`` table with every key dotted (see the module docstring)."""
+    if not isinstance(value, dict):
+        return value  # the type check reports it
+    out: dict[str, Any] = {}
+    for key, item in _flatten(value):
+        if key in out:
+            raise ValueError(f"{key}: given twice (as a dotted key and in a nested table)")
+        reserved = _reserved(key)
+        if reserved:
+            raise ValueError(f"{key}: may not be set here; {RESERVED_KEYS[reserved]}")
+        out[key] = item
+    return out
+
+
+class _SetMixin(_Spec):
+    set: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Dotted run-configuration keys and their values, applied on top of "
+        "the layers before (see omnirobot.experiments).",
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _dotted(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "set" in data:
+            try:
+                normal = _normalise_set(data["set"])
+            except ValueError as exc:
+                raise ValueError(f"set.{exc}") from None
+            data = {**data, "set": normal}
+        return data
+
+    @model_validator(mode="after")
+    def _label(self):
+        if getattr(self, "label", None) is None:
+            object.__setattr__(self, "label", self.name)
+        return self
+
+
+class ControllerSpec(_SetMixin):
+    """One controller of an experiment."""
+
+    name: str = Field(pattern=_NAME_PATTERN, description="Folder-safe name.")
+    label: str | None = Field(None, description="Shown in tables and figures (default: name).")
+    paper: Literal["smc", "asmc-rbf", "none"] = Field(
+        "none",
+        description="The paper's controller this one stands for: 'smc' (classical SMC), "
+        "'asmc-rbf' (GD-ASMC-RBF) or 'none'. Sets the paper's printed values shown "
+        "beside ours and the roles in the report's claims.",
+    )
+
+
+class ConditionSpec(_SetMixin):
+    """One condition (a variation of the base configuration) of an experiment."""
+
+    name: str = Field(pattern=_NAME_PATTERN, description="Folder-safe name.")
+    label: str | None = Field(None, description="Shown in the report (default: name).")
+    description: str = Field("", description="One sentence for the report.")
+    paper: Literal["nominal", "noise", "none"] = Field(
+        "none",
+        description="'nominal': the paper's noise-free runs (Tables I-IV; its printed "
+        "values are shown beside ours); 'noise': the paper's runs with noise (Figs. 4-7 "
+        "only); 'none': beyond the paper.",
+    )
+
+
+class OutputsSpec(_Spec):
+    """What an experiment writes besides the run files, tables and report."""
+
+    figures: bool = Field(True, description="Draw the figures (Figs. 4-7 analogues).")
+    formats: list[Literal["png", "svg", "pdf"]] = Field(
+        default_factory=lambda: ["png", "svg"],
+        min_length=1,
+        description="Figure formats; report.html embeds the PNGs (SVG if no PNG).",
+    )
+    mat: bool = Field(False, description="Also write each run as a MATLAB run.mat.")
+
+    @model_validator(mode="after")
+    def _unique(self):
+        _check_unique("formats", self.formats)
+        return self
+
+
+def _check_unique(key: str, values: Sequence[Any]) -> None:
+    seen: dict[Any, int] = {}
+    for i, v in enumerate(values):
+        if v in seen:
+            raise ValueError(f"{key}[{i}]: duplicate {v!r} (also {key}[{seen[v]}])")
+        seen[v] = i
+
+
+_Seed = Annotated[int, Field(ge=0)]
+
+
+class ExperimentConfig(_Spec):
+    """An experiment: ``conditions x references x controllers x seeds`` runs.
+
+    ``base`` is a run configuration (:class:`~omnirobot.config.RunConfig` tables);
+    :func:`parse_experiment` validates it and stores it fully resolved.
+    """
+
+    name: str = Field(pattern=_NAME_PATTERN, description="Name of the experiment.")
+    description: str = Field("", description="What the experiment is for.")
+    references: list[Literal["circle", "rose", "astroid", "eight", "step", "spline"]] = Field(
+        min_length=1, description="Reference types, one table per reference."
+    )
+    seeds: list[_Seed] = Field(
+        default_factory=lambda: [0], min_length=1, description="Seeds, one run per seed."
+    )
+    outputs: OutputsSpec = Field(default_factory=OutputsSpec)
+    controllers: list[ControllerSpec] = Field(min_length=1)
+    conditions: list[ConditionSpec] = Field(
+        default_factory=lambda: [ConditionSpec(name="nominal", paper="nominal")], min_length=1
+    )
+    base: dict[str, Any] = Field(
+        default_factory=dict,
+        description="The run configuration every run starts from (RunConfig tables).",
+    )
+
+    @model_validator(mode="after")
+    def _unique(self):
+        _check_unique("references", self.references)
+        _check_unique("seeds", self.seeds)
+        for key, items in (("controllers", self.controllers), ("conditions", self.conditions)):
+            names = [c.name for c in items]
+            for i, n in enumerate(names):
+                j = names.index(n)
+                if j != i:
+                    raise ValueError(f"{key}[{i}].name: duplicate name {n!r} (also {key}[{j}])")
+        return self
+
+    def condition(self, name: str) -> ConditionSpec:
+        return next(c for c in self.conditions if c.name == name)
+
+    def controller(self, name: str) -> ControllerSpec:
+        return next(c for c in self.controllers if c.name == name)
+
+
+# ---------------------------------------------------------------------------
+# errors -> one line
+# ---------------------------------------------------------------------------
+
+
+def _key(loc: Sequence[Any]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _short(value: Any) -> str:
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, float) and math.isfinite(value) and value.is_integer():
+        return str(int(value))
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _spec_model_at(loc: Sequence[Any]) -> type[BaseModel] | None:
+    import typing
+
+    tp: Any = ExperimentConfig
+    for part in loc:
+        if isinstance(part, int):
+            args = typing.get_args(tp)
+            tp = args[0] if args else None
+            continue
+        if not (isinstance(tp, type) and issubclass(tp, BaseModel)) or part not in tp.model_fields:
+            return None
+        tp = tp.model_fields[part].annotation
+        while typing.get_origin(tp) is Annotated:
+            tp = typing.get_args(tp)[0]
+    return tp if isinstance(tp, type) and issubclass(tp, BaseModel) else None
+
+
+def _describe_spec_error(err: dict[str, Any]) -> str:
+    loc = tuple(p for p in err.get("loc", ()) if not (isinstance(p, str) and "[" in p))
+    kind = err.get("type", "")
+    ctx = err.get("ctx") or {}
+    name = _key(loc) or "experiment"
+    got = f" (got {_short(err.get('input'))})"
+    if kind == "extra_forbidden":
+        model = _spec_model_at(loc[:-1])
+        where = f"in [{_key(loc[:-1])}]" if loc[:-1] else "at the top level"
+        keys = ", ".join(model.model_fields) if model else "?"
+        return f"{name}: unknown key; allowed {where}: {keys}"
+    if kind == "missing":
+        return f"{name}: required key is missing"
+    if kind == "literal_error":
+        return f"{name}: must be one of {ctx.get('expected', '?')}{got}"
+    if kind == "string_pattern_mismatch":
+        return f"{name}: must be {_NAME_RULE}{got}"
+    bounds = {"greater_than_equal": ">=", "greater_than": ">", "less_than": "<"}
+    if kind in bounds:
+        limit = next(iter(ctx.values()), "?")
+        return f"{name}: must be {bounds[kind]} {_short(limit)}{got}"
+    if kind == "too_short":
+        return f"{name}: must have at least {ctx.get('min_length')} entries (got none)"
+    if kind in ("int_type", "int_parsing", "int_from_float"):
+        return f"{name}: must be an integer{got}"
+    if kind == "bool_type":
+        return f"{name}: must be true or false{got}"
+    if kind == "string_type":
+        return f"{name}: must be a string{got}"
+    if kind in ("list_type", "tuple_type"):
+        return f"{name}: must be a list{got}"
+    if kind in ("dict_type", "model_type", "model_attributes_type"):
+        return f"{name}: must be a table{got}"
+    if kind == "value_error":
+        msg = str(err.get("msg", "")).removeprefix("Value error, ")
+        m = re.match(r"^([A-Za-z_][\w.\[\]-]*): (.*)$", msg)
+        if m and loc:
+            return f"{name}.{m.group(1)}: {m.group(2)}"
+        return f"{name}: {msg}" if loc else msg
+    return f"{name}: {err.get('msg', 'invalid value')}{got}"
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _join(parts: list[str]) -> str:
+    if len(parts) > 5:
+        parts = parts[:5] + [f"... and {len(parts) - 5} more"]
+    return "; ".join(parts)
+
+
+def _run_config_error(exc: ValidationError, prefix: str) -> ConfigError:
+    """A RunConfig validation error with every message prefixed by the experiment key."""
+    from . import config as _config
+
+    parts = [prefix + _one_line(_config._describe_error(e)) for e in exc.errors(include_url=False)]
+    return ConfigError(_join(parts))
+
+
+def _validate_run(data: dict[str, Any], prefix: str) -> RunConfig:
+    try:
+        return RunConfig.model_validate(data)
+    except ValidationError as exc:
+        raise _run_config_error(exc, prefix) from None
+
+
+def _apply_set(data: dict[str, Any], items: dict[str, Any], prefix: str) -> dict[str, Any]:
+    out = copy.deepcopy(data)
+    for key, value in items.items():
+        try:
+            set_field(out, key, copy.deepcopy(value))
+        except ConfigError as exc:
+            message = str(exc)
+            if message.startswith("--set: "):
+                message = message.removeprefix("--set: ")
+                message = f"{key}: {message}"
+            raise ConfigError(prefix + message) from None
+    return out
+
+
+# ---------------------------------------------------------------------------
+# the expanded experiment
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class RunSpec:
+    """One run of an experiment: where it comes from and its validated configuration."""
+
+    index: int
+    condition: ConditionSpec
+    reference: str
+    controller: ControllerSpec
+    seed: int
+    config: RunConfig
+    folder: str  # relative to the output folder, "runs/<condition>/<reference>/<controller>"
+
+    @property
+    def group(self) -> tuple[str, str]:
+        return (self.condition.name, self.reference)
+
+
+@dataclass
+class Experiment:
+    """A validated experiment: the resolved configuration and every run's configuration."""
+
+    config: ExperimentConfig
+    runs: list[RunSpec]
+    source: str
+    overrides: list[str] = field(default_factory=list)
+
+    @property
+    def name(self) -> str:
+        return self.config.name
+
+    def groups(self) -> list[tuple[str, str]]:
+        """``(condition, reference)`` pairs in run order (one figure set each)."""
+        seen: list[tuple[str, str]] = []
+        for run in self.runs:
+            if run.group not in seen:
+                seen.append(run.group)
+        return seen
+
+    def runs_of(self, condition: str, reference: str) -> list[RunSpec]:
+        return [r for r in self.runs if r.group == (condition, reference)]
+
+    def to_toml(self) -> str:
+        return experiment_to_toml(self.config)
+
+
+def _expand(cfg: ExperimentConfig, prefix: str) -> list[RunSpec]:
+    """Every run's configuration, validated layer by layer so that an error names the
+    experiment key that made it invalid."""
+    runs: list[RunSpec] = []
+    many_seeds = len(cfg.seeds) > 1
+    for ci, cond in enumerate(cfg.conditions):
+        key = f"{prefix}conditions[{ci}].set."
+        with_cond = _apply_set(cfg.base, cond.set, key)
+        _validate_run(with_cond, key)
+        for ri, ref in enumerate(cfg.references):
+            with_ref = copy.deepcopy(with_cond)
+            with_ref.setdefault("reference", {})["type"] = ref
+            _validate_run(with_ref, f"{prefix}references[{ri}] ({ref!r}): ")
+            for ki, ctrl in enumerate(cfg.controllers):
+                key = f"{prefix}controllers[{ki}].set."
+                with_ctrl = _apply_set(with_ref, ctrl.set, key)
+                for seed in cfg.seeds:
+                    data = copy.deepcopy(with_ctrl)
+                    data.setdefault("simulation", {})["seed"] = seed
+                    run_cfg = _validate_run(data, key)
+                    folder = f"runs/{cond.name}/{ref}/{ctrl.name}"
+                    if many_seeds:
+                        folder += f"-s{seed}"
+                    try:  # what the library's constructors reject, the schema may not
+                        run_cfg.build()
+                    except ConfigError as exc:
+                        raise ConfigError(f"{prefix}run {folder}: {exc}") from None
+                    runs.append(RunSpec(len(runs), cond, ref, ctrl, seed, run_cfg, folder))
+    return runs
+
+
+def parse_experiment(
+    data: dict[str, Any],
+    *,
+    source: str | None = None,
+    overrides: Sequence[str] = (),
+    only: Sequence[str] = (),
+    figures: bool | None = None,
+    mat: bool | None = None,
+) -> Experiment:
+    """Validate an experiment mapping (parsed TOML) and expand its runs.
+
+    Parameters
+    ----------
+    data : dict
+        The experiment tables.
+    source : str, optional
+        Name of the file (prefixes the messages of errors in it).
+    overrides : sequence of str
+        ``KEY=VALUE`` items applied to ``base`` (the CLI's ``--set``).
+    only : sequence of str
+        Keep only these conditions (the CLI's ``--only``); empty: all.
+    figures, mat : bool, optional
+        Override ``outputs.figures`` / ``outputs.mat``.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the key (prefixed by ``source``), for the experiment's keys,
+        ``base``, the overrides and every expanded run.
+    """
+    prefix = f"{source}: " if source else ""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix}experiment: must be a table")
+    try:
+        spec = ExperimentConfig.model_validate(data)
+    except ValidationError as exc:
+        parts = [_one_line(_describe_spec_error(e)) for e in exc.errors(include_url=False)]
+        raise ConfigError(prefix + _join(parts)) from None
+
+    base = _validate_run(spec.base, f"{prefix}base.").model_dump(mode="json")
+    overrides = list(overrides)
+    if overrides:
+        for item in overrides:
+            key = item.split("=", 1)[0].strip()
+            reserved = _reserved(key)
+            if reserved:
+                raise ConfigError(
+                    f"--set {key}: not allowed for an experiment; {RESERVED_KEYS[reserved]} "
+                    "(edit a copy: omnirobot reproduce --print-config NAME > mine.toml)"
+                )
+        try:
+            base = apply_overrides(base, overrides)
+        except ConfigError as exc:
+            message = str(exc)
+            text = message if message.startswith("--set") else f"--set {message}"
+            raise ConfigError(text) from None
+        base = _validate_run(base, "--set ").model_dump(mode="json")
+
+    changes: dict[str, Any] = {"base": base}
+    if only:
+        names = [c.name for c in spec.conditions]
+        for name in only:
+            if name not in names:
+                raise ConfigError(
+                    f"--only {name}: no such condition; conditions: {', '.join(names)}"
+                )
+        changes["conditions"] = [c for c in spec.conditions if c.name in only]
+    outputs = spec.outputs.model_copy(
+        update={k: v for k, v in (("figures", figures), ("mat", mat)) if v is not None}
+    )
+    changes["outputs"] = outputs
+    spec = spec.model_copy(update=changes)
+    runs = _expand(spec, prefix)
+    return Experiment(config=spec, runs=runs, source=source or "<data>", overrides=overrides)
+
+
+def shipped_experiments() -> list[str]:
+    """Names of the experiments shipped in ``omnirobot/experiments/``."""
+    folder = resources.files("omnirobot") / "experiments"
+    try:
+        return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+    except (FileNotFoundError, NotADirectoryError):  # pragma: no cover - broken install
+        return []
+
+
+def find_experiment(name_or_file: str) -> Path:
+    """The file of an experiment: an existing path, or the name of a shipped one.
+
+    Raises
+    ------
+    ConfigError
+        Neither an existing file nor a shipped experiment.
+    """
+    path = Path(name_or_file)
+    if path.is_file():
+        return path
+    if path.exists():
+        raise ConfigError(f"experiment file is not a regular file: {path}")
+    if re.fullmatch(_NAME_PATTERN, name_or_file) and not name_or_file.endswith(".toml"):
+        shipped = resources.files("omnirobot") / "experiments" / f"{name_or_file}.toml"
+        if shipped.is_file():
+            return Path(str(shipped))
+        names = ", ".join(shipped_experiments()) or "none"
+        raise ConfigError(
+            f"experiment {name_or_file!r} not found: no such file, and not a shipped "
+            f"experiment (shipped: {names})"
+        )
+    raise ConfigError(f"experiment file not found: {path}")
+
+
+def load_experiment(
+    name_or_file: str,
+    overrides: Sequence[str] = (),
+    only: Sequence[str] = (),
+    *,
+    figures: bool | None = None,
+    mat: bool | None = None,
+) -> Experiment:
+    """Find, read, validate and expand an experiment (see :func:`parse_experiment`).
+
+    ``name_or_file`` is a TOML file or the name of a shipped experiment (``"paper"``).
+    A TOML syntax error names the file, line and column.
+    """
+    path = find_experiment(name_or_file)
+    data = load_config_data(path)  # ConfigError: file and line of a syntax error
+    shipped = not Path(name_or_file).is_file()
+    source = str(path) if not shipped else f"{name_or_file} ({path})"
+    return parse_experiment(
+        data, source=source, overrides=overrides, only=only, figures=figures, mat=mat
+    )
+
+
+# ---------------------------------------------------------------------------
+# TOML out
+# ---------------------------------------------------------------------------
+
+
+def experiment_to_toml(cfg: ExperimentConfig) -> str:
+    """The experiment as TOML; ``parse_experiment(tomllib.loads(text))`` gives it back.
+
+    ``base`` is written fully resolved, every field commented with its unit and range.
+    """
+    from .config import _toml_key, _toml_string, _toml_value
+
+    lines = [
+        f"# omnirobot experiment {cfg.name!r} (fully resolved; omnirobot {__version__})",
+        "# Runs = conditions x references x controllers x seeds; each run's configuration is",
+        "# base + the condition's set + reference.type + the controller's set + simulation.seed.",
+        "# `set` keys are dotted run-configuration keys; `--set KEY=VALUE` applies to base.",
+        "",
+        f"name = {_toml_string(cfg.name)}",
+        f"description = {_toml_string(cfg.description)}",
+        f"references = {_toml_value(list(cfg.references))}",
+        f"seeds = {_toml_value(list(cfg.seeds))}",
+        "",
+        "[outputs]",
+        f"figures = {_toml_value(cfg.outputs.figures)}",
+        f"formats = {_toml_value(list(cfg.outputs.formats))}",
+        f"mat = {_toml_value(cfg.outputs.mat)}",
+    ]
+
+    def entry(kind: str, spec: _SetMixin, keys: Sequence[str]) -> None:
+        lines.extend(["", f"[[{kind}]]"])
+        for key in keys:
+            lines.append(f"{key} = {_toml_value(getattr(spec, key))}")
+        if spec.set:
+            lines.extend(["", f"[{kind}.set]"])
+            for key, value in spec.set.items():
+                lines.append(f"{_toml_key(key)} = {_toml_value(value)}")
+
+    for ctrl in cfg.controllers:
+        entry("controllers", ctrl, ("name", "label", "paper"))
+    for cond in cfg.conditions:
+        entry("conditions", cond, ("name", "label", "description", "paper"))
+
+    base = config_to_toml(RunConfig.model_validate(cfg.base), comments=True).splitlines()[1:]
+    lines.extend(["", "# base: the run configuration every run starts from"])
+    for line in base:
+        m = re.match(r"^(\[\[?)(.*)$", line)
+        lines.append(f"{m.group(1)}base.{m.group(2)}" if m else line)
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+# ---------------------------------------------------------------------------
+# running
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class RunRecord:
+    """The outcome of one run: its metrics (or why it failed) and a few extras."""
+
+    spec: RunSpec
+    ok: bool
+    error: str | None = None
+    metrics: dict[str, Any] | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class ExperimentResult:
+    """Everything an experiment produced in one invocation."""
+
+    experiment: Experiment
+    out_dir: Path
+    records: list[RunRecord]
+    figures: dict[tuple[str, str], dict[str, list[str]]]
+    images: dict[str, str]  # relative PNG path -> data URI (report.html)
+    provenance: dict[str, Any]
+    files: list[str] = field(default_factory=list)
+
+    @property
+    def failed(self) -> list[RunRecord]:
+        return [r for r in self.records if not r.ok]
+
+
+def _direction_change_error(result: Any, cfg: RunConfig, t_from: float) -> float | None:
+    """Mean over the astroid's cusps after ``t_from`` of the peak position error
+    ``|(e_x, e_y)|`` within +-0.1 s of the cusp (None: not an astroid / no cusp)."""
+    import numpy as np
+
+    ref = cfg.reference
+    if ref.type != "astroid":
+        return None
+    t = result.t
+    # cusps where the phase variable s = omega t + phase is a multiple of pi/2
+    k0 = math.ceil((ref.omega * t_from + ref.phase) / (math.pi / 2))
+    k1 = math.floor((ref.omega * t[-1] + ref.phase) / (math.pi / 2))
+    e = np.hypot(result.q[:, 0] - result.q_ref[:, 0], result.q[:, 1] - result.q_ref[:, 1])
+    peaks = []
+    for k in range(k0, k1 + 1):
+        tc = (k * math.pi / 2 - ref.phase) / ref.omega
+        window = (t >= tc - 0.1) & (t <= tc + 0.1)
+        if window.any():
+            peaks.append(float(e[window].max()))
+    return float(np.mean(peaks)) if peaks else None
+
+
+def _late_rmse(result: Any, fraction: float) -> float:
+    """RMSE of the position error ``|(e_x, e_y)|`` over ``t >= fraction * T``."""
+    import numpy as np
+
+    t = result.t
+    late = t >= t[0] + fraction * (t[-1] - t[0]) - 1e-9 * (t[-1] - t[0])
+    ex = result.q[late, 0] - result.q_ref[late, 0]
+    ey = result.q[late, 1] - result.q_ref[late, 1]
+    return float(np.sqrt(np.mean(ex * ex + ey * ey)))
+
+
+def _run_extras(result: Any, cfg: RunConfig) -> dict[str, Any]:
+    """Figures of a run the report uses beyond ``result.metrics()`` (stored in
+    ``metrics.json`` under ``"extra"``)."""
+    from .report import LATE_FRACTION
+
+    e0 = (result.q[0] - result.q_ref[0]).tolist()
+    return {
+        "e0": [float(v) for v in e0],
+        "rmse_xy_late": _late_rmse(result, LATE_FRACTION),
+        "rmse_xy_late_window": f"t >= {LATE_FRACTION:g} T",
+        "direction_change_error": _direction_change_error(result, cfg, t_from=2.0),
+        "direction_change_window": "astroid cusps at t >= 2 s, peak |e_xy| within +-0.1 s",
+    }
+
+
+def _run_one(spec: RunSpec) -> tuple[RunRecord, Any]:
+    from .config import run_config
+    from .simulator import SimulationDiverged
+
+    start = time.perf_counter()
+    try:
+        result = run_config(spec.config)
+    except SimulationDiverged as exc:
+        msg = str(exc)
+        if not msg.startswith("simulation diverged"):
+            msg = f"simulation diverged: {msg}"
+        return RunRecord(spec, False, _one_line(msg)), None
+    except (ConfigError, ValueError, FloatingPointError, ArithmeticError) as exc:
+        return RunRecord(spec, False, _one_line(f"{type(exc).__name__}: {exc}")), None
+    mcfg = spec.config.metrics
+    metrics = result.metrics(band=mcfg.band, ss_fraction=mcfg.ss_fraction)
+    extra = _run_extras(result, spec.config)
+    metrics["extra"] = dict(extra)
+    extra["seconds"] = time.perf_counter() - start
+    return RunRecord(spec, True, metrics=metrics, extra=extra), result
+
+
+def _provenance(argv: Sequence[str] | None, start: float, started: str) -> dict[str, Any]:
+    import numpy as np
+
+    try:
+        import numba
+
+        numba_version = numba.__version__
+    except ImportError:  # pragma: no cover
+        numba_version = None
+    import matplotlib
+    import scipy
+
+    return {
+        "omnirobot_version": __version__,
+        "python": sys.version.split()[0],
+        "implementation": platform.python_implementation(),
+        "platform": platform.platform(),
+        "numpy": np.__version__,
+        "numba": numba_version,
+        "scipy": scipy.__version__,
+        "matplotlib": matplotlib.__version__,
+        "command_line": list(argv) if argv is not None else list(sys.argv),
+        "cwd": os.getcwd(),
+        "start_time": started,
+        "_start": start,
+    }
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).astimezone().isoformat(timespec="seconds")
+
+
+def run_experiment(
+    experiment: Experiment,
+    out_dir: str | os.PathLike[str],
+    *,
+    workers: int | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+    argv: Sequence[str] | None = None,
+) -> ExperimentResult:
+    """Run a validated experiment into ``out_dir`` and write its tables and report.
+
+    Parameters
+    ----------
+    experiment : Experiment
+        From :func:`load_experiment` (already fully validated).
+    out_dir : path
+        Output folder (created if needed; existing files of the same names are
+        replaced atomically, other files are left alone).
+    workers : int, optional
+        Processes that write the run files and draw the figures (default: the cores
+        this process may use; ``1``: everything in this process).
+    progress : callable(task, done, total), optional
+        Called as runs (``task="runs"``) and figure sets / run files
+        (``task="files"``) complete.
+    argv : sequence of str, optional
+        The command line recorded in ``provenance.json`` (default ``sys.argv``).
+
+    Returns
+    -------
+    ExperimentResult
+
+    Raises
+    ------
+    OSError
+        A file cannot be written.
+
+    Notes
+    -----
+    A run that diverges is recorded as failed (with its reason) in the summary and the
+    report; the other runs complete.
+    """
+    from . import report as _report
+    from .batch import default_workers
+    from .io import _atomic_write
+
+    out = Path(out_dir)
+    start = time.perf_counter()
+    prov = _provenance(argv, start, _now())
+    workers = default_workers() if workers is None else max(1, int(workers))
+
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in ("report.md", "report.html"):  # would contradict the runs about to be made
+        try:
+            (out / stale).unlink()
+        except FileNotFoundError:
+            pass
+    _write_json(out / "provenance.json", {**_public(prov), "status": "running"})
+    _atomic_write(out / "experiment.toml", lambda fh: fh.write(experiment.to_toml()))
+
+    groups = experiment.groups()
+    n_runs = len(experiment.runs)
+    records: list[RunRecord] = []
+    figures: dict[tuple[str, str], dict[str, list[str]]] = {}
+    images: dict[str, str] = {}
+    done_runs = done_files = 0
+
+    def report_progress() -> None:
+        if progress is not None:
+            progress("runs", done_runs, n_runs)
+            progress("files", done_files, len(groups))
+
+    pool = None
+    if workers > 1 and len(groups) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+    pending: list[tuple[tuple[str, str], Any]] = []
+
+    def collect(block: bool) -> None:
+        nonlocal done_files
+        while pending and (block or pending[0][1].done()):
+            group, fut = pending.pop(0)
+            figures[group], new_images = fut.result()
+            images.update(new_images)
+            done_files += 1
+            report_progress()
+
+    try:
+        report_progress()
+        for cond, ref in groups:
+            runs = experiment.runs_of(cond, ref)
+            items = []
+            for spec in runs:
+                record, result = _run_one(spec)
+                records.append(record)
+                done_runs += 1
+                report_progress()
+                items.append((spec, record, result))
+            job = _group_job(experiment, out, cond, ref, items)
+            if pool is None:
+                figures[(cond, ref)], new_images = _write_group(job)
+                images.update(new_images)
+                done_files += 1
+                report_progress()
+            else:
+                pending.append(((cond, ref), pool.submit(_write_group, job)))
+                while len(pending) > 2 * workers:
+                    collect(block=True)
+                collect(block=False)
+        collect(block=True)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    result = ExperimentResult(
+        experiment=experiment,
+        out_dir=out,
+        records=records,
+        figures=figures,
+        images=images,
+        provenance=prov,
+    )
+    result.files = _report.write_report(result)
+    end = time.perf_counter()
+    prov.update(
+        {
+            "end_time": _now(),
+            "wall_time_s": round(end - start, 3),
+            "runs": n_runs,
+            "failed_runs": len(result.failed),
+            "status": "complete",
+        }
+    )
+    _write_json(out / "provenance.json", _public(prov))
+    return result
+
+
+def _public(prov: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in prov.items() if not k.startswith("_")}
+
+
+def _write_json(path: Path, data: Any) -> None:
+    from .io import _write_json as write
+
+    write(path, data)
+
+
+def _group_job(
+    experiment: Experiment, out: Path, cond: str, ref: str, items: list[tuple[RunSpec, Any, Any]]
+) -> dict[str, Any]:
+    cfg = experiment.config
+    first_seed = cfg.seeds[0]
+    results = {}
+    for spec, _record, result in items:
+        if result is not None and spec.seed == first_seed:
+            results[spec.controller.label] = result
+    condition = cfg.condition(cond)
+    return {
+        "out": str(out),
+        "runs": [
+            {
+                "folder": spec.folder,
+                "result": result,
+                "metrics": record.metrics,
+                "toml": config_to_toml(spec.config, comments=False),
+                "mat": cfg.outputs.mat,
+                "error": record.error,
+            }
+            for spec, record, result in items
+        ],
+        "figures": cfg.outputs.figures and bool(results),
+        "results": results,
+        "formats": list(cfg.outputs.formats),
+        "figure_dir": f"figures/{cond}/{ref}",
+        "title": f"{ref.capitalize()}, {condition.label}",
+    }
+
+
+def _write_group(job: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, str]]:
+    """Write the run files and draw the figures of one (condition, reference) group.
+
+    Runs in a worker process (spawn) or in the caller.  Returns the written figure
+    files per figure and the PNGs' embeddable data URIs.
+    """
+    from .io import _atomic_write, write_run
+
+    out = Path(job["out"])
+    for run in job["runs"]:
+        folder = out / run["folder"]
+        if run["result"] is None:
+            folder.mkdir(parents=True, exist_ok=True)
+            failure = {"status": "failed", "error": run["error"]}
+            _write_json(folder / "failed.json", failure)
+            _atomic_write(folder / "run.toml", lambda fh, t=run["toml"]: fh.write(t))
+            continue
+        stale = folder / "failed.json"
+        if stale.exists():
+            stale.unlink()
+        folder.mkdir(parents=True, exist_ok=True)
+        _atomic_write(folder / "run.toml", lambda fh, t=run["toml"]: fh.write(t))
+        if run["mat"]:
+            write_mat(run["result"], folder / "run.mat", metrics=run["metrics"])
+        write_run(run["result"], folder, metrics=run["metrics"])  # config.json last
+    figures: dict[str, list[str]] = {}
+    images: dict[str, str] = {}
+    if not job["figures"]:
+        return figures, images
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from .plotting import plot_comparison, save_figure
+    from .report import embeddable_png, embeddable_svg
+
+    # no suptitle: plotting.py draws the figure legend where the suptitle goes (they
+    # overlap); the report's captions and the file path name condition and reference
+    figs = plot_comparison(job["results"], title=None)
+    formats = job["formats"]
+    for name, fig in figs.items():
+        base = out / job["figure_dir"] / name
+        paths = save_figure(fig, base, formats=formats[:1])
+        if len(formats) > 1:
+            # the layout is settled by the first draw: keep it for the other formats
+            # instead of running the constrained layout again (a third of the time)
+            fig.set_layout_engine("none")
+            paths += save_figure(fig, base, formats=formats[1:])
+        rel = [p.relative_to(out).as_posix() for p in paths]
+        figures[name] = rel
+        png = [p for p in paths if p.suffix == ".png"]
+        if png:
+            images[rel[paths.index(png[0])]] = embeddable_png(png[0])
+        elif any(p.suffix == ".svg" for p in paths):
+            svg = next(p for p in paths if p.suffix == ".svg")
+            images[rel[paths.index(svg)]] = embeddable_svg(svg)
+        fig.clear()
+    return figures, images
+
+
+def write_mat(result: Any, path: str | os.PathLike[str], metrics: dict | None = None) -> Path:
+    """Write a run as a MATLAB ``.mat`` file (``scipy.io.savemat``), atomically.
+
+    Variables: every column of ``timeseries.csv`` as a column vector (``t``, ``x``,
+    ``y``, ``phi``, ``x_ref``, ..., ``u1``, ..., ``w11``, ...), and the JSON texts
+    ``config_json`` and ``metrics_json``.
+    """
+    import numpy as np
+    import scipy.io
+
+    from .io import _atomic_write, _clean, _json_default
+
+    cols = result.columns()
+    data: dict[str, Any] = {n: np.asarray(v, dtype=float).reshape(-1, 1) for n, v in cols.items()}
+    data["config_json"] = json.dumps(_clean(result.config), default=_json_default)
+    if metrics is not None:
+        data["metrics_json"] = json.dumps(_clean(metrics))
+    target = Path(path)
+    _atomic_write(
+        target,
+        lambda fh: scipy.io.savemat(fh, data, do_compression=True, oned_as="column"),
+        binary=True,
+    )
+    return target
+
+
+def run_counts(experiment: Experiment) -> dict[str, int]:
+    """Numbers of conditions, references, controllers, seeds and runs."""
+    c = experiment.config
+    return {
+        "conditions": len(c.conditions),
+        "references": len(c.references),
+        "controllers": len(c.controllers),
+        "seeds": len(c.seeds),
+        "runs": len(experiment.runs),
+    }
+
+
+def iter_records(
+    records: Iterable[RunRecord], condition: str, reference: str, controller: str
+) -> list[RunRecord]:
+    """The records of one (condition, reference, controller), all seeds."""
+    return [
+        r
+        for r in records
+        if r.spec.condition.name == condition
+        and r.spec.reference == reference
+        and r.spec.controller.name == controller
+    ]

@@ -1,0 +1,1377 @@
+"""Tables, verdicts and the report of an experiment (``omnirobot reproduce``).
+
+Everything here is computed from the runs of one invocation
+(:class:`~omnirobot.experiments.ExperimentResult`): the paper's printed values
+(:mod:`omnirobot.paper`) are only ever shown *beside* ours, never used as ours.
+
+* :func:`aggregate` -- the indicators per (condition, reference, controller), averaged
+  over the seeds;
+* :func:`build_table`, :func:`table_markdown`, :func:`table_csv` -- Tables I-IV in the
+  paper's layout (POT %, e_ss, t_ss for x_w, y_w and phi_w; one column group per
+  controller; ours and the paper's printed value side by side);
+* :func:`summary_csv` -- one row per run and axis;
+* :func:`evaluate_claims` -- a verdict (reproduced / partly / not reproduced) per claim
+  of the paper, each by an explicit rule stated next to it;
+* :func:`assumptions` -- every setting the paper does not fix, read from the resolved
+  configuration;
+* :func:`render_markdown`, :func:`markdown_to_html` -- ``report.md`` and the
+  self-contained ``report.html`` (figures embedded as base64 PNG data URIs);
+* :func:`write_report` -- all of the above into the output folder, atomically.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import io
+import math
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from .paper import PAPER_TABLES, TABLE_NUMBERS, paper_value
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .experiments import ExperimentResult, RunRecord
+
+__all__ = [
+    "Claim",
+    "Table",
+    "aggregate",
+    "assumptions",
+    "build_table",
+    "embeddable_png",
+    "evaluate_claims",
+    "markdown_to_html",
+    "render_markdown",
+    "summary_csv",
+    "table_csv",
+    "table_markdown",
+    "write_report",
+]
+
+AXES = ("x", "y", "phi")
+ROW_LABELS = {"x": "x_w", "y": "y_w", "phi": "phi_w"}
+UNITS = {"x": "m", "y": "m", "phi": "rad"}
+INDICATORS = ("POT", "e_ss", "t_ss")
+DASH = "—"
+CONSTANT_REF = "n/a (constant ref.)"
+NOT_SETTLED = "not settled"
+FAILED = "failed"
+FIGURE_NUMBERS = {"circle": "4", "rose": "5", "astroid": "6", "eight": "7"}
+FIGURE_TITLES = {
+    "path": "x-y path",
+    "states": "x and y against time",
+    "errors": "tracking errors",
+    "control": "control voltages",
+    "sliding": "sliding variables",
+    "weights": "RBF weights",
+}
+REFERENCE_NAMES = {"eight": "eight-curve", "astroid": "astroid (the paper's 'asteroid')"}
+#: late window of the RMSE used by claim 6: after this fraction of the run
+LATE_FRACTION = 0.2
+#: width of the embedded figures in report.html (pixels)
+EMBED_WIDTH = 1000
+
+
+# ---------------------------------------------------------------------------
+# aggregation over seeds
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class Cell:
+    """Indicators of one (condition, reference, controller), mean over the seeds that
+    finished; ``t_ss`` is None ("not settled") if any seed did not settle."""
+
+    status: str  # "ok", "partial" (some seeds failed) or "failed"
+    n: int
+    n_ok: int
+    errors: list[str]
+    axes: dict[str, dict[str, Any]] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.status != "failed"
+
+    def get(self, axis: str, key: str) -> Any:
+        return self.axes.get(axis, {}).get(key) if self.ok else None
+
+
+def _mean(values: Sequence[float | None]) -> float | None:
+    vals = [v for v in values if v is not None]
+    if not vals or len(vals) != len(values):
+        return None
+    return math.fsum(vals) / len(vals)
+
+
+def aggregate(records: Iterable[RunRecord]) -> dict[tuple[str, str, str], Cell]:
+    """``{(condition, reference, controller): Cell}`` in run order."""
+    groups: dict[tuple[str, str, str], list[RunRecord]] = {}
+    for rec in records:
+        key = (rec.spec.condition.name, rec.spec.reference, rec.spec.controller.name)
+        groups.setdefault(key, []).append(rec)
+    out: dict[tuple[str, str, str], Cell] = {}
+    for key, recs in groups.items():
+        ok = [r for r in recs if r.ok]
+        errors = [f"seed {r.spec.seed}: {r.error}" for r in recs if not r.ok]
+        status = "ok" if len(ok) == len(recs) else ("partial" if ok else "failed")
+        cell = Cell(status, len(recs), len(ok), errors)
+        if ok:
+            for axis in AXES:
+                rows = [r.metrics[axis] for r in ok]
+                agg = {
+                    k: _mean([row.get(k) for row in rows])
+                    for k in ("POT", "e_ss", "rmse", "amplitude", "max_abs_error")
+                }
+                agg["t_ss"] = _mean([row.get("t_ss") for row in rows])
+                agg["note"] = rows[0].get("note")
+                cell.axes[axis] = agg
+            for k in ("direction_change_error", "rmse_xy_late"):
+                cell.extra[k] = _mean([r.extra.get(k) for r in ok])
+            cell.extra["e0"] = ok[0].extra.get("e0")
+            chat = [r.metrics.get("control", {}).get("chattering_index") for r in ok]
+            cell.extra["chattering"] = _mean([math.fsum(c) / len(c) if c else None for c in chat])
+        out[key] = cell
+    return out
+
+
+# ---------------------------------------------------------------------------
+# formatting
+# ---------------------------------------------------------------------------
+
+
+def _fmt_ours(indicator: str, value: float | None, note: str | None) -> str:
+    if indicator in ("POT", "t_ss") and note:
+        return CONSTANT_REF
+    if value is None:
+        return NOT_SETTLED if indicator == "t_ss" else DASH
+    if indicator == "POT":
+        return f"{value:.2f}"
+    if indicator == "e_ss":
+        return f"{value:.3g}"
+    return f"{value:.3f}"
+
+
+def _fmt_paper(indicator: str, value: float | None) -> str:
+    if value is None:
+        return DASH
+    return f"{value:.3f}" if indicator == "e_ss" else f"{value:.2f}"
+
+
+def _csv_ours(indicator: str, value: float | None, note: str | None) -> str:
+    if indicator in ("POT", "t_ss") and note:
+        return "n/a"
+    if value is None:
+        return NOT_SETTLED if indicator == "t_ss" else ""
+    return repr(float(value))
+
+
+def _num(value: Any) -> str:
+    """Full-precision CSV text of a value (empty for None)."""
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def _g(value: float | None, spec: str = ".3g", none: str = DASH) -> str:
+    return none if value is None else format(value, spec)
+
+
+def _md_cell(text: str) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def _md_table(header: Sequence[str], rows: Iterable[Sequence[Any]], align: str = "") -> str:
+    header = list(header)
+    align = align or ("l" + "r" * (len(header) - 1))
+    seps = [":---" if a == "l" else ("---:" if a == "r" else ":---:") for a in align]
+    lines = ["| " + " | ".join(_md_cell(h) for h in header) + " |"]
+    lines.append("| " + " | ".join(seps) + " |")
+    for row in rows:
+        lines.append("| " + " | ".join(_md_cell(c) for c in row) + " |")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------
+# Tables I-IV
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class Table:
+    """One table in the paper's layout: rows x_w, y_w, phi_w; per controller POT, e_ss,
+    t_ss, ours and the paper's printed value."""
+
+    condition: str
+    condition_label: str
+    reference: str
+    number: str | None
+    controllers: list[tuple[str, str]]  # (name, label)
+    #: rows[axis][controller][indicator] = (ours, ours_note, paper)
+    rows: dict[str, dict[str, dict[str, tuple[float | None, str | None, float | None]]]]
+    status: dict[str, str]  # controller -> "ok" / "partial" / "failed"
+    n_seeds: int
+    paper_shown: bool
+
+    @property
+    def stem(self) -> str:
+        return f"table_{self.number}_{self.reference}" if self.number else f"table_{self.reference}"
+
+    @property
+    def title(self) -> str:
+        name = REFERENCE_NAMES.get(self.reference, self.reference)
+        head = f"Table {self.number}" if self.number else "Table"
+        return f"{head}: {name} reference, condition {self.condition_label!r}"
+
+
+def build_table(result: ExperimentResult, condition: str, reference: str) -> Table:
+    """The table of one (condition, reference) from the runs' metrics."""
+    exp = result.experiment.config
+    agg = aggregate(result.records)
+    cond = exp.condition(condition)
+    shown = cond.paper == "nominal"
+    rows: dict[str, dict[str, dict[str, tuple]]] = {}
+    status = {}
+    for axis in AXES:
+        rows[axis] = {}
+        for ctrl in exp.controllers:
+            cell = agg[(condition, reference, ctrl.name)]
+            status[ctrl.name] = cell.status
+            entry = {}
+            for ind in INDICATORS:
+                ours = cell.get(axis, ind)
+                note = cell.get(axis, "note")
+                paper = None
+                if shown and ctrl.paper != "none":
+                    paper = paper_value(reference, ctrl.paper, axis, ind)
+                entry[ind] = (ours, note, paper)
+            rows[axis][ctrl.name] = entry
+    return Table(
+        condition=condition,
+        condition_label=cond.label or condition,
+        reference=reference,
+        number=TABLE_NUMBERS.get(reference),
+        controllers=[(c.name, c.label or c.name) for c in exp.controllers],
+        rows=rows,
+        status=status,
+        n_seeds=len(exp.seeds),
+        paper_shown=shown,
+    )
+
+
+_HEAD = {"POT": "POT (%)", "e_ss": "e_ss (m; rad)", "t_ss": "t_ss (s)"}
+
+
+def table_markdown(table: Table) -> str:
+    """The table as Markdown: a bold title line, the table and a legend."""
+    header = ["Response"]
+    for _, label in table.controllers:
+        for ind in INDICATORS:
+            header += [f"{label} {_HEAD[ind]}", "paper"]
+    body = []
+    for axis in AXES:
+        row = [ROW_LABELS[axis]]
+        for name, _ in table.controllers:
+            for ind in INDICATORS:
+                ours, note, paper = table.rows[axis][name][ind]
+                text = FAILED if table.status[name] == "failed" else _fmt_ours(ind, ours, note)
+                row += [text, _fmt_paper(ind, paper)]
+        body.append(row)
+    legend = [
+        "Ours from this invocation's runs; **paper** = the value printed in the paper "
+        f"({DASH} where it prints none). e_ss in m for x_w, y_w and in rad for phi_w. "
+        "POT 2 decimals, e_ss 3 significant digits, t_ss 3 decimals; full precision in "
+        "the CSV."
+    ]
+    if not table.paper_shown:
+        legend.append("The paper prints no table for this condition.")
+    if table.n_seeds > 1:
+        legend.append(f"Mean over {table.n_seeds} seeds (t_ss: not settled if any seed is not).")
+    failed = [lab for n, lab in table.controllers if table.status[n] != "ok"]
+    if failed:
+        legend.append(f"Failed runs: {', '.join(failed)} (see the report).")
+    return f"**{table.title}**\n\n{_md_table(header, body)}\n\n" + " ".join(legend) + "\n"
+
+
+def table_csv(table: Table) -> str:
+    """The table as CSV, full precision; ``not settled``, ``n/a`` (constant reference)
+    and ``failed`` as text, empty where the paper prints no value."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    header = ["response"]
+    for name, _ in table.controllers:
+        for col in ("POT_pct", "e_ss", "t_ss_s"):
+            header += [f"{name}_{col}", f"{name}_{col}_paper"]
+    writer.writerow(header)
+    for axis in AXES:
+        row = [ROW_LABELS[axis]]
+        for name, _ in table.controllers:
+            for ind in INDICATORS:
+                ours, note, paper = table.rows[axis][name][ind]
+                text = FAILED if table.status[name] == "failed" else _csv_ours(ind, ours, note)
+                row += [text, _num(paper)]
+        writer.writerow(row)
+    return buf.getvalue()
+
+
+SUMMARY_COLUMNS = (
+    "condition",
+    "reference",
+    "controller",
+    "label",
+    "controller_type",
+    "seed",
+    "status",
+    "axis",
+    "amplitude",
+    "POT_pct",
+    "e_ss",
+    "t_ss_s",
+    "rmse",
+    "iae",
+    "ise",
+    "itae",
+    "max_abs_error",
+    "transient_overshoot_pct",
+    "transient_settling_time_s",
+    "reaching_time_s",
+    "e0",
+    "rmse_xy_late",
+    "direction_change_error",
+    "control_energy",
+    "chattering_index",
+    "u_max_abs",
+    "note",
+    "error",
+    "run_dir",
+)
+
+
+def summary_csv(records: Iterable[RunRecord]) -> str:
+    """One row per run and axis (``SUMMARY_COLUMNS``), full precision."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(SUMMARY_COLUMNS)
+    for rec in records:
+        spec = rec.spec
+        head = [
+            spec.condition.name,
+            spec.reference,
+            spec.controller.name,
+            spec.controller.label,
+            spec.config.controller.type,
+            spec.seed,
+            "ok" if rec.ok else "failed",
+        ]
+        control = (rec.metrics or {}).get("control", {})
+        for j, axis in enumerate(AXES):
+            m = (rec.metrics or {}).get(axis, {})
+            e0 = rec.extra.get("e0")
+            row = head + [
+                axis,
+                _num(m.get("amplitude")),
+                _num(m.get("POT")),
+                _num(m.get("e_ss")),
+                _num(m.get("t_ss")),
+                _num(m.get("rmse")),
+                _num(m.get("iae")),
+                _num(m.get("ise")),
+                _num(m.get("itae")),
+                _num(m.get("max_abs_error")),
+                _num(m.get("transient_overshoot_pct")),
+                _num(m.get("transient_settling_time")),
+                _num(m.get("reaching_time")),
+                _num(e0[j] if e0 else None),
+                _num(rec.extra.get("rmse_xy_late")),
+                _num(rec.extra.get("direction_change_error")),
+                _num(control.get("energy")),
+                _num((control.get("chattering_index") or [None] * 3)[j]),
+                _num((control.get("max_abs") or [None] * 3)[j]),
+                m.get("note") or "",
+                rec.error or "",
+                spec.folder,
+            ]
+            writer.writerow(row)
+    return buf.getvalue()
+
+
+# ---------------------------------------------------------------------------
+# claims
+# ---------------------------------------------------------------------------
+
+REPRODUCED, PARTLY, NOT_REPRODUCED, NOT_EVALUATED = (
+    "reproduced",
+    "partly",
+    "not reproduced",
+    "not evaluated",
+)
+
+
+@dataclass
+class Claim:
+    """One claim of the paper and our verdict on it."""
+
+    id: str
+    claim: str
+    source: str
+    rule: str
+    verdict: str
+    summary: str
+    evidence: str = ""
+
+
+@dataclass
+class _Roles:
+    smc: Any
+    asmc: Any
+    nominal: Any
+    noise: Any
+    beyond: list[Any]
+
+
+def _roles(result: ExperimentResult) -> _Roles:
+    exp = result.experiment.config
+    first = lambda items, pred: next((i for i in items if pred(i)), None)  # noqa: E731
+    return _Roles(
+        smc=first(exp.controllers, lambda c: c.paper == "smc"),
+        asmc=first(exp.controllers, lambda c: c.paper == "asmc-rbf"),
+        nominal=first(exp.conditions, lambda c: c.paper == "nominal"),
+        noise=first(exp.conditions, lambda c: c.paper == "noise"),
+        beyond=[c for c in exp.conditions if c.paper == "none"],
+    )
+
+
+def _lower(a: float | None, b: float | None) -> bool:
+    """``a < b`` with None as +infinity (a run that never settles); ties are not lower."""
+    a = math.inf if a is None else a
+    b = math.inf if b is None else b
+    return a < b
+
+
+def _paper_better_count(reference: str) -> int | None:
+    table = PAPER_TABLES.get(reference)
+    if not table:
+        return None
+    n = 0
+    for axis in ("x", "y"):
+        for i in range(3):
+            if table["asmc-rbf"][axis][i] < table["smc"][axis][i]:
+                n += 1
+    return n
+
+
+def _not_evaluated(cid: str, claim: str, source: str, why: str) -> Claim:
+    return Claim(cid, claim, source, "-", NOT_EVALUATED, why)
+
+
+def evaluate_claims(result: ExperimentResult) -> list[Claim]:
+    """A verdict per claim of the paper, each computed by the rule stated with it."""
+    exp = result.experiment.config
+    agg = aggregate(result.records)
+    r = _roles(result)
+    refs = list(exp.references)
+    band = result.experiment.runs[0].config.metrics.band if result.experiment.runs else 0.02
+    claims: list[Claim] = []
+    need = []
+    if r.smc is None or r.asmc is None:
+        need.append("controllers with paper = 'smc' and paper = 'asmc-rbf'")
+    if r.nominal is None:
+        need.append("a condition with paper = 'nominal'")
+    if need:
+        why = "the experiment has no " + " and no ".join(need)
+        return [_not_evaluated("all", "every claim", "-", why)]
+    S, A = r.smc.name, r.asmc.name
+    SL, AL = r.smc.label, r.asmc.label
+    paper_conds = [c for c in (r.nominal, r.noise) if c is not None]
+
+    # (1) stable without steady-state error -----------------------------------------
+    rows, n_bad, n_fail, n_all = [], 0, 0, 0
+    for cond in paper_conds:
+        for ref in refs:
+            for ctrl in (r.smc, r.asmc):
+                cell = agg[(cond.name, ref, ctrl.name)]
+                n_all += 1
+                if not cell.ok or cell.status == "partial":
+                    n_fail += 1
+                    rows.append([cond.name, ref, ctrl.label, FAILED, FAILED, FAILED, "no"])
+                    continue
+                rel = []
+                for axis in ("x", "y"):
+                    amp = cell.get(axis, "amplitude") or math.nan
+                    rel.append(cell.get(axis, "e_ss") / amp)
+                passed = all(v <= band for v in rel)
+                n_bad += 0 if passed else 1
+                rows.append(
+                    [
+                        cond.name,
+                        ref,
+                        ctrl.label,
+                        "finished",
+                        f"{100 * rel[0]:.3g} %",
+                        f"{100 * rel[1]:.3g} %",
+                        "yes" if passed else "no",
+                    ]
+                )
+    verdict = NOT_REPRODUCED if n_fail else (REPRODUCED if n_bad == 0 else PARTLY)
+    claims.append(
+        Claim(
+            "1",
+            "The system responses are stable without steady-state error.",
+            "Abstract; Section V",
+            f"Over the paper's conditions ({', '.join(c.name for c in paper_conds)}), both "
+            f"controllers, every reference: **reproduced** if every run finishes (no "
+            f"divergence) and e_ss <= {100 * band:g} % of the reference amplitude A on x_w "
+            f"and y_w (the settling band of t_ss); **partly** if every run finishes but some "
+            f"exceed it; **not reproduced** if any run diverges.",
+            verdict,
+            f"{n_all - n_fail} of {n_all} runs finished; {n_all - n_fail - n_bad} of "
+            f"{n_all - n_fail} have e_ss <= {100 * band:g} % of A on x_w and y_w.",
+            _md_table(
+                [
+                    "condition",
+                    "reference",
+                    "controller",
+                    "run",
+                    "e_ss,x / A",
+                    "e_ss,y / A",
+                    f"<= {100 * band:g} %",
+                ],
+                rows,
+                "llllrrl",
+            ),
+        )
+    )
+
+    # (2) overshoot 0.4 % ----------------------------------------------------------------
+    rows, ok_refs = [], 0
+    for ref in refs:
+        cell = agg[(r.nominal.name, ref, A)]
+        paper_pot = [paper_value(ref, "asmc-rbf", ax, "POT") for ax in ("x", "y")]
+        paper_max = max(paper_pot) if None not in paper_pot else None
+        if not cell.ok:
+            rows.append([ref, FAILED, FAILED, FAILED, _fmt_paper("POT", paper_max), "no"])
+            continue
+        pots = [cell.get(ax, "POT") for ax in ("x", "y")]
+        top = max(pots)
+        ok_refs += top <= 0.4
+        rows.append(
+            [
+                ref,
+                f"{pots[0]:.3g}",
+                f"{pots[1]:.3g}",
+                f"{top:.3g}",
+                _fmt_paper("POT", paper_max),
+                "yes" if top <= 0.4 else "no",
+            ]
+        )
+    verdict = REPRODUCED if ok_refs == len(refs) else (PARTLY if ok_refs else NOT_REPRODUCED)
+    claims.append(
+        Claim(
+            "2",
+            "The overshoots achieve 0.4 %.",
+            "Abstract ('archive 0.4 (%)')",
+            f"{AL}, condition {r.nominal.name!r}, per reference the larger POT of x_w and "
+            f"y_w: **reproduced** if <= 0.4 % on every reference, **partly** if on some, "
+            f"**not reproduced** if on none. (The paper's own Table III prints POT = 3.30 % "
+            f"for {AL} on x_w.)",
+            verdict,
+            f"max POT <= 0.4 % on {ok_refs} of {len(refs)} references.",
+            _md_table(
+                ["reference", "POT x_w (%)", "POT y_w (%)", "max (%)", "paper max (%)", "<= 0.4 %"],
+                rows,
+                "lrrrrr",
+            ),
+        )
+    )
+
+    # (3) per reference: GD-ASMC-RBF better than SMC --------------------------------------
+    names = [(ax, ind) for ax in ("x", "y") for ind in INDICATORS]
+    for ref in refs:
+        cs, ca = agg[(r.nominal.name, ref, S)], agg[(r.nominal.name, ref, A)]
+        paper_n = _paper_better_count(ref)
+        paper_text = f"{paper_n} of 6" if paper_n is not None else "no table"
+        number = TABLE_NUMBERS.get(ref)
+        where = f"Table {number} and its text" if number else "Section IV"
+        claim_text = f"{ref}: the system responses with {AL} are better than with {SL}."
+        rule = (
+            f"Condition {r.nominal.name!r}; count the 6 indicators (POT, e_ss, t_ss of x_w "
+            f"and y_w) on which {AL} is strictly lower than {SL} (t_ss 'not settled' counts "
+            f"as infinite; ties do not count): **reproduced** if >= 5 of 6 (what the paper's "
+            f"own tables give: 5 or 6), **partly** if 3-4, **not reproduced** if <= 2."
+        )
+        if not (cs.ok and ca.ok):
+            bad = SL if not cs.ok else AL
+            claims.append(
+                Claim(
+                    f"3-{ref}",
+                    claim_text,
+                    where,
+                    rule,
+                    NOT_REPRODUCED if not ca.ok else PARTLY,
+                    f"the {bad} run failed.",
+                )
+            )
+            continue
+        rows, n = [], 0
+        for ax, ind in names:
+            vs, va = cs.get(ax, ind), ca.get(ax, ind)
+            better = _lower(va, vs)
+            n += better
+            rows.append(
+                [
+                    f"{ind} {ROW_LABELS[ax]}",
+                    _evidence(ind, vs),
+                    _evidence(ind, va),
+                    "yes" if better else "no",
+                    _paper_cmp(ref, ax, ind),
+                ]
+            )
+        verdict = REPRODUCED if n >= 5 else (PARTLY if n >= 3 else NOT_REPRODUCED)
+        claims.append(
+            Claim(
+                f"3-{ref}",
+                claim_text,
+                where,
+                rule,
+                verdict,
+                f"{AL} lower on {n} of 6 indicators (paper's table: {paper_text}).",
+                _md_table(["indicator", SL, AL, f"{AL} lower", "paper: ASMC lower"], rows, "lrrll"),
+            )
+        )
+
+    # (4) rose with noise: better steady-state error ----------------------------------------
+    c4 = "With noise, GD-ASMC-RBF drives the system to the (rose) reference with a better steady-state error."  # noqa: E501
+    if r.noise is None or "rose" not in refs:
+        claims.append(
+            _not_evaluated("4", c4, "Section IV, Table II text", "no noise condition or no rose")
+        )
+    else:
+        rows = []
+        for ref in refs:
+            cs, ca = agg[(r.noise.name, ref, S)], agg[(r.noise.name, ref, A)]
+            cells = []
+            for ax in ("x", "y"):
+                vs, va = cs.get(ax, "e_ss"), ca.get(ax, "e_ss")
+                cells += [_g(vs), _g(va), "yes" if _lower(va, vs) else "no"]
+            rows.append([ref, *cells])
+        cs, ca = agg[(r.noise.name, "rose", S)], agg[(r.noise.name, "rose", A)]
+        n = sum(_lower(ca.get(ax, "e_ss"), cs.get(ax, "e_ss")) for ax in ("x", "y"))
+        verdict = REPRODUCED if n == 2 else (PARTLY if n == 1 else NOT_REPRODUCED)
+        claims.append(
+            Claim(
+                "4",
+                c4,
+                "Section IV, text of Table II / Fig. 5",
+                f"Condition {r.noise.name!r}, rose: {AL}'s e_ss lower than {SL}'s on both "
+                f"x_w and y_w: **reproduced**; on one: **partly**; on none: **not "
+                f"reproduced**. (Other references shown for context; not part of the rule.)",
+                verdict,
+                f"rose with noise: {AL} e_ss lower on {n} of 2 axes.",
+                _md_table(
+                    [
+                        "reference",
+                        f"{SL} e_ss,x (m)",
+                        f"{AL} e_ss,x (m)",
+                        "lower",
+                        f"{SL} e_ss,y (m)",
+                        f"{AL} e_ss,y (m)",
+                        "lower",
+                    ],
+                    rows,
+                    "lrrlrrl",
+                ),
+            )
+        )
+
+    # (5) astroid: SMC worse at direction changes, larger e_ss -------------------------------
+    c5 = (
+        "Astroid: when the trajectory changes direction, the classical SMC can't track the "
+        "reference as well as GD-ASMC-RBF, resulting in larger steady-state error."
+    )
+    if "astroid" not in refs:
+        claims.append(_not_evaluated("5", c5, "Section IV, Fig. 6", "no astroid reference"))
+    else:
+        rows = []
+        checks = 0
+        conds = [c for c in (r.nominal, r.noise) if c is not None]
+        for cond in conds:
+            cs, ca = agg[(cond.name, "astroid", S)], agg[(cond.name, "astroid", A)]
+            items = [
+                ("e_ss x_w (m)", cs.get("x", "e_ss"), ca.get("x", "e_ss")),
+                ("e_ss y_w (m)", cs.get("y", "e_ss"), ca.get("y", "e_ss")),
+                (
+                    "direction-change error (m)",
+                    cs.extra.get("direction_change_error"),
+                    ca.extra.get("direction_change_error"),
+                ),
+            ]
+            for label, vs, va in items:
+                larger = _lower(va, vs)
+                if cond is r.nominal:
+                    checks += larger
+                rows.append([cond.name, label, _g(vs), _g(va), "yes" if larger else "no"])
+        verdict = REPRODUCED if checks == 3 else (PARTLY if checks else NOT_REPRODUCED)
+        claims.append(
+            Claim(
+                "5",
+                c5,
+                "Section IV, text of Table III / Fig. 6",
+                f"Condition {r.nominal.name!r}, astroid, three checks: {SL}'s e_ss larger "
+                f"than {AL}'s on x_w, on y_w, and {SL}'s direction-change error larger "
+                f"(mean over the cusps at t >= 2 s of the peak position error |(e_x, e_y)| "
+                f"within +-0.1 s of the cusp). **reproduced**: 3 of 3; **partly**: 1-2; "
+                f"**not reproduced**: 0. (The noise condition is shown for context.)",
+                verdict,
+                f"{checks} of 3 checks hold ({SL} larger).",
+                _md_table(["condition", "indicator", SL, AL, f"{SL} larger"], rows, "llrrl"),
+            )
+        )
+
+    # (6) adapts to changes of the control conditions -----------------------------------------
+    c6 = (
+        "By the online training of the RBF networks, the SMC law can adapt to the changes "
+        "of control conditions (road friction, moment of inertia, ...)."
+    )
+    if not r.beyond:
+        claims.append(
+            _not_evaluated("6", c6, "Abstract; Sections III.B, V", "no beyond-paper condition")
+        )
+    else:
+        rows = []
+        better = worse = total = 0
+        for cond in r.beyond:
+            for ref in refs:
+                cs, ca = agg[(cond.name, ref, S)], agg[(cond.name, ref, A)]
+                total += 1
+                if not (cs.ok and ca.ok):
+                    outcome = "worse" if not ca.ok and cs.ok else ("better" if ca.ok else "-")
+                    better += outcome == "better"
+                    worse += outcome == "worse"
+                    rows.append(
+                        [
+                            cond.name,
+                            ref,
+                            _ess_xy(cs),
+                            _ess_xy(ca),
+                            _g(cs.extra.get("rmse_xy_late")) if cs.ok else FAILED,
+                            _g(ca.extra.get("rmse_xy_late")) if ca.ok else FAILED,
+                            outcome,
+                        ]
+                    )
+                    continue
+                es = cs.get("x", "e_ss") + cs.get("y", "e_ss")
+                ea = ca.get("x", "e_ss") + ca.get("y", "e_ss")
+                rs, ra = cs.extra.get("rmse_xy_late"), ca.extra.get("rmse_xy_late")
+                lower = (ea < es) + _lower(ra, rs)
+                outcome = "better" if lower == 2 else ("mixed" if lower == 1 else "worse")
+                better += outcome == "better"
+                worse += outcome == "worse"
+                rows.append([cond.name, ref, _g(es), _g(ea), _g(rs), _g(ra), outcome])
+        frac = better / total if total else 0.0
+        verdict = REPRODUCED if frac >= 0.75 else (PARTLY if frac >= 0.25 else NOT_REPRODUCED)
+        late = f"t >= {LATE_FRACTION:g} T"
+        claims.append(
+            Claim(
+                "6",
+                c6,
+                "Abstract; Sections III.B and V (no simulation in the paper)",
+                f"Conditions beyond the paper ({', '.join(c.name for c in r.beyond)}) x "
+                f"references: a pair counts as *better* if {AL} has both the lower "
+                f"e_ss,x + e_ss,y and the lower RMSE of the position error |(e_x, e_y)| over "
+                f"{late} (after the initial transient), *mixed* if one, *worse* if neither "
+                f"(a run that diverges is worse than one that does not). **reproduced** if "
+                f">= 75 % of the pairs are better, **partly** if >= 25 %, **not reproduced** "
+                f"otherwise.",
+                verdict,
+                f"{AL} better in {better} of {total} pairs ({100 * frac:.0f} %), worse in {worse}.",
+                _md_table(
+                    [
+                        "condition",
+                        "reference",
+                        f"{SL} e_ss,x+y (m)",
+                        f"{AL} e_ss,x+y (m)",
+                        f"{SL} RMSE {late} (m)",
+                        f"{AL} RMSE {late} (m)",
+                        f"{AL} is",
+                    ],
+                    rows,
+                    "llrrrrl",
+                ),
+            )
+        )
+
+    # (7) finite-time convergence -------------------------------------------------------------
+    rows, finite, count = [], 0, 0
+    for cond in paper_conds:
+        for ref in refs:
+            cell = agg[(cond.name, ref, A)]
+            cells = []
+            for ax in ("x", "y"):
+                t_ss = cell.get(ax, "t_ss") if cell.ok else None
+                count += 1
+                finite += t_ss is not None
+                cells.append(FAILED if not cell.ok else _fmt_ours("t_ss", t_ss, None))
+            rows.append([cond.name, ref, *cells])
+    frac = finite / count if count else 0.0
+    verdict = REPRODUCED if finite == count else (PARTLY if frac >= 0.5 else NOT_REPRODUCED)
+    claims.append(
+        Claim(
+            "7",
+            "The trajectory tracking errors converge to small regions in finite time.",
+            "Section I; Section V",
+            f"{AL}, the paper's conditions ({', '.join(c.name for c in paper_conds)}), x_w "
+            f"and y_w: t_ss (the time after which |e| stays within {100 * band:g} % of A) "
+            f"is finite for **every** axis and run: **reproduced**; for at least half: "
+            f"**partly**; otherwise **not reproduced**.",
+            verdict,
+            f"t_ss finite on {finite} of {count} (run, axis) pairs.",
+            _md_table(["condition", "reference", "t_ss x_w (s)", "t_ss y_w (s)"], rows, "llrr"),
+        )
+    )
+    return claims
+
+
+def _evidence(indicator: str, value: float | None) -> str:
+    """A value in a claim's evidence: 3 significant digits (enough to show why two
+    values that print alike in a table compare as they do)."""
+    if value is None:
+        return NOT_SETTLED if indicator == "t_ss" else DASH
+    return f"{value:.3g}"
+
+
+def _ess_xy(cell) -> str:
+    if not cell.ok:
+        return FAILED
+    return _g(cell.get("x", "e_ss") + cell.get("y", "e_ss"))
+
+
+def _paper_cmp(ref: str, axis: str, ind: str) -> str:
+    vs, va = paper_value(ref, "smc", axis, ind), paper_value(ref, "asmc-rbf", axis, ind)
+    if vs is None or va is None:
+        return DASH
+    return ("yes" if va < vs else "no") + f" ({_fmt_paper(ind, va)} vs {_fmt_paper(ind, vs)})"
+
+
+# ---------------------------------------------------------------------------
+# assumptions
+# ---------------------------------------------------------------------------
+
+
+def _vec(values: Sequence[float], unit: str = "") -> str:
+    text = "(" + ", ".join(f"{v:g}" for v in values) + ")"
+    return f"{text} {unit}".rstrip()
+
+
+def assumptions(result: ExperimentResult) -> list[str]:
+    """Every setting the paper does not fix, read from the resolved configuration
+    (Markdown bullet items)."""
+    from .config import RunConfig
+    from .controllers import default_centres
+
+    exp = result.experiment.config
+    base = RunConfig.model_validate(exp.base)
+    ref, sim, ctrl, rbf, met = (
+        base.reference,
+        base.simulation,
+        base.controller,
+        base.controller.rbf,
+        base.metrics,
+    )
+    agg = aggregate(result.records)
+    centres = default_centres(rbf.n_units, 5, rbf.centre_span)[:, 0]
+    items = [
+        "**Our numbers are never the paper's.** Every value in the tables marked as ours "
+        "comes from the runs of this invocation; the paper's printed values "
+        "(`omnirobot.paper`) are only shown beside them.",
+        f"**References** (the paper gives no sizes or speeds): curves "
+        f"`centre + A P(omega t + phase)` with amplitude A = {ref.amplitude:g} m, "
+        f"omega = {ref.omega:g} rad/s (period {2 * math.pi / ref.omega:.3f} s), centre "
+        f"{_vec(ref.centre, 'm')}, phase {ref.phase:g} rad; rose r = A cos(n s) with "
+        f"n = {ref.petals:g}; heading reference '{ref.heading.kind}' "
+        f"(value {ref.heading.value:g} rad"
+        + (
+            "): phi_d is constant, so POT and t_ss of phi_w are undefined (n/a)."
+            if ref.heading.kind == "constant"
+            else ")."
+        ),
+        f"**Start** (not in the paper): robot at q0 = {_vec(sim.q0)} (m, m, rad), "
+        f"velocity {_vec(sim.qd0)} (m/s, m/s, rad/s). Initial tracking error e(0), "
+        "from the runs: "
+        + "; ".join(f"{name} {_vec(e0, '(m, m, rad)')}" for name, e0 in _initial_errors(agg))
+        + ".",
+        f"**Timing** (not in the paper; it used MATLAB/Simulink, solver and step unknown): "
+        f"{sim.duration:g} s per run, sampled-data loop with a controller period "
+        f"Ts = {sim.dt:g} s, zero-order hold, {sim.substeps} classic RK4 step(s) per "
+        f"period (NOTES §3).",
+        "**Measurement noise** (the paper says only 'white-noise'): additive Gaussian, "
+        "independent per channel and control period, drawn from one "
+        "`numpy.random.Generator(seed)` so both controllers see the same realisation; per "
+        "condition: "
+        + "; ".join(_noise_text(result, c.name) for c in exp.conditions)
+        + f". Seeds: {', '.join(str(s) for s in exp.seeds)}.",
+        f"**Gains** (the paper's): k = {_vec(ctrl.k)} 1/s, eta = {_vec(ctrl.eta)}; "
+        f"switching function '{ctrl.switching}'"
+        + (
+            " (the paper's sign(S); no boundary layer)."
+            if ctrl.switching == "sign"
+            else f" with boundary layer {ctrl.boundary:g} (the paper uses sign(S))."
+        ),
+        f"**RBF networks** (the paper gives only 5 units per net): form '{rbf.form}' "
+        "(the nets estimate a1, a2, a3 of A_w), "
+        f"{rbf.n_units} units per net, centres c_j (1, 1, 1, 1, 1) with c_j = "
+        f"{_vec(centres)}, width b = {rbf.width:g}, learning rates gamma = "
+        f"{_vec(rbf.gamma)}, initial weights w0 = {rbf.w0:g}, leakage {rbf.leakage:g} 1/s, "
+        f"prior '{rbf.prior}', dead zone {rbf.dead_zone:g}. The weight update law is not "
+        "printed in the paper; ours is the gradient law derived in NOTES §4.",
+        "**Model** (eq. 1): coefficients a1, a2, a3, b1, b2 derived from the paper's robot "
+        f"parameters (NOTES §1; M = {base.robot.M:g} kg, Iv = {base.robot.Iv:g} kg m^2, "
+        f"c = {base.robot.c:g}, L = {base.robot.L:g} m, r = {base.robot.r:g} m, "
+        f"Iw = {base.robot.Iw:g} kg m^2, k = {base.robot.k:g}); misprints of eqs. (12) and "
+        "(21) corrected (NOTES §2). The controllers use D_f = 0 in eqs. (14) and (22) "
+        "(the disturbance is unknown to them).",
+        f"**Indicators** (the paper does not define them; NOTES §5): POT = how far the "
+        f"robot goes beyond the reference's extent, in % of A; t_ss = first time after "
+        f"which |e| <= {100 * met.band:g} % of A for the rest of the run; e_ss = mean |e| "
+        f"over the last {100 * met.ss_fraction:g} % of the run; all on the true state "
+        "(not the noisy measurement).",
+        "**Actuators**: no voltage limit unless a condition sets `plant.u_max`; the "
+        "paper's laws are unbounded. Divergence limit of a run: "
+        f"{base.simulation.divergence_limit:g} (m, m/s, rad, rad/s).",
+    ]
+    differs = [
+        "The paper's reference sizes and speeds are unknown: its e_ss of 0.001-0.023 m "
+        "cannot be compared in absolute terms with ours (unit amplitude, 1 rad/s).",
+        "Our circle, rose and astroid runs start with an error of 1 m in x (the robot at "
+        "the origin, the curve at (A, 0)); the paper does not say where its robot starts, "
+        "and its t_ss of 0.03-0.26 s suggests a much smaller initial error.",
+        "No noise model is given in the paper; ours is a guess (see above), so the noisy "
+        "runs show the kind of effect, not the paper's magnitudes.",
+        "The paper's tables have no phi_w row; ours add it (e_ss only: the heading "
+        "reference is constant).",
+        "The conditions marked 'beyond the paper' are not simulated in the paper at all; "
+        "they test its claim that the adaptive law copes with changed conditions.",
+    ]
+    return (
+        items + ["**Where our setting differs from the paper's:**"] + ["  - " + d for d in differs]
+    )
+
+
+def _initial_errors(agg: dict[tuple[str, str, str], Cell]) -> list[tuple[str, list[float]]]:
+    """``e(0)`` per reference (the first finished run of each)."""
+    seen: dict[str, list[float]] = {}
+    for (_, ref, _), cell in agg.items():
+        if ref not in seen and cell.extra.get("e0"):
+            seen[ref] = cell.extra["e0"]
+    return list(seen.items())
+
+
+def _noise_text(result: ExperimentResult, condition: str) -> str:
+    run = next(r for r in result.experiment.runs if r.condition.name == condition)
+    n = run.config.simulation.noise
+    if n.position_std == 0 and n.velocity_std == 0:
+        return f"{condition}: none"
+    return (
+        f"{condition}: std {n.position_std:g} m, m, rad (pose) and {n.velocity_std:g} "
+        "m/s, m/s, rad/s (velocity)"
+    )
+
+
+# ---------------------------------------------------------------------------
+# report.md
+# ---------------------------------------------------------------------------
+
+
+def _set_text(items: dict[str, Any]) -> str:
+    if not items:
+        return "(base only)"
+    from .config import _toml_value
+
+    return "; ".join(f"`{k} = {_toml_value(v)}`" for k, v in items.items())
+
+
+def _anchor(text: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-")
+
+
+def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[Claim]) -> str:
+    """``report.md``: assumptions, conditions, verdicts, tables, figures, failures."""
+    exp = result.experiment.config
+    prov = result.provenance
+    roles = _roles(result)
+    counts = (
+        f"{len(exp.conditions)} conditions x {len(exp.references)} references x "
+        f"{len(exp.controllers)} controllers x {len(exp.seeds)} seed(s) = "
+        f"{len(result.records)} runs"
+    )
+    n_failed = len(result.failed)
+    out: list[str] = [f"# Reproduction report: {exp.name}", ""]
+    if exp.description:
+        out += [exp.description, ""]
+    out += [
+        "Paper: T. T. Pham, M. T. Le, C.-N. Nguyen, *Omnidirectional Mobile Robot Trajectory "
+        "Tracking Control with Diversity of Inputs*.",
+        "",
+        f"- Experiment: `{result.experiment.source}` (resolved copy: "
+        f"[experiment.toml](experiment.toml)); {counts}"
+        + (f", **{n_failed} failed**" if n_failed else ", all finished")
+        + ".",
+        f"- omnirobot {prov.get('omnirobot_version')}, Python {prov.get('python')}, NumPy "
+        f"{prov.get('numpy')}, Numba {prov.get('numba')}; command line, times and wall time "
+        "in [provenance.json](provenance.json).",
+        "- Rerun: `omnirobot reproduce experiment.toml --out DIR` (same seeds, same "
+        "tables); one run alone: `omnirobot run --config runs/<condition>/<reference>/"
+        "<controller>/run.toml`.",
+    ]
+    if result.experiment.overrides:
+        out.append(
+            "- Overrides (`--set`, applied to base): "
+            + ", ".join(f"`{o}`" for o in result.experiment.overrides)
+        )
+    out += ["", "## Verdicts", ""]
+    out.append(
+        _md_table(
+            ["#", "claim of the paper", "verdict", "numbers"],
+            [[c.id, c.claim, f"**{c.verdict}**", c.summary] for c in claims],
+            "llll",
+        )
+    )
+    out += ["", "Rules and evidence: [Claims](#claims). ", ""]
+
+    out += ["## Assumptions", ""]
+    out += ["The paper does not fix these; they are read from the resolved configuration.", ""]
+    out += [item if item.startswith("  ") else f"- {item}" for item in assumptions(result)]
+
+    out += ["", "## Conditions", ""]
+    rows = []
+    for c in exp.conditions:
+        role = {"nominal": "paper (Tables I-IV)", "noise": "paper (Figs. 4-7)"}.get(
+            c.paper, "beyond the paper"
+        )
+        rows.append([c.name, c.label, role, c.description, _set_text(c.set)])
+    out.append(
+        _md_table(["name", "label", "in the paper", "description", "settings"], rows, "lllll")
+    )
+    out += ["", "Controllers: "]
+    out.append(
+        "; ".join(f"**{c.label}** (`{c.name}`: {_set_text(c.set)})" for c in exp.controllers) + "."
+    )
+
+    out += ["", "## Tables", ""]
+    out.append(
+        "Tables I-IV in the paper's layout, one set per condition; CSV (full precision) "
+        "beside each Markdown file in `tables/<condition>/`, every run and axis in "
+        "[tables/summary.csv](tables/summary.csv)."
+    )
+    for cond in exp.conditions:
+        out += ["", f"### Condition: {cond.label}", ""]
+        if cond.description:
+            out += [cond.description, ""]
+        for t in tables:
+            if t.condition == cond.name:
+                out += [table_markdown(t)]
+
+    out += ["", "## Claims", ""]
+    out.append(
+        "Each verdict follows from the rule written next to it, applied to this "
+        "invocation's runs. Verdict words: reproduced, partly, not reproduced."
+    )
+    for c in claims:
+        out += ["", f"### Claim {c.id}: {c.claim}", ""]
+        out += [
+            f"- Where: {c.source}.",
+            f"- Rule: {c.rule}",
+            f"- **Verdict: {c.verdict}** ({c.summary})",
+            "",
+        ]
+        if c.evidence:
+            out += [c.evidence, ""]
+
+    out += ["## Figures", ""]
+    if not result.figures:
+        out.append("No figures (`outputs.figures = false` or `--no-figures`).")
+    else:
+        labels = " vs ".join(c.label for c in exp.controllers)
+        out.append(
+            f"The paper's Figs. 4-7 for every condition and reference: {labels} (first seed). "
+            "Files (PNG and SVG) in `figures/<condition>/<reference>/`. Poses and errors "
+            "are the true states; the control and sliding panels show the raw samples as a "
+            "light band with a 20-ms moving mean on top."
+        )
+        for cond in exp.conditions:
+            out += ["", f"### Figures: {cond.label}", ""]
+            for ref in exp.references:
+                figs = result.figures.get((cond.name, ref))
+                if not figs:
+                    continue
+                number = FIGURE_NUMBERS.get(ref)
+                head = f"Fig. {number} analogue" if number else "Figures"
+                out += [f"#### {head}: {ref}, {cond.label}", ""]
+                for name, paths in figs.items():
+                    shown = next((p for p in paths if p.endswith(".png")), paths[0])
+                    caption = f"{ref}, {cond.label}: {FIGURE_TITLES.get(name, name)}"
+                    links = ", ".join(f"[{Path(p).suffix[1:]}]({p})" for p in paths)
+                    out += [f"![{caption}]({shown})", "", f"*{caption}* ({links})", ""]
+
+    out += ["## Failed runs", ""]
+    if not result.failed:
+        out.append("None: every run finished.")
+    else:
+        out.append(
+            _md_table(
+                ["condition", "reference", "controller", "seed", "reason"],
+                [
+                    [
+                        r.spec.condition.name,
+                        r.spec.reference,
+                        r.spec.controller.label,
+                        r.spec.seed,
+                        r.error,
+                    ]
+                    for r in result.failed
+                ],
+                "lllrl",
+            )
+        )
+    out += [
+        "",
+        "## Files",
+        "",
+        "- `experiment.toml`: the resolved experiment; `provenance.json`: versions, "
+        "command line, times.",
+        "- `runs/<condition>/<reference>/<controller>/`: `timeseries.csv`, `metrics.json`, "
+        "`config.json`, `run.toml`"
+        + (", `run.mat`" if exp.outputs.mat else "")
+        + " (a failed run: `failed.json`, `run.toml`).",
+        "- `tables/<condition>/table_<I..IV>_<reference>.{md,csv}`, `tables/summary.csv`.",
+        "- `figures/<condition>/<reference>/<figure>.{" + ",".join(exp.outputs.formats) + "}`.",
+        "",
+    ]
+    _ = roles
+    return "\n".join(out)
+
+
+# ---------------------------------------------------------------------------
+# Markdown -> HTML (the subset render_markdown writes)
+# ---------------------------------------------------------------------------
+
+_CSS = """
+body { font-family: -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; max-width: 72em;
+  margin: 2em auto; padding: 0 1.5em; line-height: 1.45; color: #1b1b1b; }
+h1, h2, h3, h4 { line-height: 1.2; } h2 { border-bottom: 1px solid #ccc; padding-bottom: .2em; }
+table { border-collapse: collapse; margin: .8em 0; font-size: .88em; }
+th, td { border: 1px solid #bbb; padding: .25em .5em; vertical-align: top; }
+th { background: #eee; } tr:nth-child(even) td { background: #f7f7f7; }
+td.r, th.r { text-align: right; } td.c, th.c { text-align: center; }
+code { background: #f1f1f1; padding: 0 .2em; font-size: .92em; }
+figure { margin: 1em 0; } img { max-width: 100%; height: auto; border: 1px solid #ddd; }
+.scroll { overflow-x: auto; }
+"""
+
+
+def _inline(text: str, images: dict[str, str]) -> str:
+    """Inline Markdown (code, images, links, bold, italics) on raw text -> HTML."""
+    out = []
+    for part in re.split(r"(`[^`]*`)", text):
+        if part.startswith("`") and part.endswith("`") and len(part) >= 2:
+            code = part[1:-1].replace("\\|", "|")
+            out.append(f"<code>{html.escape(code)}</code>")
+        else:
+            out.append(_inline_text(part.replace("\\|", "|"), images))
+    return "".join(out)
+
+
+def _inline_text(s: str, images: dict[str, str]) -> str:
+    tokens: list[str] = []
+
+    def keep(value: str) -> str:
+        tokens.append(value)
+        return f"\x00{len(tokens) - 1}\x00"
+
+    def image(m: re.Match) -> str:
+        alt, src = m.group(1), m.group(2)
+        data = images.get(src, src)
+        return keep(f'<img alt="{html.escape(alt)}" src="{html.escape(data)}">')
+
+    def link(m: re.Match) -> str:
+        label, href = m.group(1), m.group(2)
+        return keep(f'<a href="{html.escape(href)}">{html.escape(label)}</a>')
+
+    s = re.sub(r"!\[([^\]]*)\]\(([^)\s]+)\)", image, s)
+    s = re.sub(r"\[([^\]]+)\]\(([^)\s]+)\)", link, s)
+    s = html.escape(s, quote=False)
+    s = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", s)
+    s = re.sub(r"(?<![\w*])\*([^*\s][^*]*?)\*(?![\w*])", r"<em>\1</em>", s)
+    return re.sub(r"\x00(\d+)\x00", lambda m: tokens[int(m.group(1))], s)
+
+
+def _html_row(tag: str, cells: Sequence[str], aligns: Sequence[str], images) -> str:
+    parts = []
+    for j, cell in enumerate(cells):
+        a = aligns[j] if j < len(aligns) else ""
+        cls = f' class="{a}"' if a else ""
+        parts.append(f"<{tag}{cls}>{_inline(cell, images)}</{tag}>")
+    return "<tr>" + "".join(parts) + "</tr>"
+
+
+def _split_row(line: str) -> list[str]:
+    body = line.strip()[1:-1] if line.strip().endswith("|") else line.strip()[1:]
+    cells = re.split(r"(?<!\\)\|", body)
+    return [c.strip() for c in cells]
+
+
+def markdown_to_html(markdown: str, images: dict[str, str] | None = None, title: str = "") -> str:
+    """Convert the Markdown of :func:`render_markdown` to a self-contained HTML page.
+
+    Handles headings, paragraphs, ``-`` lists (one nested level), pipe tables with
+    alignment, images (``src`` replaced by ``images[src]``, e.g. a data URI), links,
+    inline code, bold and italics.
+    """
+    images = images or {}
+    lines = markdown.splitlines()
+    out: list[str] = []
+    i = 0
+    para: list[str] = []
+
+    def flush() -> None:
+        if para:
+            text = " ".join(p.strip() for p in para)
+            if re.fullmatch(r"!\[[^\]]*\]\([^)\s]+\)", text):
+                m = re.match(r"!\[([^\]]*)\]", text)
+                out.append(f"<figure>{_inline(text, images)}</figure>")
+                _ = m
+            else:
+                out.append(f"<p>{_inline(text, images)}</p>")
+            para.clear()
+
+    while i < len(lines):
+        line = lines[i]
+        stripped = line.strip()
+        if not stripped:
+            flush()
+            i += 1
+            continue
+        m = re.match(r"^(#{1,6})\s+(.*)$", line)
+        if m:
+            flush()
+            level, text = len(m.group(1)), m.group(2)
+            out.append(f'<h{level} id="{_anchor(text)}">{_inline(text, images)}</h{level}>')
+            i += 1
+            continue
+        if (
+            stripped.startswith("|")
+            and i + 1 < len(lines)
+            and re.match(r"^\|\s*:?-{3,}", lines[i + 1].strip())
+        ):
+            flush()
+            header = _split_row(line)
+            aligns = []
+            for spec in _split_row(lines[i + 1]):
+                if spec.startswith(":") and spec.endswith(":"):
+                    aligns.append("c")
+                elif spec.endswith(":"):
+                    aligns.append("r")
+                else:
+                    aligns.append("")
+            i += 2
+            rows = []
+            while i < len(lines) and lines[i].strip().startswith("|"):
+                rows.append(_split_row(lines[i]))
+                i += 1
+
+            html_rows = [_html_row("th", header, aligns, images)]
+            html_rows += [_html_row("td", row, aligns, images) for row in rows]
+            out.append('<div class="scroll"><table>' + "".join(html_rows) + "</table></div>")
+            continue
+        if re.match(r"^- ", line):
+            flush()
+            items: list[tuple[str, list[str]]] = []
+            while i < len(lines) and (re.match(r"^- ", lines[i]) or re.match(r"^  +- ", lines[i])):
+                if lines[i].startswith("- "):
+                    items.append((lines[i][2:], []))
+                elif items:
+                    items[-1][1].append(lines[i].strip()[2:])
+                i += 1
+            html_items = []
+            for text, subs in items:
+                sub = ""
+                if subs:
+                    sub = "<ul>" + "".join(f"<li>{_inline(s, images)}</li>" for s in subs) + "</ul>"
+                html_items.append(f"<li>{_inline(text, images)}{sub}</li>")
+            out.append("<ul>" + "".join(html_items) + "</ul>")
+            continue
+        para.append(line)
+        i += 1
+    flush()
+    head = (
+        '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
+        '<meta name="viewport" content="width=device-width, initial-scale=1">\n'
+        f"<title>{html.escape(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n"
+    )
+    return head + "\n".join(out) + "\n</body>\n</html>\n"
+
+
+def embeddable_png(path: str | Path, width: int = EMBED_WIDTH) -> str:
+    """A PNG as a ``data:image/png;base64`` URI, scaled to ``width`` pixels and reduced
+    to a 256-colour palette (line art: visually the same, about a third of the size)."""
+    try:
+        from PIL import Image
+    except ImportError:  # pragma: no cover - Pillow comes with matplotlib
+        data = Path(path).read_bytes()
+        return "data:image/png;base64," + base64.b64encode(data).decode("ascii")
+    with Image.open(path) as im:
+        img = im.convert("RGB")
+    if img.width > width:
+        img = img.resize((width, round(img.height * width / img.width)), Image.LANCZOS)
+    img = img.quantize(256, method=Image.Quantize.FASTOCTREE)
+    buf = io.BytesIO()
+    img.save(buf, format="PNG")
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def embeddable_svg(path: str | Path) -> str:
+    data = Path(path).read_bytes()
+    return "data:image/svg+xml;base64," + base64.b64encode(data).decode("ascii")
+
+
+# ---------------------------------------------------------------------------
+# writing
+# ---------------------------------------------------------------------------
+
+
+def write_report(result: ExperimentResult) -> list[str]:
+    """Write the tables, ``tables/summary.csv``, ``report.md`` and ``report.html`` into
+    ``result.out_dir`` (each atomically); returns the written paths (relative)."""
+    from .io import _atomic_write
+
+    out = result.out_dir
+    exp = result.experiment
+    written: list[str] = []
+
+    def write(rel: str, text: str) -> None:
+        path = out / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _atomic_write(path, lambda fh: fh.write(text))
+        written.append(rel)
+
+    tables = [build_table(result, c, r) for c, r in exp.groups()]
+    for t in tables:
+        write(f"tables/{t.condition}/{t.stem}.md", table_markdown(t))
+        write(f"tables/{t.condition}/{t.stem}.csv", table_csv(t))
+    write("tables/summary.csv", summary_csv(result.records))
+    claims = evaluate_claims(result)
+    md = render_markdown(result, tables, claims)
+    write("report.md", md)
+    write(
+        "report.html",
+        markdown_to_html(md, result.images, title=f"Reproduction report: {exp.name}"),
+    )
+    return written

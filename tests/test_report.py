@@ -1,0 +1,397 @@
+"""Tests of the tables, figures and report of ``omnirobot reproduce`` (omnirobot.report).
+
+Two small experiments, each run once per module: one without figures but with every
+kind of condition (so that every claim gets a verdict), one with figures and
+``--format mat`` on a single (condition, reference).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from omnirobot.cli import app
+from omnirobot.config import run_config, validate_config
+from omnirobot.paper import PAPER_TABLES
+from omnirobot.report import (
+    CONSTANT_REF,
+    DASH,
+    NOT_SETTLED,
+    embeddable_png,
+    markdown_to_html,
+)
+
+EXPERIMENT = """\
+name = "small"
+references = ["rose", "astroid"]
+
+[outputs]
+figures = false
+
+[[controllers]]
+name = "smc"
+label = "SMC"
+paper = "smc"
+set = {{ "controller.type" = "smc" }}
+
+[[controllers]]
+name = "asmc-rbf"
+label = "GD-ASMC-RBF"
+paper = "asmc-rbf"
+set = {{ "controller.type" = "asmc-rbf" }}
+
+[[conditions]]
+name = "nominal"
+paper = "nominal"
+
+[[conditions]]
+name = "noise"
+paper = "noise"
+set = {{ "simulation.noise.position_std" = 0.01, "simulation.noise.velocity_std" = 0.01 }}
+
+[[conditions]]
+name = "model-error"
+set = {{ "model_error.M" = -0.3, "model_error.Iv" = -0.3 }}
+
+[base.simulation]
+duration = {duration}
+"""
+
+FIGURES = """\
+name = "figs"
+references = ["rose"]
+
+[outputs]
+figures = true
+formats = ["png", "svg"]
+
+[[controllers]]
+name = "smc"
+label = "SMC"
+paper = "smc"
+set = { "controller.type" = "smc" }
+
+[[controllers]]
+name = "asmc-rbf"
+label = "GD-ASMC-RBF"
+paper = "asmc-rbf"
+set = { "controller.type" = "asmc-rbf" }
+
+[[conditions]]
+name = "noise"
+paper = "noise"
+set = { "simulation.noise.position_std" = 0.01 }
+
+[base.simulation]
+duration = 1.0
+"""
+
+AXES = {"x_w": "x", "y_w": "y", "phi_w": "phi"}
+CONTROLLERS = ("smc", "asmc-rbf")
+
+
+def _reproduce(*args: str):
+    result = CliRunner().invoke(app, ["reproduce", *args])
+    assert result.exit_code == 0, (result.stdout, result.stderr)
+    return result
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("small")
+    path = root / "small.toml"
+    path.write_text(EXPERIMENT.format(duration=4.0), encoding="utf-8")  # astroid cusps after 2 s
+    _reproduce(str(path), "--out", str(root / "out"), "--jobs", "1")
+    return root / "out"
+
+
+@pytest.fixture(scope="module")
+def figs(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("figs")
+    path = root / "figs.toml"
+    path.write_text(FIGURES, encoding="utf-8")
+    _reproduce(str(path), "--out", str(root / "out"), "--jobs", "1", "--format", "mat")
+    return root / "out"
+
+
+def _metrics(out: Path, cond: str, ref: str, ctrl: str) -> dict:
+    return json.loads((out / "runs" / cond / ref / ctrl / "metrics.json").read_text())
+
+
+def _read_csv(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _md_rows(text: str) -> tuple[list[str], list[list[str]]]:
+    lines = [ln for ln in text.splitlines() if ln.startswith("|")]
+    split = [[c.strip() for c in ln.strip("|").split("|")] for ln in lines]
+    return split[0], split[2:]
+
+
+# ---------------------------------------------------------------------------
+# tables
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("cond", ["nominal", "noise", "model-error"])
+@pytest.mark.parametrize(("ref", "number"), [("rose", "II"), ("astroid", "III")])
+def test_table_csv_equals_the_runs_metrics(small, cond, ref, number):
+    rows = _read_csv(small / "tables" / cond / f"table_{number}_{ref}.csv")
+    assert [r["response"] for r in rows] == ["x_w", "y_w", "phi_w"]
+    for ctrl in CONTROLLERS:
+        m = _metrics(small, cond, ref, ctrl)
+        for row in rows:
+            axis = AXES[row["response"]]
+            assert float(row[f"{ctrl}_e_ss"]) == m[axis]["e_ss"]  # full precision
+            if axis == "phi":
+                assert row[f"{ctrl}_POT_pct"] == "n/a" and row[f"{ctrl}_t_ss_s"] == "n/a"
+                continue
+            assert float(row[f"{ctrl}_POT_pct"]) == m[axis]["POT"]
+            t_ss = m[axis]["t_ss"]
+            assert row[f"{ctrl}_t_ss_s"] == (NOT_SETTLED if t_ss is None else repr(t_ss))
+
+
+@pytest.mark.parametrize(("ref", "number"), [("rose", "II"), ("astroid", "III")])
+def test_paper_values_only_in_the_nominal_tables_and_in_the_right_cells(small, ref, number):
+    for cond in ("nominal", "noise", "model-error"):
+        rows = {
+            r["response"]: r
+            for r in _read_csv(small / "tables" / cond / f"table_{number}_{ref}.csv")
+        }
+        for ctrl in CONTROLLERS:
+            for resp, axis in AXES.items():
+                for i, col in enumerate(("POT_pct", "e_ss", "t_ss_s")):
+                    cell = rows[resp][f"{ctrl}_{col}_paper"]
+                    if cond == "nominal" and axis != "phi":
+                        assert float(cell) == PAPER_TABLES[ref][ctrl][axis][i]
+                    else:
+                        assert cell == ""
+
+
+def test_table_markdown_layout_and_formatting(small):
+    text = (small / "tables" / "nominal" / "table_II_rose.md").read_text()
+    assert text.startswith("**Table II: rose reference, condition 'nominal'**")
+    header, rows = _md_rows(text)
+    assert header[0] == "Response"
+    assert header[1:7] == [
+        "SMC POT (%)",
+        "paper",
+        "SMC e_ss (m; rad)",
+        "paper",
+        "SMC t_ss (s)",
+        "paper",
+    ]
+    assert header[7] == "GD-ASMC-RBF POT (%)" and len(header) == 13
+    assert [r[0] for r in rows] == ["x_w", "y_w", "phi_w"]
+    for ci, ctrl in enumerate(CONTROLLERS):
+        m = _metrics(small, "nominal", "rose", ctrl)
+        o = 1 + 6 * ci
+        for row in rows:
+            axis = AXES[row[0]]
+            assert row[o + 2] == f"{m[axis]['e_ss']:.3g}"
+            if axis == "phi":
+                assert row[o] == CONSTANT_REF and row[o + 4] == CONSTANT_REF
+                assert row[o + 1] == DASH and row[o + 3] == DASH and row[o + 5] == DASH
+                continue
+            assert row[o] == f"{m[axis]['POT']:.2f}"
+            t_ss = m[axis]["t_ss"]
+            assert row[o + 4] == (NOT_SETTLED if t_ss is None else f"{t_ss:.3f}")
+            paper = PAPER_TABLES["rose"][ctrl][axis]
+            assert row[o + 1] == f"{paper[0]:.2f}"
+            assert row[o + 3] == f"{paper[1]:.3f}"
+            assert row[o + 5] == f"{paper[2]:.2f}"
+    noise = (small / "tables" / "noise" / "table_II_rose.md").read_text()
+    _, rows = _md_rows(noise)
+    assert all(r[2] == DASH and r[4] == DASH and r[6] == DASH for r in rows)
+    assert "The paper prints no table for this condition." in noise
+
+
+def test_summary_csv_has_one_row_per_run_and_axis(small):
+    rows = _read_csv(small / "tables" / "summary.csv")
+    assert len(rows) == 3 * 2 * 2 * 3
+    for row in rows:
+        m = _metrics(small, row["condition"], row["reference"], row["controller"])[row["axis"]]
+        assert float(row["e_ss"]) == m["e_ss"]
+        assert float(row["rmse"]) == m["rmse"]
+        assert row["status"] == "ok" and row["seed"] == "0"
+        assert row["run_dir"] == f"runs/{row['condition']}/{row['reference']}/{row['controller']}"
+        if row["axis"] == "phi":
+            assert row["POT_pct"] == "" and row["note"]
+        else:
+            assert float(row["POT_pct"]) == m["POT"]
+
+
+# ---------------------------------------------------------------------------
+# report.md
+# ---------------------------------------------------------------------------
+
+
+def test_report_contains_every_table(small):
+    report = (small / "report.md").read_text()
+    tables = sorted((small / "tables").rglob("*.md"))
+    assert len(tables) == 6
+    for t in tables:
+        assert t.read_text().strip() in report, t
+
+
+def test_report_has_a_verdict_per_claim_with_its_rule(small):
+    report = (small / "report.md").read_text()
+    ids = ["1", "2", "3-rose", "3-astroid", "4", "5", "6", "7"]
+    for cid in ids:
+        section = report.split(f"### Claim {cid}:", 1)
+        assert len(section) == 2, cid
+        body = section[1].split("### ", 1)[0]
+        assert "- Rule: " in body, cid
+        m = re.search(r"\*\*Verdict: (reproduced|partly|not reproduced)\*\*", body)
+        assert m, (cid, body[:400])
+    verdicts = report.split("## Verdicts", 1)[1].split("## Assumptions", 1)[0]
+    assert len(re.findall(r"\*\*(reproduced|partly|not reproduced)\*\*", verdicts)) == len(ids)
+
+
+def test_claim_numbers_come_from_the_runs(small):
+    report = (small / "report.md").read_text()
+    # claim 4: the rose-with-noise e_ss of both controllers, as in the runs
+    claim4 = report.split("### Claim 4:", 1)[1].split("### Claim 5", 1)[0]
+    for ctrl in CONTROLLERS:
+        m = _metrics(small, "noise", "rose", ctrl)
+        assert f"{m['x']['e_ss']:.3g}" in claim4 and f"{m['y']['e_ss']:.3g}" in claim4
+    smc = _metrics(small, "noise", "rose", "smc")
+    asmc = _metrics(small, "noise", "rose", "asmc-rbf")
+    n = sum(asmc[a]["e_ss"] < smc[a]["e_ss"] for a in ("x", "y"))
+    expected = {2: "reproduced", 1: "partly", 0: "not reproduced"}[n]
+    assert f"**Verdict: {expected}**" in claim4
+    # claim 5 uses the direction-change error recorded in metrics.json
+    claim5 = report.split("### Claim 5:", 1)[1].split("### Claim 6", 1)[0]
+    dce = _metrics(small, "nominal", "astroid", "smc")["extra"]["direction_change_error"]
+    assert f"{dce:.3g}" in claim5
+
+
+def test_report_lists_the_assumptions_from_the_configuration(small):
+    report = (small / "report.md").read_text()
+    section = report.split("## Assumptions", 1)[1].split("## Conditions", 1)[0]
+    for text in (
+        "never the paper's",
+        "amplitude A = 1 m",
+        "omega = 1 rad/s",
+        "4 s per run",
+        "Ts = 0.001 s",
+        "noise: std 0.01",
+        "width b = 10",
+        "gamma = (10, 10, 10)",
+        "w0 = 0",
+        "leakage 0",
+        "prior 'zero'",
+        "switching function 'sign'",
+        "2 % of A",
+        "last 10 %",
+        "rose (-1, 0, 0)",
+        "Where our setting differs",
+    ):
+        assert text in section, text
+
+
+# ---------------------------------------------------------------------------
+# figures, report.html, .mat
+# ---------------------------------------------------------------------------
+
+FIGURE_NAMES = ("path", "states", "errors", "control", "sliding", "weights")
+
+
+def test_figures_written_and_readable(figs):
+    from PIL import Image
+
+    folder = figs / "figures" / "noise" / "rose"
+    for name in FIGURE_NAMES:
+        png, svg = folder / f"{name}.png", folder / f"{name}.svg"
+        assert png.stat().st_size > 10_000, name
+        with Image.open(png) as im:
+            im.verify()
+        with Image.open(png) as im:
+            assert im.width >= 600 and im.height >= 400
+            # not blank: many distinct grey levels
+            assert len(np.unique(np.asarray(im.convert("L")))) > 20
+        head = svg.read_text(encoding="utf-8")[:400]
+        assert "<svg" in head and svg.stat().st_size > 10_000
+    report = (figs / "report.md").read_text()
+    for name in FIGURE_NAMES:
+        assert f"](figures/noise/rose/{name}.png)" in report
+
+
+def test_report_html_is_self_contained(figs):
+    page = (figs / "report.html").read_text(encoding="utf-8")
+    assert page.startswith("<!DOCTYPE html>")
+    srcs = re.findall(r'<img [^>]*src="([^"]+)"', page)
+    assert len(srcs) == len(FIGURE_NAMES)
+    assert all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert "<table>" in page and "<th" in page
+    assert "Verdict: " in page
+    import base64
+
+    data = base64.b64decode(srcs[0].split(",", 1)[1])
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_mat_file_reads_back_with_the_same_arrays(figs):
+    import scipy.io
+
+    folder = figs / "runs" / "noise" / "rose" / "asmc-rbf"
+    mat = scipy.io.loadmat(folder / "run.mat")
+    config = json.loads((folder / "config.json").read_text())
+    # the same run again (deterministic) gives the full-precision arrays
+    result = run_config(validate_config(config["config"]))
+    cols = result.columns()
+    for name, values in cols.items():
+        assert mat[name].shape == (len(values), 1), name
+        np.testing.assert_array_equal(mat[name][:, 0], values, err_msg=name)
+    assert json.loads(str(mat["metrics_json"][0]))["x"]["e_ss"] == result.metrics()["x"]["e_ss"]
+    assert "w11" in mat and "u1" in mat and "x_ref" in mat
+
+
+def test_markdown_to_html_subset():
+    md = "\n".join(
+        [
+            "# Title & more",
+            "",
+            "Some *text* with `a|b <c>` and **bold**, a [link](x.md).",
+            "",
+            "| a | b |",
+            "| :--- | ---: |",
+            "| 1 \\| 2 | <3> |",
+            "",
+            "- item one",
+            "  - sub item",
+            "- item two",
+            "",
+            "![caption](fig.png)",
+        ]
+    )
+    page = markdown_to_html(md, {"fig.png": "data:image/png;base64,AAAA"}, title="T")
+    assert '<h1 id="title-more">Title &amp; more</h1>' in page
+    assert "<em>text</em>" in page and "<strong>bold</strong>" in page
+    assert "<code>a|b &lt;c&gt;</code>" in page
+    assert '<a href="x.md">link</a>' in page
+    assert '<th class="r">b</th>' in page and "<td>1 | 2</td>" in page
+    assert '<td class="r">&lt;3&gt;</td>' in page
+    assert "<li>item one<ul><li>sub item</li></ul></li><li>item two</li>" in page
+    assert '<figure><img alt="caption" src="data:image/png;base64,AAAA"></figure>' in page
+
+
+def test_embeddable_png_is_a_smaller_png(tmp_path):
+    from PIL import Image
+
+    path = tmp_path / "a.png"
+    Image.new("RGB", (1600, 800), "white").save(path)
+    uri = embeddable_png(path, width=800)
+    import base64
+
+    data = base64.b64decode(uri.removeprefix("data:image/png;base64,"))
+    with Image.open(io.BytesIO(data)) as im:
+        assert im.size == (800, 400)
