@@ -6,6 +6,7 @@ computed-torque controllers on the three-wheeled omni robot of Pham, Le & Nguyen
 """
 
 from ._version import __version__
+from .batch import BatchResult, BatchRun, BatchValidationError, Scenario, simulate_batch
 from .controllers import (
     AdaptiveRBFSlidingModeController,
     ComputedTorqueController,
@@ -32,6 +33,9 @@ from .simulator import MeasurementNoise, SimulationDiverged, SimulationResult, s
 
 __all__ = [
     "AdaptiveRBFSlidingModeController",
+    "BatchResult",
+    "BatchRun",
+    "BatchValidationError",
     "ComputedTorqueController",
     "ConstantDisturbance",
     "Controller",
@@ -45,6 +49,7 @@ __all__ = [
     "RandomDisturbance",
     "Reference",
     "RobotParams",
+    "Scenario",
     "SecondOrderPlant",
     "SimulationDiverged",
     "SimulationResult",
@@ -55,4 +60,5 @@ __all__ = [
     "__version__",
     "make_reference",
     "simulate",
+    "simulate_batch",
 ]

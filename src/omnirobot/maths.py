@@ -58,6 +58,26 @@ def omni_drift(xd, yd, phid, a1, a2, a3):
     return fx, fy, fphi
 
 
+#: ``sqrt(3) / 2`` = cos(pi/6) = sin(pi/3)
+HALF_SQRT3 = 0.8660254037844386
+
+
+def wheel_directions(phi):
+    """``sin(phi + delta_i)`` and ``cos(phi + delta_i)`` of the three wheels.
+
+    Returns ``(s1, c1, s2, c2, s3, c3)``.  One ``sin``/``cos`` pair of ``phi`` and the
+    addition formulas with the exact values of ``sin``/``cos`` of pi/6, 5 pi/6 and
+    3 pi/2 (half the transcendental calls of evaluating each angle).
+    """
+    sp = np.sin(phi)
+    cp = np.cos(phi)
+    s1 = HALF_SQRT3 * sp + 0.5 * cp
+    c1 = HALF_SQRT3 * cp - 0.5 * sp
+    s2 = 0.5 * cp - HALF_SQRT3 * sp
+    c2 = -HALF_SQRT3 * cp - 0.5 * sp
+    return s1, c1, s2, c2, -cp, sp
+
+
 def omni_input(phi, u1, u2, u3, b1, b2):
     """Input term ``B_w(phi) u`` of eq. (1).
 
@@ -65,12 +85,7 @@ def omni_input(phi, u1, u2, u3, b1, b2):
     ``gamma_1..gamma_4`` form (``gamma_1 = -sqrt(3) sin(phi) - cos(phi) =
     -2 sin(phi + pi/6)`` and so on).
     """
-    s1 = np.sin(phi + DELTA1)
-    s2 = np.sin(phi + DELTA2)
-    s3 = np.sin(phi + DELTA3)
-    c1 = np.cos(phi + DELTA1)
-    c2 = np.cos(phi + DELTA2)
-    c3 = np.cos(phi + DELTA3)
+    s1, c1, s2, c2, s3, c3 = wheel_directions(phi)
     gx = 2.0 * b1 * (-s1 * u1 - s2 * u2 - s3 * u3)
     gy = 2.0 * b1 * (c1 * u1 + c2 * u2 + c3 * u3)
     gphi = b2 * (u1 + u2 + u3)
@@ -85,11 +100,12 @@ def omni_input_solve(phi, v1, v2, v3, b1, b2):
     ``u_i = (-sin(phi+delta_i) v1 + cos(phi+delta_i) v2) / (3 b1) + v3 / (3 b2)``;
     ``L`` cancels.  ``det B_w = 6 sqrt(3) b1^2 b2`` never vanishes.
     """
+    s1, c1, s2, c2, s3, c3 = wheel_directions(phi)
     p = 1.0 / (3.0 * b1)
     w = v3 / (3.0 * b2)
-    u1 = (-np.sin(phi + DELTA1) * v1 + np.cos(phi + DELTA1) * v2) * p + w
-    u2 = (-np.sin(phi + DELTA2) * v1 + np.cos(phi + DELTA2) * v2) * p + w
-    u3 = (-np.sin(phi + DELTA3) * v1 + np.cos(phi + DELTA3) * v2) * p + w
+    u1 = (-s1 * v1 + c1 * v2) * p + w
+    u2 = (-s2 * v1 + c2 * v2) * p + w
+    u3 = (-s3 * v1 + c3 * v2) * p + w
     return u1, u2, u3
 
 

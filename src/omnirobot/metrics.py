@@ -91,9 +91,11 @@ def _trapezoid(f: NDArray[np.float64], t: NDArray[np.float64]) -> float | NDArra
     """Trapezoid rule along axis 0 (``np.trapz`` was renamed across NumPy versions)."""
     dt = np.diff(t)
     mid = 0.5 * (f[1:] + f[:-1])
+    # element-wise products and sums, not np.dot / @: a BLAS call here wakes OpenBLAS
+    # threads that spin on the other cores, which slows batches run in parallel
     if mid.ndim == 1:
-        return float(np.dot(dt, mid))
-    return dt @ mid
+        return float(np.sum(dt * mid))
+    return np.sum(dt[:, None] * mid, axis=0)
 
 
 def _json_float(x: Any) -> float | None:

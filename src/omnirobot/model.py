@@ -194,10 +194,11 @@ class OmniRobot(SecondOrderPlant):
         """``B_w(phi)`` of eq. (1), shape ``(..., 3, 3)``."""
         _, _, _, b1, b2 = self.coefficients
         phi = np.asarray(q, dtype=float)[..., 2]
+        sc = maths.wheel_directions(phi)
         B = np.empty(phi.shape + (3, 3))
-        for i, delta in enumerate(maths.WHEEL_ANGLES):
-            B[..., 0, i] = -2.0 * b1 * np.sin(phi + delta)
-            B[..., 1, i] = 2.0 * b1 * np.cos(phi + delta)
+        for i in range(3):
+            B[..., 0, i] = -2.0 * b1 * sc[2 * i]
+            B[..., 1, i] = 2.0 * b1 * sc[2 * i + 1]
             B[..., 2, i] = b2
         return B
 
@@ -205,10 +206,11 @@ class OmniRobot(SecondOrderPlant):
         """Closed-form ``B_w(phi)^-1`` (NOTES §1), shape ``(..., 3, 3)``."""
         _, _, _, b1, b2 = self.coefficients
         phi = np.asarray(q, dtype=float)[..., 2]
+        sc = maths.wheel_directions(phi)
         Binv = np.empty(phi.shape + (3, 3))
-        for i, delta in enumerate(maths.WHEEL_ANGLES):
-            Binv[..., i, 0] = -np.sin(phi + delta) / (3.0 * b1)
-            Binv[..., i, 1] = np.cos(phi + delta) / (3.0 * b1)
+        for i in range(3):
+            Binv[..., i, 0] = -sc[2 * i] / (3.0 * b1)
+            Binv[..., i, 1] = sc[2 * i + 1] / (3.0 * b1)
             Binv[..., i, 2] = 1.0 / (3.0 * b2)
         return Binv
 

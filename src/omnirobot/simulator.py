@@ -200,6 +200,7 @@ def simulate(
     qd0=None,
     divergence_limit: float = 1e6,
     config: dict | None = None,
+    engine: str = "auto",
 ) -> SimulationResult:
     """Simulate the sampled-data closed loop of NOTES §3.
 
@@ -228,12 +229,31 @@ def simulate(
     config : dict, optional
         Extra description recorded in ``result.config`` (e.g. the resolved
         configuration file).
+    engine : {"auto", "compiled", "python"}
+        ``"auto"`` runs the compiled engine (:mod:`omnirobot.engine`) whenever it
+        supports the plant and controller (the built-in ones) and this readable loop
+        otherwise (user-defined plants and controllers); both give the same result.
+        ``"compiled"`` insists (``ValueError`` if unsupported); ``"python"`` forces
+        this loop.
 
     Raises
     ------
     SimulationDiverged
         If the state becomes non-finite or exceeds ``divergence_limit``.
     """
+    if engine not in ("auto", "compiled", "python"):
+        raise ValueError(f"engine: must be 'auto', 'compiled' or 'python', got {engine!r}")
+    if engine != "python":
+        from . import engine as _engine
+
+        reason = _engine.unsupported_reason(plant, controller)
+        if reason is None:
+            return _engine.simulate_compiled(
+                plant, controller, reference, duration, dt, substeps, noise, seed, q0, qd0,
+                divergence_limit, config,
+            )  # fmt: skip
+        if engine == "compiled":
+            raise ValueError(f"engine='compiled' cannot run this simulation: {reason}")
     n_periods = _check_timing(duration, dt, substeps)
     noise = noise if noise is not None else MeasurementNoise()
     q0 = _check_vec3("simulation.q0", q0)

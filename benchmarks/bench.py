@@ -1,0 +1,604 @@
+"""Benchmark of the omnirobot simulation engines (``make bench``).
+
+Prints one table, everything measured in this run:
+
+* control steps per second and real-time factor of a 20 s, 1 kHz circle run with SMC
+  and with ASMC-RBF for
+  (a) the compiled engine, warm (``simulate(..., engine="compiled")``, end to end),
+  (b) the project's readable Python path (``engine="python"``),
+  (c) OpenSMC's ``Simulator`` running the same plant (eq. 1) and law as an OpenSMC
+      ``Plant`` and ``Controller`` (the adapters below),
+  (d) python-control's ``input_output_response`` on the same closed loop as an
+      ``nlsys`` (1 s; a continuous-time loop, see the note it prints);
+* batch throughput on 1 and 2 cores (``simulate_batch``, keep="metrics");
+* cold and warm wall time of ``omnirobot run`` (20 s, no plot, no output files);
+* peak memory of a 1,000-run batch that keeps only metrics, and the memory a
+  batch that keeps full time series needs per run;
+
+with ratios against (b), (c) and (d), a check that (a), (b) and (c) agree on the
+trajectory, and the issue's targets marked met or missed.  Timings are best-of-N
+wall times (the CPU time of the timed thread is shown too: on a shared machine it
+is the steadier number).
+
+Usage: ``python benchmarks/bench.py [--quick] [--json FILE]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+
+import omnirobot as om
+from omnirobot import engine, maths
+from omnirobot.batch import Scenario, simulate_batch
+
+DURATION = 20.0
+DT = 1e-3
+STEPS = int(round(DURATION / DT))
+PLANT = om.OmniRobot()
+REFERENCE = om.make_reference("circle")
+LAWS = {
+    "SMC": om.SlidingModeController(),
+    "ASMC-RBF": om.AdaptiveRBFSlidingModeController(),
+}
+
+
+def best_of(fn, repeats: int):
+    """``(best wall s, best thread-CPU s, last return value)`` of ``repeats`` calls."""
+    wall = cpu = float("inf")
+    value = None
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        value = fn()
+        cpu = min(cpu, time.thread_time() - c0)
+        wall = min(wall, time.perf_counter() - t0)
+    return wall, cpu, value
+
+
+# -- (c) OpenSMC adapters ----------------------------------------------------------------
+
+
+def opensmc_classes():
+    """OpenSMC ``Plant``/``Controller`` adapters of eq. (1) and of the two laws."""
+    from opensmc.core import Controller as OSController
+    from opensmc.core import Plant as OSPlant
+    from opensmc.reaching import ConstantRate
+    from opensmc.surfaces import LinearSurface
+
+    class OmniPlant(OSPlant):
+        """Eq. (1) as an OpenSMC plant, state ``[x, y, phi, xdot, ydot, phidot]``."""
+
+        def __init__(self, params: om.RobotParams) -> None:
+            super().__init__(n_states=6, n_inputs=3, n_outputs=3, name="omni eq. (1)")
+            self.coeffs = params.coefficients()
+
+        def dynamics(self, t, x, u, d=None):
+            a1, a2, a3, b1, b2 = self.coeffs
+            d = np.zeros(6) if d is None else d
+            acc = maths.omni_accel(
+                x[2], x[3], x[4], x[5], u[0], u[1], u[2], a1, a2, a3, b1, b2, d[0], d[1], d[2]
+            )
+            return np.array([x[3], x[4], x[5], acc[0], acc[1], acc[2]])
+
+    class OmniSMC(OSController):
+        """Eq. (14) from OpenSMC parts: a ``LinearSurface`` and a ``ConstantRate``
+        reaching law per axis, plus the model-based equivalent control.
+
+        OpenSMC's error is ``xref - x``, so its ``s`` is minus ours and its reaching
+        term ``-eta sign(s)`` is ``+eta sign(S)``: the same numbers, exactly.
+        """
+
+        def __init__(self, law: om.SlidingModeController, qdd_ref, dt) -> None:
+            self.axes = [
+                (LinearSurface(c=float(k)), ConstantRate(k=float(eta)))
+                for k, eta in zip(law.k, law.eta, strict=True)
+            ]
+            super().__init__(surface=None, reaching=None)
+            self.k = law.k
+            self.nominal = law.model.coefficients
+            self.qdd_ref, self.dt = qdd_ref, dt
+
+        def compute(self, t, x, xref, plant=None, **kwargs):
+            qrdd = self.qdd_ref[int(round(t / self.dt))]
+            q, qd = x[:3], x[3:]
+            e_os, edot_os = xref[:3] - q, xref[3:] - qd
+            ed = qd - xref[3:]
+            a1, a2, a3, b1, b2 = self.nominal
+            f_hat = maths.omni_drift(qd[0], qd[1], qd[2], a1, a2, a3)
+            v = np.empty(3)
+            s = np.empty(3)
+            for i, (surface, reaching) in enumerate(self.axes):
+                s_os = surface.compute(e_os[i], edot_os[i])
+                s[i] = -s_os
+                v[i] = f_hat[i] - qrdd[i] + self.k[i] * ed[i] + reaching.compute(s_os)
+            u = -np.stack(maths.omni_input_solve(q[2], v[0], v[1], v[2], b1, b2))
+            return u, {"s": s}
+
+    class OmniASMC(OSController):
+        """The RBF-adaptive law as an OpenSMC controller; its weights are its state,
+        updated by forward Euler after each control (as in NOTES §3)."""
+
+        def __init__(self, law: om.AdaptiveRBFSlidingModeController, qdd_ref, dt) -> None:
+            super().__init__(surface=None, reaching=None)
+            self.law, self.qdd_ref, self.dt = law, qdd_ref, dt
+            self.reset()
+
+        def reset(self):
+            self.z = self.law.initial_state()
+
+        def compute(self, t, x, xref, plant=None, **kwargs):
+            qrdd = self.qdd_ref[int(round(t / self.dt))]
+            u, s, zdot = self.law.compute(t, x[:3], x[3:], xref[:3], xref[3:], qrdd, self.z)
+            self.z = self.z + self.dt * zdot
+            return u, {"s": s}
+
+    return OmniPlant, OmniSMC, OmniASMC
+
+
+def run_opensmc(name: str, duration: float):
+    from opensmc.simulator import Simulator
+
+    OmniPlant, OmniSMC, OmniASMC = opensmc_classes()
+    n = int(round(duration / DT))
+    ref = REFERENCE.evaluate(np.arange(n + 1) * DT)
+    table = np.hstack([ref.q, ref.qd])
+    law = LAWS[name]
+    cls = OmniSMC if name == "SMC" else OmniASMC
+    controller = cls(law, ref.qdd, DT)
+    plant = OmniPlant(PLANT.params)
+    sim = Simulator(dt=DT, T=duration, method="rk4")
+    out = sim.run(controller, plant, ref_fn=lambda t: table[int(round(t / DT))], x0=np.zeros(6))
+    return out["x"][:, :3]
+
+
+# -- (d) python-control ----------------------------------------------------------------
+
+
+def run_python_control(name: str, duration: float):
+    """The continuous-time closed loop (no sampling, no hold) as an ``nlsys``."""
+    import control as ct
+
+    law = LAWS[name]
+    a1, a2, a3, b1, b2 = PLANT.coefficients
+    nz = law.initial_state().size
+
+    def updfcn(t, x, u, params):
+        r = REFERENCE.evaluate(t)
+        uu, _, zdot = law.compute(t, x[:3], x[3:6], r.q[0], r.qd[0], r.qdd[0], x[6:])
+        acc = maths.omni_accel(
+            x[2], x[3], x[4], x[5], uu[0], uu[1], uu[2], a1, a2, a3, b1, b2, 0.0, 0.0, 0.0
+        )
+        return np.concatenate([x[3:6], acc, zdot])
+
+    sys_ = ct.nlsys(updfcn, None, inputs=0, outputs=6 + nz, states=6 + nz, name="closed_loop")
+    T = np.arange(int(round(duration / DT)) + 1) * DT
+    x0 = np.concatenate([np.zeros(6), law.initial_state()])
+    resp = ct.input_output_response(sys_, T, 0.0, X0=x0)
+    return resp.states[:3].T
+
+
+# -- subprocess measurements -------------------------------------------------------------
+
+
+def cli_command() -> list[str]:
+    exe = Path(sys.executable).with_name("omnirobot")
+    if exe.exists():
+        return [str(exe)]
+    found = shutil.which("omnirobot")
+    if found and Path(found).resolve().parent == Path(sys.executable).resolve().parent:
+        return [found]
+    return [sys.executable, "-c", "from omnirobot.cli import main; main()"]
+
+
+def time_command(cmd, env) -> float:
+    t0 = time.perf_counter()
+    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+MEMORY_SCRIPT = textwrap.dedent(
+    """
+    import json, os, resource, sys, threading, time
+    import numpy as np
+    import omnirobot as om
+    from omnirobot.batch import Scenario, simulate_batch
+    n, keep, duration = int(sys.argv[1]), sys.argv[2], float(sys.argv[3])
+    plant, ref = om.OmniRobot(), om.make_reference("circle")
+    ctrl = om.AdaptiveRBFSlidingModeController()
+    noise = om.MeasurementNoise(1e-4, 1e-3)
+    def scenarios(k):
+        return [Scenario(plant, ctrl, ref, duration=duration, noise=noise, seed=s)
+                for s in range(k)]
+    def pss(pid):  # proportional set size (shared pages split between processes)
+        try:
+            with open(f"/proc/{pid}/smaps_rollup") as fh:
+                for line in fh:
+                    if line.startswith("Pss:"):
+                        return int(line.split()[1]) / 1024
+        except OSError:
+            pass
+        return 0.0
+    def children():
+        pids = []
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                with open(f"/proc/self/task/{tid}/children") as fh:
+                    pids += fh.read().split()
+            except OSError:
+                pass
+        return pids
+    peak = {"total": 0.0}
+    stop = threading.Event()
+    def sample():
+        while not stop.is_set():
+            total = pss("self") + sum(pss(c) for c in children())
+            peak["total"] = max(peak["total"], total)
+            time.sleep(0.02)
+    simulate_batch(scenarios(4), workers=2, keep=keep)  # warm: kernel loaded, imports done
+    base = pss("self")
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    batch = simulate_batch(scenarios(n), workers=2, keep=keep)
+    after = pss("self")
+    stop.set()
+    sampler.join()
+    nbytes = 0
+    if keep == "full":
+        r = batch[0].result
+        for a in (r.q, r.qd, r.q_meas, r.qd_meas, r.u, r.u_cmd, r.s, r.z):
+            nbytes += a.nbytes  # t and the reference arrays are shared within a batch
+    print(json.dumps({"base_mb": base, "peak_mb": peak["total"], "after_mb": after,
+                      "maxrss_self_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                      "maxrss_child_mb":
+                          resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024,
+                      "ok": batch.ok, "parallel": batch.parallel,
+                      "array_bytes_per_run": nbytes}))
+    """
+)
+
+
+def measure_memory(n: int, keep: str, duration: float) -> dict:
+    out = subprocess.run(
+        [sys.executable, "-c", MEMORY_SCRIPT, str(n), keep, str(duration)],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+# -- main --------------------------------------------------------------------------------
+
+
+def idle_fraction(seconds: float = 1.0) -> float:
+    """Fraction of CPU time idle over ``seconds`` (all cores; Linux /proc/stat)."""
+
+    def read():
+        with open("/proc/stat") as fh:
+            v = [int(x) for x in fh.readline().split()[1:]]
+        return v[3] + v[4], sum(v)
+
+    i0, t0 = read()
+    time.sleep(seconds)
+    i1, t1 = read()
+    return (i1 - i0) / max(1, t1 - t0)
+
+
+def wait_quiet(timeout: float) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        try:
+            if idle_fraction() > 0.93:
+                return
+        except OSError:
+            return
+    print(f"(the machine did not get quiet within {timeout:g} s; measuring anyway)")
+
+
+def fmt_ratio(x: float) -> str:
+    return f"{x:,.0f}x" if x >= 10 else f"{x:.2g}x"
+
+
+def fmt_rate(x: float) -> str:
+    return f"{x:,.0f}" if x >= 100 else f"{x:.1f}"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repeats, smaller batches")
+    ap.add_argument("--json", metavar="FILE", help="also write the measurements as JSON")
+    ap.add_argument(
+        "--wait-quiet",
+        metavar="S",
+        type=float,
+        default=0.0,
+        help="first wait up to S seconds for idle cores (shared machines)",
+    )
+    args = ap.parse_args()
+    if args.wait_quiet > 0:
+        wait_quiet(args.wait_quiet)
+    quick = args.quick
+    rep_a = 5 if quick else 20
+    rep_b = 1 if quick else 2
+    n_batch = 200 if quick else 1000
+    d_duration = 0.2 if quick else 1.0
+
+    rows = []  # (label, law, wall, cpu, simulated seconds)
+    data: dict = {"machine": {}, "rows": [], "checks": {}, "targets": {}}
+    load = os.getloadavg()
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    data["machine"] = {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "cores": cores,
+        "loadavg_start": load,
+        "processor": platform.processor() or platform.machine(),
+    }
+    print(
+        f"omnirobot {om.__version__} benchmark: 20 s circle at 1 kHz ({STEPS:,} control "
+        f"steps), RK4, no noise.  {cores} cores, load average at start "
+        f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; best of N.",
+        flush=True,
+    )
+
+    # (a) compiled, warm  /  (b) python
+    t0 = time.perf_counter()
+    engine.compile_engine()
+    om.simulate(PLANT, LAWS["SMC"], REFERENCE, duration=0.01, engine="compiled")
+    first_use = time.perf_counter() - t0
+    traj = {}
+    best_a: dict = {}  # law -> (wall, cpu); measured in passes spread over the run
+    breakdown: dict = {}
+
+    def measure_a():
+        """(a) and the split of a warm run; keeps the best over all passes (shared,
+        noisy machines slow some passes down)."""
+        for name, law in LAWS.items():
+            kw = dict(plant=PLANT, controller=law, reference=REFERENCE, duration=DURATION, dt=DT)
+            wall, cpu, res = best_of(lambda kw=kw: om.simulate(**kw, engine="compiled"), rep_a)
+            old = best_a.get(name, (float("inf"), float("inf")))
+            best_a[name] = (min(old[0], wall), min(old[1], cpu))
+            traj[("a", name)] = res.q
+            prep_args = (PLANT, law, REFERENCE, DURATION, DT, 1, None, 0, None, None, 1e6)
+            tp, _, prep = best_of(lambda pa=prep_args: engine._prepare(*pa), rep_a)
+            tk, _, outs = best_of(lambda p=prep: engine._run_prepared(p), rep_a)
+            ta, _, _ = best_of(
+                lambda p=prep, o=outs, lw=law: engine._assemble(
+                    p, o, PLANT, lw, REFERENCE, DURATION, DT, 1, 0, None
+                ),
+                rep_a,
+            )
+            old = breakdown.get(name, (float("inf"),) * 3)
+            breakdown[name] = tuple(min(x, y) for x, y in zip(old, (tp, tk, ta), strict=True))
+
+    measure_a()
+    print("  (a) done", flush=True)
+    for name, law in LAWS.items():
+        kw = dict(plant=PLANT, controller=law, reference=REFERENCE, duration=DURATION, dt=DT)
+        wall, cpu, res = best_of(lambda kw=kw: om.simulate(**kw, engine="python"), rep_b)
+        rows.append(("(b) Python path", name, wall, cpu, DURATION))
+        traj[("b", name)] = res.q
+    print("  (b) done", flush=True)
+
+    # (c) OpenSMC
+    try:
+        import opensmc
+
+        label_c = f"(c) OpenSMC {opensmc.__version__} Simulator"
+        for name in LAWS:
+            wall, cpu, q = best_of(lambda n=name: run_opensmc(n, DURATION), rep_b)
+            rows.append((label_c, name, wall, cpu, DURATION))
+            traj[("c", name)] = q
+        print("  (c) done", flush=True)
+    except ImportError:
+        print("  (c) skipped: pip install opensmc", flush=True)
+
+    # (d) python-control
+    d_diff = {}
+    try:
+        import control
+
+        label_d = f"(d) python-control {control.__version__} nlsys"
+        for name in LAWS:
+            wall, cpu, q = best_of(lambda n=name: run_python_control(n, d_duration), 1)
+            rows.append((label_d, name, wall, cpu, d_duration))
+            diffs = []
+            for ts in (1e-3, 1e-4, 1e-5):  # the sampled loop converges to it as Ts -> 0
+                r = om.simulate(PLANT, LAWS[name], REFERENCE, duration=d_duration, dt=ts)
+                diffs.append(float(np.max(np.abs(r.q[:: int(round(DT / ts))] - q))))
+            d_diff[name] = diffs
+        print("  (d) done", flush=True)
+    except ImportError:
+        print("  (d) skipped: pip install control", flush=True)
+
+    # agreement of (a), (b), (c)
+    agree = {}
+    for name in LAWS:
+        for other in ("b", "c"):
+            if (other, name) in traj:
+                diff = float(np.max(np.abs(traj[("a", name)] - traj[(other, name)])))
+                agree[f"a-{other} {name}"] = diff
+    data["checks"]["max_abs_q_diff"] = agree
+    data["checks"]["d_vs_a_max_abs_q_diff"] = d_diff
+
+    # batches: 1 and 2 cores, interleaved rounds, best of each
+    noise = om.MeasurementNoise(1e-4, 1e-3)
+    scen = [
+        Scenario(PLANT, LAWS["ASMC-RBF"], REFERENCE, duration=DURATION, noise=noise, seed=s)
+        for s in range(n_batch)
+    ]
+    simulate_batch(scen[:4], workers=2, keep="metrics")
+    configs = {"1 core": (1, "auto"), "2 cores": (2, "auto"), "2 threads": (2, "threads")}
+    batch_wall = dict.fromkeys(configs, float("inf"))
+    parallel_used = {}
+    for _ in range(1 if quick else 2):
+        for key, (workers, parallel) in configs.items():
+            t0 = time.perf_counter()
+            b = simulate_batch(scen, workers=workers, keep="metrics", parallel=parallel)
+            batch_wall[key] = min(batch_wall[key], time.perf_counter() - t0)
+            parallel_used[key] = b.parallel
+            assert b.ok
+    batch_rate = {key: n_batch / wall for key, wall in batch_wall.items()}
+    print("  batch done", flush=True)
+
+    measure_a()  # second pass
+    # omnirobot run: cold (empty Numba cache) and warm
+    cmd = cli_command() + [
+        "run", "--duration", str(DURATION), "--controller", "asmc-rbf",
+    ]  # fmt: skip
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        cold = time_command(cmd, env)
+        warm = min(time_command(cmd, env) for _ in range(3))
+    warm_default = min(time_command(cmd, dict(os.environ)) for _ in range(5))
+    no_engine = min(
+        time_command(
+            [sys.executable, "-c", "import omnirobot.cli, omnirobot.config"], dict(os.environ)
+        )
+        for _ in range(3)
+    )
+    print("  cli done", flush=True)
+
+    # memory
+    mem_metrics = measure_memory(n_batch, "metrics", DURATION)
+    n_full = 20 if quick else 100
+    mem_full = measure_memory(n_full, "full", DURATION)
+    print("  memory done", flush=True)
+    measure_a()  # third pass
+    warm_default = min([warm_default] + [time_command(cmd, dict(os.environ)) for _ in range(5)])
+    print("  (a) and warm CLI measured again\n", flush=True)
+    for name in reversed(list(LAWS)):
+        rows.insert(0, ("(a) compiled engine, warm", name, *best_a[name], DURATION))
+    rows.sort(key=lambda r: r[0][:3])
+
+    # -- the table ------------------------------------------------------------------------
+    def rate(label_prefix, name):
+        for label, law, wall, _cpu, sim in rows:
+            if label.startswith(label_prefix) and law == name:
+                return STEPS / DURATION * sim / wall
+        return None
+
+    header = (
+        f"{'engine':<36} {'law':<9} {'sim s':>5} {'wall s':>9} {'cpu s':>9} "
+        f"{'steps/s':>12} {'RTF':>9} {'vs (b)':>8} {'vs (c)':>8} {'vs (d)':>8}"
+    )
+    line = "-" * len(header)
+    print(line)
+    print(header)
+    print(line)
+    for label, law, wall, cpu, sim in rows:
+        steps = int(round(sim / DT))
+        sps = steps / wall
+        ratios = []
+        for ref_prefix in ("(b)", "(c)", "(d)"):
+            r = rate(ref_prefix, law)
+            ratios.append(fmt_ratio(sps / r) if r and not label.startswith(ref_prefix) else "")
+        print(
+            f"{label:<36} {law:<9} {sim:>5g} {wall:>9.4f} {cpu:>9.4f} {fmt_rate(sps):>12} "
+            f"{fmt_rate(sim / wall):>9} {ratios[0]:>8} {ratios[1]:>8} {ratios[2]:>8}"
+        )
+        data["rows"].append(
+            {
+                "engine": label,
+                "law": law,
+                "sim_s": sim,
+                "wall_s": wall,
+                "cpu_s": cpu,
+                "steps_per_s": sps,
+                "rtf": sim / wall,
+            }  # fmt: skip
+        )
+    print(line)
+    for name, (tp, tk, ta) in breakdown.items():
+        print(
+            f"(a) {name} warm run split: prepare (noise, reference, arguments) "
+            f"{tp * 1e3:.2f} ms, compiled loop {tk * 1e3:.2f} ms "
+            f"({STEPS / tk / 1e6:.2f} M steps/s), result {ta * 1e3:.2f} ms"
+        )
+    print(f"(a) first use in this process (load the cached kernel): {first_use:.2f} s")
+    s1, s2, s2t = batch_rate["1 core"], batch_rate["2 cores"], batch_rate["2 threads"]
+    print(
+        f"batch of {n_batch:,} ASMC-RBF runs (20 s, noise, keep='metrics'): "
+        f"1 core {s1:.1f} runs/s ({s1 * STEPS:,.0f} steps/s); 2 cores "
+        f"({parallel_used['2 cores']}) {s2:.1f} runs/s ({s2 * STEPS:,.0f} steps/s): "
+        f"{s2 / s1:.2f}x; 2 threads {s2t:.1f} runs/s: {s2t / s1:.2f}x"
+    )
+    print(
+        f"omnirobot run (20 s, asmc-rbf, no plot): cold (empty Numba cache, compiles) "
+        f"{cold:.2f} s, warm {warm:.2f} s (default cache: {warm_default:.2f} s); "
+        f"of which importing the CLI and its configuration {no_engine:.2f} s"
+    )
+    full_mb = (mem_full["after_mb"] - mem_full["base_mb"]) / n_full
+    print(
+        f"memory: {n_batch:,}-run batch keeping metrics ({mem_metrics['parallel']}): peak "
+        f"{mem_metrics['peak_mb']:.0f} MB (PSS of the process and its workers; the warm "
+        f"process before it: {mem_metrics['base_mb']:.0f} MB); keeping full time series "
+        f"({mem_full['parallel']}): {full_mb:.1f} MB per run measured over {n_full} runs, "
+        f"{mem_full['array_bytes_per_run'] / 2**20:.2f} MB of arrays per run"
+    )
+    print(line)
+    for key, diff in agree.items():
+        print(
+            f"agreement {key}: max |q_a - q_other| = {diff:.3g}" + ("  (bit for bit)" * (diff == 0))
+        )
+    for name, (d3, d4, d5) in d_diff.items():
+        print(
+            f"(d) {name}: max |q_d - q_sampled| over {d_duration:g} s = {d3:.2g} (m, rad) at "
+            f"Ts = 1 ms, {d4:.2g} at 0.1 ms, {d5:.2g} at 0.01 ms"
+        )
+    print(
+        "note (d): python-control integrates the continuous-time loop: the law is evaluated"
+        " at every solver stage on the exact state (no sampling, no hold, no measurement"
+        " delay), the adaptive weights are integrated with the plant, and RK45 picks its own"
+        " steps.  The sampled loop holds u_k for Ts and updates the weights by forward Euler,"
+        " so the two differ by O(Ts) (they converge as Ts -> 0, above), not by round-off;"
+        " with sign switching the continuous right-hand side is discontinuous and the"
+        " adaptive solver crawls through the chattering, hence its speed."
+    )
+    print(line)
+
+    # -- targets ------------------------------------------------------------------------
+    a_asmc = next(r for r in rows if r[0].startswith("(a)") and r[1] == "ASMC-RBF")
+    b_asmc = next(r for r in rows if r[0].startswith("(b)") and r[1] == "ASMC-RBF")
+    targets = [
+        ("compiled ASMC-RBF >= 2,000,000 steps/s (20 s run < 10 ms)",
+         STEPS / a_asmc[2], 2e6, f"{STEPS / a_asmc[2]:,.0f} steps/s, {a_asmc[2] * 1e3:.2f} ms"),
+        ("compiled >= 100x the Python path (ASMC-RBF)",
+         b_asmc[2] / a_asmc[2], 100, f"{b_asmc[2] / a_asmc[2]:,.0f}x"),
+        ("batch on 2 cores >= 1.7x one core", s2 / s1, 1.7, f"{s2 / s1:.2f}x"),
+        ("omnirobot run, warm cache, < 1.5 s", 1.5 / warm_default, 1.0, f"{warm_default:.2f} s"),
+        (f"{n_batch:,}-run metrics batch peak memory < 500 MB",
+         500 / mem_metrics["peak_mb"], 1.0, f"{mem_metrics['peak_mb']:.0f} MB"),
+        ("(a), (b), (c) agree on the trajectory", 1.0 if all(d == 0 for d in agree.values())
+         else 0.0, 1.0, "bit for bit" if all(d == 0 for d in agree.values()) else str(agree)),
+    ]  # fmt: skip
+    for text, value, goal, shown in targets:
+        met = value >= goal
+        print(f"target {'MET   ' if met else 'MISSED'} {text}: {shown}")
+        data["targets"][text] = {"met": bool(met), "value": shown}
+    load = os.getloadavg()
+    print(f"load average at end {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    data["batch"] = {"runs": n_batch, "runs_per_s": batch_rate}
+    data["cli"] = {"cold_s": cold, "warm_s": warm, "warm_default_s": warm_default}
+    data["memory"] = {"metrics": mem_metrics, "full": mem_full, "full_mb_per_run": full_mb}
+    data["machine"]["loadavg_end"] = load
+    data["maxrss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    if args.json:
+        Path(args.json).write_text(json.dumps(data, indent=2, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
