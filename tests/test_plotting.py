@@ -16,6 +16,7 @@ import matplotlib.image as mpimg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 import omnirobot as o  # noqa: E402
+from omnirobot import io as _io  # noqa: E402
 from omnirobot import plotting  # noqa: E402
 from omnirobot.plotting import (  # noqa: E402
     MAX_DRAW_POINTS,
@@ -382,7 +383,7 @@ def test_save_figure_overwrites_atomically(comparison, tmp_path):
     (tmp_path / "fig.png").write_bytes(b"old")
     (p,) = save_figure(fig, target, formats=("png",))
     assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert oct(p.stat().st_mode & 0o777) == oct(0o666 & ~plotting._umask())
+    assert oct(p.stat().st_mode & 0o777) == oct(_io._file_mode())
 
 
 def test_save_figure_rejects_unknown_format(comparison, tmp_path):

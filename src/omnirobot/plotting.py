@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -32,6 +31,8 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import ScalarFormatter
+
+from .io import _atomic_write
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
@@ -990,17 +991,6 @@ def plot_comparison(
 # --------------------------------------------------------------------------
 
 
-def _umask() -> int:
-    try:
-        with open("/proc/self/status", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except (OSError, ValueError):
-        pass
-    return 0o022
-
-
 def save_figure(
     fig: Figure,
     path_without_suffix: str | os.PathLike[str],
@@ -1047,24 +1037,14 @@ def save_figure(
     base = Path(path_without_suffix)
     folder = base.parent
     folder.mkdir(parents=True, exist_ok=True)
-    mode = 0o666 & ~_umask()
     written: list[Path] = []
     for fmt in fmts:
         target = base.with_name(f"{base.name}.{fmt}")
-        fd, tmp = tempfile.mkstemp(prefix=f".{base.name}.", suffix=f".{fmt}.tmp", dir=folder)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                metadata = {"Date": None} if fmt in ("svg", "pdf") else None
-                fig.savefig(fh, format=fmt, dpi=200, metadata=metadata)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.chmod(tmp, mode)
-            os.replace(tmp, target)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except FileNotFoundError:
-                pass
-            raise
+        metadata = {"Date": None} if fmt in ("svg", "pdf") else None
+        _atomic_write(
+            target,
+            lambda fh, f=fmt, m=metadata: fig.savefig(fh, format=f, dpi=200, metadata=m),
+            binary=True,
+        )
         written.append(target)
     return written
