@@ -6,6 +6,10 @@
     ``timeseries.csv``, ``metrics.json`` and ``config.json``;
 ``omnirobot demo``
     SMC vs RBF-adaptive SMC on the four curves of the paper;
+``omnirobot study``
+    a study (many runs over axes of parameters and seeds) into a result table;
+``omnirobot compare``
+    paired statistics of two controllers of a study, sentences and figures;
 ``omnirobot --version``.
 
 Bad input (an invalid value, an unknown name or key, a malformed ``--set``, a bad
@@ -685,6 +689,320 @@ def _run_with_progress(run_experiment, exp, out_dir: Path, workers: int | None):
             bar.update(tasks[task], completed=done, total=total)
 
         return run_experiment(exp, out_dir, workers=workers, progress=progress, argv=sys.argv)
+
+
+# ---------------------------------------------------------------------------
+# omnirobot study / omnirobot compare
+# ---------------------------------------------------------------------------
+
+
+def _positive_int(option: str, text: str | None) -> int | None:
+    if text is None:
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise _fail(f"{option}: must be an integer >= 1 (got {text!r})")
+    return value
+
+
+@app.command()
+def study(
+    study_file: Annotated[
+        str,
+        typer.Argument(
+            metavar="NAME_OR_FILE",
+            help="A study TOML file, or the name of a shipped study (paper-robustness).",
+        ),
+    ],
+    out: Annotated[
+        str | None,
+        typer.Option(
+            "--out",
+            metavar="DIR",
+            help="Result folder (default results/<study name>): study.json, rows/ (one "
+            "Parquet part per finished chunk), timeseries/, results.parquet, results.csv.",
+        ),
+    ] = None,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            "--resume/--fresh",
+            help="--resume (default): keep the runs already in DIR and run the rest; a DIR "
+            "that holds a different study is refused. --fresh: remove the study's files in "
+            "DIR first and start over.",
+        ),
+    ] = True,
+    workers: Annotated[
+        str | None,
+        typer.Option(
+            "--workers",
+            metavar="N",
+            help="Run the chunks on N local worker processes (without --dask), or the "
+            "number of workers of --dask local (default: the cores available). Without "
+            "--workers and --dask: the compiled batch engine in this process, over the cores.",
+        ),
+    ] = None,
+    dask: Annotated[
+        str | None,
+        typer.Option(
+            "--dask",
+            metavar="ADDRESS",
+            help="Run on a Dask distributed cluster: a scheduler address (tcp://HOST:8786) "
+            "or 'local' (a LocalCluster of worker processes on this machine). One task per "
+            "chunk, retried twice if its worker is lost. Needs the packages dask and "
+            "distributed (the dask extra of omnirobot).",
+        ),
+    ] = None,
+    chunk: Annotated[
+        str | None,
+        typer.Option(
+            "--chunk",
+            metavar="N",
+            help="Runs per chunk (one Parquet part, one task); default up to 64.",
+        ),
+    ] = None,
+    timeout: Annotated[
+        str,
+        typer.Option(
+            "--connect-timeout",
+            metavar="S",
+            help="Seconds to wait for the Dask scheduler and its first worker.",
+        ),
+    ] = "10",
+    dry_run: Annotated[
+        bool,
+        typer.Option(
+            "--dry-run",
+            help="Validate the study, print its design (axes, runs, hash) and exit.",
+        ),
+    ] = False,
+) -> None:
+    """Run a study: many runs over axes of parameters and seeds, stored as a table.
+
+    The study file gives a base experiment or run configuration, the axes to vary
+    (grids or random draws), the repetitions (seeds) and the metrics to keep. The whole
+    design is validated before anything is written. Rows are written as chunks finish:
+    a study that is stopped keeps every finished run, and the same command finishes
+    the rest. Runs that diverge are rows with status 'failed' and the reason.
+
+    Exit codes: 0 done, 1 some runs could not be done (e.g. workers lost; run the
+    command again) or files could not be written, 2 bad input (one line).
+    """
+    from .config import ConfigError
+    from .study import load_study, open_backend, run_study
+
+    n_workers = _positive_int("--workers", workers)
+    chunk_size = _positive_int("--chunk", chunk)
+    try:
+        connect_timeout = float(timeout)
+    except ValueError:
+        connect_timeout = -1.0
+    if not connect_timeout > 0:
+        raise _fail(f"--connect-timeout: must be a number of seconds > 0 (got {timeout!r})")
+    try:
+        spec = load_study(study_file)
+    except ConfigError as exc:
+        raise _fail(str(exc)) from None
+    if dry_run:
+        _print_design(spec)
+        raise typer.Exit(0)
+    out_dir = Path(out) if out is not None else Path("results") / spec.name
+
+    from .study import StudyStore
+
+    try:
+        StudyStore(out_dir).check(spec, fresh=not resume)
+    except ConfigError as exc:
+        raise _fail(str(exc)) from None
+    kind = "dask" if dask is not None else ("processes" if n_workers is not None else "local")
+    try:
+        backend = open_backend(kind, workers=n_workers, address=dask, timeout=connect_timeout)
+    except ConfigError as exc:
+        raise _fail(str(exc)) from None
+    try:
+        result = _study_with_progress(run_study, spec, out_dir, backend, not resume, chunk_size)
+    except ConfigError as exc:
+        raise _fail(str(exc)) from None
+    except OSError as exc:
+        raise _fail(f"cannot write results to {out_dir}: {exc.strerror or exc}", code=1) from None
+    finally:
+        backend.close()
+    for warning in result.warnings:
+        typer.echo(f"warning: {warning}", err=True)
+    before = f", {result.done_before} done before" if result.done_before else ""
+    rate = f"{result.runs_per_second:.1f} runs/s" if result.ran else "nothing to run"
+    typer.echo(
+        f"{spec.name}: {result.n_runs} runs ({result.failed} failed{before}); ran {result.ran} "
+        f"in {result.wall_time:.1f} s ({rate}; {result.backend})"
+    )
+    if result.complete:
+        typer.echo(f"results: {out_dir / 'results.parquet'}, {out_dir / 'results.csv'}")
+    if result.failed:
+        typer.echo(
+            f"warning: {result.failed} of {result.n_runs} runs failed (status 'failed', "
+            "reason in the table)",
+            err=True,
+        )
+    if not result.complete:
+        why = f": {result.errors[0]}" if result.errors else ""
+        raise _fail(
+            f"{result.missing} of {result.n_runs} runs not done{why}; run the same command "
+            "again to finish them",
+            code=1,
+        )
+
+
+def _print_design(spec) -> None:
+    typer.echo(f"study {spec.name} (hash {spec.hash}); base: {spec.base_source}")
+    for axis in spec.axes:
+        values = ", ".join(_short_value(v) for v in axis.values[:8])
+        more = f", ... ({len(axis.values)} values)" if len(axis.values) > 8 else ""
+        group = f" [group {axis.group}]" if axis.group else ""
+        kind = axis.kind if axis.kind == "grid" else f"{axis.distribution['distribution']} draws"
+        typer.echo(f"  {axis.key} ({kind}{group}): {values}{more}")
+    seeds = spec.seeds
+    text = f"{seeds[0]}..{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else seeds
+    typer.echo(f"  seeds: {len(seeds)} ({text})")
+    typer.echo(f"  metrics: {', '.join(spec.keep)}")
+    n_ts = sum(r.timeseries for r in spec.runs)
+    typer.echo(f"runs: {len(spec.runs)}; with time series: {n_ts}")
+
+
+def _short_value(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def _study_with_progress(run_study, spec, out_dir: Path, backend, fresh: bool, chunk_size):
+    """``run_study`` with a rich progress bar and an ETA on stderr (when it is a terminal)."""
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TaskProgressColumn,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    console = Console(stderr=True)
+    columns = (
+        TextColumn("{task.description:<20}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TaskProgressColumn(),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=console, disable=not console.is_terminal) as bar:
+        task = bar.add_task(f"{spec.name} runs", total=len(spec.runs))
+
+        def progress(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        return run_study(
+            spec, out_dir, backend=backend, fresh=fresh, chunk_size=chunk_size, progress=progress
+        )
+
+
+@app.command()
+def compare(
+    study_dir: Annotated[
+        str, typer.Argument(metavar="DIR", help="A study folder (omnirobot study ... --out DIR).")
+    ],
+    a: Annotated[
+        str | None,
+        typer.Option("--a", metavar="NAME", help="Controller A (default smc)."),
+    ] = None,
+    b: Annotated[
+        str | None,
+        typer.Option("--b", metavar="NAME", help="Controller B (default asmc-rbf)."),
+    ] = None,
+    metric: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--metric",
+            metavar="NAME",
+            help="Metric to compare: a column (e_ss_x) or a name (e_ss: every axis). "
+            "Repeatable; default every kept metric.",
+        ),
+    ] = None,
+    by: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--by",
+            metavar="AXIS",
+            help="Group the pairs by this axis (repeatable; default the reference).",
+        ),
+    ] = None,
+    heatmap: Annotated[
+        str | None,
+        typer.Option(
+            "--heatmap",
+            metavar="X,Y",
+            help="Two numeric axes of the heat maps (default the first two numeric axes).",
+        ),
+    ] = None,
+    n_boot: Annotated[
+        str, typer.Option("--n-boot", metavar="N", help="Bootstrap resamples.")
+    ] = "10000",
+    seed: Annotated[str, typer.Option("--seed", metavar="N", help="Seed of the bootstrap.")] = "0",
+    out: Annotated[
+        str | None,
+        typer.Option("--out", metavar="DIR", help="Output folder (default DIR/compare)."),
+    ] = None,
+    no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the figures.")] = False,
+) -> None:
+    """Compare two controllers of a study: paired differences over the same seeds and plants.
+
+    Per group (default: per reference) and metric: mean and median of A - B, a bootstrap
+    95 % confidence interval of the mean and a Wilcoxon signed-rank p-value, and one
+    sentence per comparison ("GD-ASMC-RBF has lower e_ss,x than SMC on the circle: yes,
+    by ..."). Writes comparison.md, comparison.csv, cells.csv and figures
+    (distributions per controller and reference, heat maps over two axes with failed
+    cells hatched) into DIR/compare. Exit codes: 0 done, 1 files could not be written,
+    2 bad input.
+    """
+    from .config import ConfigError
+    from .stats import compare as compare_study
+    from .stats import write_comparison
+
+    boots = _positive_int("--n-boot", n_boot)
+    try:
+        boot_seed = int(seed)
+    except ValueError:
+        boot_seed = -1
+    if boot_seed < 0:
+        raise _fail(f"--seed: must be an integer >= 0 (got {seed!r})")
+    heat = None
+    if heatmap is not None:
+        heat = [h.strip() for h in heatmap.split(",")]
+        if len(heat) != 2 or not all(heat):
+            raise _fail(f"--heatmap: give two axes as X,Y (got {heatmap!r})")
+    try:
+        cmp = compare_study(
+            study_dir, a, b, metrics=metric, by=by, heat_axes=heat, n_boot=boots, seed=boot_seed
+        )
+    except ConfigError as exc:
+        raise _fail(str(exc)) from None
+    out_dir = Path(out) if out is not None else Path(study_dir) / "compare"
+    if out_dir.exists() and not out_dir.is_dir():
+        raise _fail(f"--out: {out_dir} exists and is not a folder")
+    try:
+        files = write_comparison(cmp, out_dir, figures=not no_figures)
+    except OSError as exc:
+        raise _fail(f"cannot write to {out_dir}: {exc.strerror or exc}", code=1) from None
+    for claim in cmp.claims:
+        typer.echo(f"claim {claim['id']}: {claim['verdict']}: {claim['evidence']}")
+    for sentence in cmp.sentences:
+        typer.echo(sentence)
+    typer.echo(f"wrote {len(files)} files to {out_dir} ({out_dir / 'comparison.md'})")
 
 
 def main() -> None:

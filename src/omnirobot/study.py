@@ -1,0 +1,1799 @@
+"""Monte Carlo and robustness studies: one design of many runs, stored as a table.
+
+A study file (e.g. the shipped ``omnirobot/studies/paper-robustness.toml``)::
+
+    name = "my-study"
+    description = "..."
+    base = "paper"              # an experiment (name or file) ...
+    condition = "noise"         # ... and one of its conditions (optional)
+    # base = { controller = { k = [30.0, 30.0, 60.0] } }   # or an inline run configuration
+    repetitions = 30            # seeds 0..29 per cell (or seeds = [3, 7, 11])
+    seed = 0                    # seed of the random draws of the design
+    keep = ["POT", "e_ss", "t_ss", "rmse"]
+
+    [set]                       # dotted run-configuration keys applied to the base
+    "simulation.duration" = 10.0
+
+    [[axes]]                    # a grid ...
+    key = "reference"
+    values = ["circle", "rose"]
+
+    [[axes]]                    # ... or random draws
+    key = "model_error.M"
+    distribution = "uniform"    # uniform (low, high), normal (mean, std),
+    low = -0.3                  # loguniform (low, high), choice (choices)
+    high = 0.3
+    draws = 10
+    group = "plant"             # axes of one group are zipped, not crossed (optional)
+
+    [timeseries]                # keep the time series of some runs (optional)
+    select = [{ reference = "rose", seed = 0 }]
+    every = 10                  # every 10th sample
+
+Axis keys are dotted keys of a run configuration (:class:`~omnirobot.config.RunConfig`,
+e.g. ``model_error.M``, ``controller.k``, ``controller.k.2``, ``plant.disturbance.amplitude``,
+``simulation.noise.position_std``) or a shorthand: ``reference`` (``reference.type``),
+``controller`` (a controller of the base experiment, whose ``set`` is applied, or a
+controller type), ``condition`` (a condition of the base experiment), ``noise``
+(position and velocity noise std together) and ``seed`` (the seeds, instead of
+``repetitions``/``seeds``).
+
+The runs are the product of the axes (axes of one ``group`` zipped) times the seeds.
+A run's configuration is the base (the experiment's base, the condition's ``set``, the
+study's ``set``), then every axis value in the order of the axes, then the seed.  The
+whole design is expanded and every run's configuration validated before anything is
+written; every problem is a :class:`~omnirobot.config.ConfigError` with one line that
+names the key in the study file, e.g. ``axes[1].key: model_error.Q: unknown field ...``.
+
+Each run has a stable ``run_id``, a hash of its resolved configuration, and the study
+a hash of its resolved content (base, axes and their values, seeds, metrics,
+time-series selection).  :func:`run_study` writes::
+
+    DIR/study.json              the resolved study, its hash, versions
+    DIR/rows/part-00000.parquet one file per finished chunk of runs (atomic writes)
+    DIR/timeseries/<run_id>.parquet   time series of the selected runs
+    DIR/results.parquet, DIR/results.csv   one row per run, written at the end
+
+A row holds ``run_id``, ``index`` (position in the design), every varied value (one
+column per axis, named by its key), ``seed``, ``status`` (``ok`` or ``failed``),
+``reason`` (why a run failed, e.g. the divergence message) and the kept metrics
+(``e_ss_x``, ``e_ss_y``, ``e_ss_phi``, ..., ``energy``, ``chattering_index_u1``, ...).
+A metric that is undefined is empty (null), e.g. ``POT_phi`` and ``t_ss_phi`` of a
+constant heading (zero amplitude); a ``t_ss`` that never settles is ``inf``.
+
+A killed study keeps every finished chunk; running it again on the same folder skips
+the runs already in ``rows/`` and runs the rest.  A folder that holds a different
+study (another hash) is refused, naming what changed.
+
+Backends: ``"local"`` (the compiled batch engine in this process, over the cores),
+``"processes"`` (``workers`` local worker processes, one chunk at a time each) and
+``"dask"`` (a Dask distributed cluster, one task per chunk, ``retries=2``).  All give
+the same table: every run is deterministic (same configuration and seed, same result).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import math
+import os
+import platform
+import re
+import sys
+import time
+import zlib
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from ._version import __version__
+from .config import ConfigError, RunConfig, load_config_data, set_field
+
+__all__ = [
+    "AXIS_SHORTHANDS",
+    "DISTRIBUTIONS",
+    "Axis",
+    "Study",
+    "StudyResult",
+    "StudyRun",
+    "StudyStore",
+    "code_fingerprint",
+    "find_study",
+    "load_study",
+    "open_backend",
+    "parse_study",
+    "read_results",
+    "read_study_meta",
+    "run_chunk",
+    "run_study",
+    "shipped_studies",
+]
+
+STORE_FORMAT = 1
+#: shorthand axis keys -> what they set
+AXIS_SHORTHANDS = {
+    "reference": "reference.type",
+    "controller": "a controller of the base experiment (its set) or controller.type",
+    "condition": "a condition of the base experiment (its set)",
+    "noise": "simulation.noise.position_std and simulation.noise.velocity_std",
+    "seed": "the seeds of the study (instead of repetitions/seeds)",
+}
+#: distributions of random axes and their parameters
+DISTRIBUTIONS = {
+    "uniform": ("low", "high"),
+    "normal": ("mean", "std"),
+    "loguniform": ("low", "high"),
+    "choice": ("choices",),
+}
+#: metrics computed per axis x, y, phi (omnirobot.metrics.compute_metrics)
+AXIS_METRICS = (
+    "POT",
+    "e_ss",
+    "t_ss",
+    "rmse",
+    "iae",
+    "ise",
+    "itae",
+    "max_abs_error",
+    "amplitude",
+    "transient_overshoot_pct",
+    "transient_settling_time",
+    "transient_rise_time",
+    "transient_peak_time",
+    "reaching_time",
+)
+#: metrics of the control input: name -> number of channels (None: a single value)
+CONTROL_METRICS = {"energy": None, "chattering_index": 3, "max_abs": 3, "rms": 3}
+POSE_AXES = ("x", "y", "phi")
+DEFAULT_KEEP = ("POT", "e_ss", "t_ss", "rmse")
+BASE_COLUMNS = ("run_id", "index")
+RUN_COLUMNS = ("seed", "status", "reason")
+_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$"
+_TOP_KEYS = (
+    "name",
+    "description",
+    "base",
+    "condition",
+    "set",
+    "repetitions",
+    "seeds",
+    "seed",
+    "keep",
+    "axes",
+    "timeseries",
+)
+_AXIS_KEYS = (
+    "key",
+    "values",
+    "distribution",
+    "low",
+    "high",
+    "mean",
+    "std",
+    "choices",
+    "draws",
+    "group",
+)
+_LOST = "worker process failed"  # batch.py's reason for runs lost with a worker process
+#: test hook: if this environment variable names an existing file, the first worker
+#: process (backends "processes" and "dask") to start a chunk removes it and dies
+CRASH_HOOK = "_OMNIROBOT_STUDY_CRASH_ONCE"
+
+
+# ---------------------------------------------------------------------------
+# the study: parsing and expansion
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class Axis:
+    """One varied quantity of a study, with its resolved values."""
+
+    key: str
+    values: list[Any]
+    kind: str  # "grid" or "random"
+    distribution: dict[str, Any] | None = None
+    group: str | None = None
+    dtype: str = "float"  # column type: bool, int, float, str or json
+
+    @property
+    def column(self) -> str:
+        return self.key
+
+    def resolved(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"key": self.key, "kind": self.kind, "values": self.values}
+        if self.distribution is not None:
+            out["distribution"] = self.distribution
+        if self.group is not None:
+            out["group"] = self.group
+        return out
+
+
+@dataclass
+class StudyRun:
+    """One run of a study."""
+
+    index: int
+    run_id: str
+    values: dict[str, Any]  # axis column -> value
+    seed: int
+    config: dict[str, Any]  # the resolved RunConfig (JSON)
+    timeseries: bool = False
+
+
+@dataclass
+class Study:
+    """A validated study: the resolved design and every run."""
+
+    name: str
+    description: str
+    source: str
+    base: dict[str, Any]
+    base_source: str
+    axes: list[Axis]
+    seeds: list[int]
+    seed_axis: bool
+    design_seed: int
+    keep: list[str]  # metric columns
+    keep_names: list[str]  # as written
+    timeseries: dict[str, Any]
+    runs: list[StudyRun]
+    labels: dict[str, str] = field(default_factory=dict)  # controller name -> label
+    hash: str = ""
+
+    @property
+    def columns(self) -> list[str]:
+        """Columns of the result table, in order."""
+        axes = [a.column for a in self.axes]
+        return [*BASE_COLUMNS, *axes, *RUN_COLUMNS, *self.keep]
+
+    def resolved(self) -> dict[str, Any]:
+        """Everything that determines the runs and the table (hashed)."""
+        return {
+            "format": STORE_FORMAT,
+            "name": self.name,
+            "base": self.base,
+            "axes": [a.resolved() for a in self.axes],
+            "seeds": self.seeds,
+            "design_seed": self.design_seed,
+            "keep": self.keep,
+            "timeseries": self.timeseries,
+        }
+
+    def schema(self):
+        """The pyarrow schema of the result table."""
+        import pyarrow as pa
+
+        types = {"bool": pa.bool_(), "int": pa.int64(), "float": pa.float64()}
+        fields = [pa.field("run_id", pa.string()), pa.field("index", pa.int64())]
+        for a in self.axes:
+            fields.append(pa.field(a.column, types.get(a.dtype, pa.string())))
+        fields += [
+            pa.field("seed", pa.int64()),
+            pa.field("status", pa.string()),
+            pa.field("reason", pa.string()),
+        ]
+        fields += [pa.field(c, pa.float64()) for c in self.keep]
+        return pa.schema(fields)
+
+    def axis(self, column: str) -> Axis | None:
+        return next((a for a in self.axes if a.column == column), None)
+
+    @property
+    def controller_column(self) -> str | None:
+        for key in ("controller", "controller.type"):
+            if self.axis(key) is not None:
+                return key
+        return None
+
+    @property
+    def reference_column(self) -> str | None:
+        for key in ("reference", "reference.type"):
+            if self.axis(key) is not None:
+                return key
+        return None
+
+    def meta(self) -> dict[str, Any]:
+        """The content of ``study.json`` (without the timestamps)."""
+        return {
+            "format": STORE_FORMAT,
+            "name": self.name,
+            "description": self.description,
+            "hash": self.hash,
+            "source": self.source,
+            "base_source": self.base_source,
+            "n_runs": len(self.runs),
+            "columns": self.columns,
+            "axes": [{"key": a.key, "dtype": a.dtype, "kind": a.kind} for a in self.axes],
+            "controller_column": self.controller_column,
+            "reference_column": self.reference_column,
+            "labels": self.labels,
+            "duration": self.base.get("simulation", {}).get("duration"),
+            "study": self.resolved(),
+            "versions": _versions(),
+        }
+
+
+def _one_line(text: Any) -> str:
+    return " ".join(str(text).split())
+
+
+def _short(value: Any) -> str:
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, float) and math.isfinite(value) and value.is_integer():
+        return str(int(value))
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _dtype(values: Sequence[Any]) -> str:
+    if all(isinstance(v, bool) for v in values):
+        return "bool"
+    if all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+        return "int"
+    if all(_is_number(v) for v in values):
+        return "float"
+    if all(isinstance(v, str) for v in values):
+        return "str"
+    return "json"
+
+
+def _cell_value(value: Any, dtype: str) -> Any:
+    """An axis value as stored in the table."""
+    if dtype == "float":
+        return float(value)
+    if dtype == "json":
+        return json.dumps(value, sort_keys=True)
+    return value
+
+
+def _canonical(data: Any) -> str:
+    return json.dumps(data, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def _hash(data: Any, n: int = 16) -> str:
+    return hashlib.sha256(_canonical(data).encode()).hexdigest()[:n]
+
+
+_CODE_MODULES = (
+    "maths", "engine", "simulator", "model", "controllers", "references", "disturbances",
+    "metrics", "config", "batch",
+)  # fmt: skip
+
+
+def code_fingerprint() -> str:
+    """A hash of the sources that compute a run (the simulation, controllers, metrics):
+    rows computed by different sources may differ, if only in the last digits."""
+    h = hashlib.sha256()
+    folder = Path(__file__).parent
+    for name in _CODE_MODULES:
+        try:
+            h.update((folder / f"{name}.py").read_bytes())
+        except OSError:  # pragma: no cover - e.g. a zipped install
+            h.update(name.encode())
+    return h.hexdigest()[:16]
+
+
+def _versions() -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "omnirobot": __version__,
+        "code": code_fingerprint(),
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+    }
+    for name in ("numpy", "numba", "scipy", "pyarrow", "dask", "distributed"):
+        mod = sys.modules.get(name)
+        if mod is not None:
+            out[name] = getattr(mod, "__version__", None)
+    return out
+
+
+class _Ctx:
+    """What applying an axis value needs: the base experiment's controllers/conditions."""
+
+    def __init__(self, experiment=None):
+        self.experiment = experiment
+
+    def controller_set(self, name: Any) -> dict[str, Any] | None:
+        exp = self.experiment
+        if exp is None or not isinstance(name, str):
+            return None
+        spec = next((c for c in exp.config.controllers if c.name == name), None)
+        return None if spec is None else dict(spec.set)
+
+    def condition_set(self, name: Any) -> dict[str, Any] | None:
+        exp = self.experiment
+        if exp is None or not isinstance(name, str):
+            return None
+        spec = next((c for c in exp.config.conditions if c.name == name), None)
+        return None if spec is None else dict(spec.set)
+
+
+def _apply_items(data: dict[str, Any], items: dict[str, Any]) -> None:
+    for key, value in items.items():
+        set_field(data, key, copy.deepcopy(value))
+
+
+def _apply_axis(data: dict[str, Any], key: str, value: Any, ctx: _Ctx) -> None:
+    """Set one axis value in the configuration mapping ``data`` (in place)."""
+    from .config import CONTROLLER_TYPES
+
+    if key == "reference":
+        set_field(data, "reference.type", value)
+    elif key == "controller":
+        items = ctx.controller_set(value)
+        if items is not None:
+            _apply_items(data, items)
+        elif value in CONTROLLER_TYPES:
+            set_field(data, "controller.type", value)
+        else:
+            names = ""
+            if ctx.experiment is not None:
+                exp_names = ", ".join(c.name for c in ctx.experiment.config.controllers)
+                names = f"a controller of the base experiment ({exp_names}) or "
+            raise ConfigError(
+                f"controller: must be {names}a controller type "
+                f"({', '.join(CONTROLLER_TYPES)}) (got {_short(value)})"
+            )
+    elif key == "condition":
+        items = ctx.condition_set(value)
+        if items is None:
+            names = ", ".join(c.name for c in ctx.experiment.config.conditions)
+            raise ConfigError(
+                f"condition: must be a condition of the base experiment ({names}) "
+                f"(got {_short(value)})"
+            )
+        _apply_items(data, items)
+    elif key == "noise":
+        set_field(data, "simulation.noise.position_std", value)
+        set_field(data, "simulation.noise.velocity_std", value)
+    else:
+        set_field(data, key, copy.deepcopy(value))
+
+
+def _validate(data: dict[str, Any], prefix: str) -> dict[str, Any]:
+    """Validate and build a run configuration; returns its resolved JSON form."""
+    from pydantic import ValidationError
+
+    from . import config as _config
+
+    try:
+        cfg = RunConfig.model_validate(data)
+    except ValidationError as exc:
+        errors = exc.errors(include_url=False)
+        parts = [_one_line(_config._describe_error(e)) for e in errors[:3]]
+        if len(errors) > 3:
+            parts.append(f"... and {len(errors) - 3} more")
+        raise ConfigError(prefix + "; ".join(parts)) from None
+    try:
+        cfg.build()
+    except ConfigError as exc:
+        raise ConfigError(prefix + str(exc)) from None
+    return cfg.model_dump(mode="json")
+
+
+def shipped_studies() -> list[str]:
+    """Names of the studies shipped in ``omnirobot/studies/``."""
+    folder = resources.files("omnirobot") / "studies"
+    try:
+        return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+    except (FileNotFoundError, NotADirectoryError):  # pragma: no cover - broken install
+        return []
+
+
+def find_study(name_or_file: str) -> Path:
+    """The file of a study: an existing path, or the name of a shipped study."""
+    path = Path(name_or_file)
+    if path.is_file():
+        return path
+    if path.exists():
+        raise ConfigError(f"study file is not a regular file: {path}")
+    if re.fullmatch(_NAME_PATTERN, name_or_file) and not name_or_file.endswith(".toml"):
+        shipped = resources.files("omnirobot") / "studies" / f"{name_or_file}.toml"
+        if shipped.is_file():
+            return Path(str(shipped))
+        names = ", ".join(shipped_studies()) or "none"
+        raise ConfigError(
+            f"study {name_or_file!r} not found: no such file, and not a shipped study "
+            f"(shipped: {names})"
+        )
+    raise ConfigError(f"study file not found: {path}")
+
+
+def load_study(name_or_file: str) -> Study:
+    """Find, read, validate and expand a study (see :func:`parse_study`)."""
+    path = find_study(name_or_file)
+    data = load_config_data(path)
+    shipped = not Path(name_or_file).is_file()
+    source = f"{name_or_file} ({path})" if shipped else str(path)
+    return parse_study(data, source=source, folder=path.parent)
+
+
+def _check_type(value: Any, kind: type | tuple, key: str, what: str) -> None:
+    ok = isinstance(value, kind) and not (kind in (int, float) and isinstance(value, bool))
+    if kind == (int, float):
+        ok = _is_number(value)
+    if not ok:
+        raise ConfigError(f"{key}: must be {what} (got {_short(value)})")
+
+
+def _load_base(data: dict[str, Any], folder: Path | None):
+    """The base configuration mapping, its description and the experiment (or None)."""
+    from .experiments import find_experiment, load_experiment
+
+    base = data.get("base", {})
+    if isinstance(base, dict):
+        if "condition" in data:
+            raise ConfigError("condition: only with a base experiment (base = NAME_OR_FILE)")
+        return copy.deepcopy(base), "inline", None
+    if not isinstance(base, str):
+        raise ConfigError(
+            f"base: must be the name or file of an experiment, or a table (got {_short(base)})"
+        )
+    name = base
+    if folder is not None and not Path(base).exists() and (folder / base).is_file():
+        name = str(folder / base)
+    try:
+        find_experiment(name)
+        experiment = load_experiment(name)
+    except ConfigError as exc:
+        raise ConfigError(f"base: {exc}") from None
+    out = copy.deepcopy(experiment.config.base)
+    label = f"experiment {experiment.name!r}"
+    condition = data.get("condition")
+    if condition is not None:
+        names = [c.name for c in experiment.config.conditions]
+        if condition not in names:
+            raise ConfigError(
+                f"condition: no condition {_short(condition)} in experiment "
+                f"{experiment.name!r}; conditions: {', '.join(names)}"
+            )
+        _apply_items(out, dict(experiment.config.condition(condition).set))
+        label += f", condition {condition!r}"
+    return out, label, experiment
+
+
+def _parse_keep(keep: Any) -> tuple[list[str], list[str]]:
+    if keep is None:
+        keep = list(DEFAULT_KEEP)
+    if not isinstance(keep, list):
+        raise ConfigError(f"keep: must be a list of metric names (got {_short(keep)})")
+    if not keep:
+        raise ConfigError('keep: give at least one metric, e.g. keep = ["e_ss", "rmse"]')
+    allowed = [*AXIS_METRICS, *CONTROL_METRICS]
+    columns: list[str] = []
+    for i, name in enumerate(keep):
+        if not isinstance(name, str):
+            raise ConfigError(f"keep[{i}]: must be a metric name (got {_short(name)})")
+        cols = _metric_columns(name)
+        if cols is None:
+            raise ConfigError(
+                f"keep[{i}]: unknown metric {name!r}; allowed: {', '.join(allowed)} "
+                f"(per axis, or one axis as e.g. e_ss_x)"
+            )
+        columns += [c for c in cols if c not in columns]
+    return columns, list(keep)
+
+
+def _metric_columns(name: str) -> list[str] | None:
+    if name in AXIS_METRICS:
+        return [f"{name}_{ax}" for ax in POSE_AXES]
+    if name in CONTROL_METRICS:
+        n = CONTROL_METRICS[name]
+        return [name] if n is None else [f"{name}_u{j + 1}" for j in range(n)]
+    for ax in POSE_AXES:
+        if name.endswith("_" + ax) and name[: -len(ax) - 1] in AXIS_METRICS:
+            return [name]
+    m = re.fullmatch(r"(.+)_u([123])", name)
+    if m and CONTROL_METRICS.get(m.group(1)):
+        return [name]
+    return None
+
+
+def _draw(spec: dict[str, Any], key: str, design_seed: int) -> list[Any]:
+    """The random values of an axis, from a Generator seeded by the design seed and the
+    axis key (adding or removing another axis leaves these draws unchanged)."""
+    import numpy as np
+
+    seq = np.random.SeedSequence(design_seed, spawn_key=(zlib.crc32(key.encode()),))
+    rng = np.random.default_rng(seq)
+    n = spec["draws"]
+    dist = spec["distribution"]
+    if dist == "uniform":
+        values = rng.uniform(spec["low"], spec["high"], n)
+    elif dist == "normal":
+        values = rng.normal(spec["mean"], spec["std"], n)
+    elif dist == "loguniform":
+        values = np.exp(rng.uniform(math.log(spec["low"]), math.log(spec["high"]), n))
+    else:
+        choices = spec["choices"]
+        return [copy.deepcopy(choices[int(i)]) for i in rng.integers(0, len(choices), n)]
+    return [float(v) for v in values]
+
+
+def _parse_axis(i: int, item: Any, design_seed: int) -> Axis:
+    where = f"axes[{i}]"
+    if not isinstance(item, dict):
+        raise ConfigError(f"{where}: must be a table with key and values (got {_short(item)})")
+    for k in item:
+        if k not in _AXIS_KEYS:
+            raise ConfigError(
+                f"{where}.{k}: unknown key; allowed in [[axes]]: {', '.join(_AXIS_KEYS)}"
+            )
+    if "key" not in item:
+        raise ConfigError(f"{where}.key: required key is missing")
+    key = item["key"]
+    if not isinstance(key, str) or not key or any(not p for p in key.split(".")):
+        raise ConfigError(f"{where}.key: must be a dotted key such as model_error.M (got "
+                          f"{_short(key)})")  # fmt: skip
+    group = item.get("group")
+    if group is not None and not isinstance(group, str):
+        raise ConfigError(f"{where}.group: must be a string (got {_short(group)})")
+    has_values, dist = "values" in item, item.get("distribution")
+    params = [k for k in ("low", "high", "mean", "std", "choices", "draws") if k in item]
+    if has_values and dist is not None:
+        raise ConfigError(f"{where}: give either values (a grid) or distribution (random draws)")
+    if has_values:
+        if params:
+            raise ConfigError(f"{where}.{params[0]}: only with distribution (this axis is a grid)")
+        values = item["values"]
+        if not isinstance(values, list):
+            raise ConfigError(f"{where}.values: must be a list (got {_short(values)})")
+        if not values:
+            raise ConfigError(f"{where}.values: empty grid; give at least one value")
+        for j, v in enumerate(values):
+            if v in values[:j]:
+                raise ConfigError(
+                    f"{where}.values[{j}]: duplicate value {_short(v)} "
+                    f"(also values[{values.index(v)}])"
+                )
+        return Axis(key, list(values), "grid", group=group, dtype=_dtype(values))
+    if dist is None:
+        raise ConfigError(f"{where}: give values = [...] (a grid) or distribution = ... (random)")
+    if dist not in DISTRIBUTIONS:
+        raise ConfigError(
+            f"{where}.distribution: must be one of {', '.join(DISTRIBUTIONS)} (got {_short(dist)})"
+        )
+    need = DISTRIBUTIONS[dist]
+    for k in params:
+        if k != "draws" and k not in need:
+            raise ConfigError(
+                f"{where}.{k}: not a parameter of {dist} (it takes {', '.join(need)}, draws)"
+            )
+    for k in (*need, "draws"):
+        if k not in item:
+            raise ConfigError(f"{where}.{k}: required for distribution {dist!r}")
+    draws = item["draws"]
+    if not isinstance(draws, int) or isinstance(draws, bool) or draws < 1:
+        raise ConfigError(f"{where}.draws: must be an integer >= 1 (got {_short(draws)})")
+    spec: dict[str, Any] = {"distribution": dist, "draws": draws}
+    if dist == "choice":
+        choices = item["choices"]
+        if not isinstance(choices, list) or not choices:
+            raise ConfigError(f"{where}.choices: must be a non-empty list (got {_short(choices)})")
+        spec["choices"] = list(choices)
+    else:
+        for k in need:
+            v = item[k]
+            if not _is_number(v) or not math.isfinite(v):
+                raise ConfigError(f"{where}.{k}: must be a finite number (got {_short(v)})")
+            spec[k] = float(v)
+        if dist in ("uniform", "loguniform") and not spec["low"] < spec["high"]:
+            raise ConfigError(
+                f"{where}: {dist} needs low < high (got low = {_short(spec['low'])}, "
+                f"high = {_short(spec['high'])})"
+            )
+        if dist == "loguniform" and not spec["low"] > 0:
+            raise ConfigError(f"{where}.low: loguniform needs low > 0 (got {_short(spec['low'])})")
+        if dist == "normal" and not spec["std"] > 0:
+            raise ConfigError(f"{where}.std: normal needs std > 0 (got {_short(spec['std'])})")
+    values = _draw(spec, key, design_seed)
+    return Axis(key, values, "random", distribution=spec, group=group, dtype=_dtype(values))
+
+
+def _parse_seeds(data: dict[str, Any]) -> list[int]:
+    if "repetitions" in data and "seeds" in data:
+        raise ConfigError("seeds: give either repetitions or seeds, not both")
+    if "seeds" in data:
+        seeds = data["seeds"]
+        if not isinstance(seeds, list) or not seeds:
+            raise ConfigError(f"seeds: must be a non-empty list of integers >= 0 (got "
+                              f"{_short(seeds)})")  # fmt: skip
+        for i, s in enumerate(seeds):
+            if not isinstance(s, int) or isinstance(s, bool) or s < 0:
+                raise ConfigError(f"seeds[{i}]: must be an integer >= 0 (got {_short(s)})")
+            if s in seeds[:i]:
+                raise ConfigError(f"seeds[{i}]: duplicate seed {s}")
+        return list(seeds)
+    n = data.get("repetitions", 1)
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise ConfigError(f"repetitions: must be an integer >= 1 (got {_short(n)})")
+    return list(range(n))
+
+
+def parse_study(
+    data: dict[str, Any], *, source: str | None = None, folder: str | Path | None = None
+) -> Study:
+    """Validate a study mapping (parsed TOML) and expand its runs.
+
+    Parameters
+    ----------
+    data : dict
+        The study tables (see the module docstring).
+    source : str, optional
+        Name of the file (prefixes the error messages).
+    folder : path, optional
+        Folder of the study file: a base experiment given as a relative file is also
+        looked for there.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the key of the study file; nothing is run or written.
+    """
+    prefix = f"{source}: " if source else ""
+    try:
+        return _parse(data, source or "<data>", Path(folder) if folder is not None else None)
+    except ConfigError as exc:
+        raise ConfigError(prefix + str(exc)) from None
+
+
+def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Study:
+    from .experiments import _flatten
+
+    if not isinstance(data, dict):
+        raise ConfigError("study: must be a table")
+    for k in data:
+        if k not in _TOP_KEYS:
+            raise ConfigError(f"{k}: unknown key; allowed at the top level: {', '.join(_TOP_KEYS)}")
+    name = data.get("name")
+    if name is None:
+        raise ConfigError("name: required key is missing")
+    if not isinstance(name, str) or not re.fullmatch(_NAME_PATTERN, name):
+        raise ConfigError(
+            f"name: must be a folder-safe name: letters, digits and _ . + - (got {_short(name)})"
+        )
+    description = data.get("description", "")
+    _check_type(description, str, "description", "a string")
+    design_seed = data.get("seed", 0)
+    if not isinstance(design_seed, int) or isinstance(design_seed, bool) or design_seed < 0:
+        raise ConfigError(f"seed: must be an integer >= 0 (got {_short(design_seed)})")
+
+    base, base_source, experiment = _load_base(data, folder)
+    ctx = _Ctx(experiment)
+    base = _validate(base, "base: ")
+    sets = data.get("set", {})
+    if not isinstance(sets, dict):
+        raise ConfigError(f"set: must be a table of dotted keys (got {_short(sets)})")
+    for key, value in _flatten(sets):
+        try:
+            set_field(base, key, copy.deepcopy(value))
+        except ConfigError as exc:
+            raise ConfigError(f"set.{_unknown_field(str(exc))}") from None
+    base = _validate(base, "set: ")
+
+    keep, keep_names = _parse_keep(data.get("keep"))
+    axes_data = data.get("axes", [])
+    if not isinstance(axes_data, list):
+        raise ConfigError("axes: must be an array of tables ([[axes]])")
+    axes = [_parse_axis(i, item, design_seed) for i, item in enumerate(axes_data)]
+    seeds = _parse_seeds(data)
+    seed_axis = False
+    for i, axis in enumerate(axes):
+        for j in range(i):
+            if axes[j].key == axis.key:
+                raise ConfigError(f"axes[{i}].key: duplicate key {axis.key!r} (also axes[{j}])")
+        if axis.key in ("seed", "simulation.seed"):
+            if "repetitions" in data or "seeds" in data:
+                raise ConfigError(
+                    f"axes[{i}].key: the seed is varied by repetitions or seeds; give the "
+                    "seeds there, or drop repetitions/seeds"
+                )
+            if axis.kind != "grid" or axis.dtype != "int" or min(axis.values) < 0:
+                raise ConfigError(f"axes[{i}]: seed values must be a grid of integers >= 0")
+            seeds, seed_axis = list(axis.values), True
+        elif axis.key == "condition" and experiment is None:
+            raise ConfigError(f"axes[{i}].key: condition needs a base experiment (base = NAME)")
+    if seed_axis:
+        axes = [a for a in axes if a.key not in ("seed", "simulation.seed")]
+
+    # every key and every value on its own: errors name the axis and the value
+    for i, axis in enumerate(axes):
+        for j, value in enumerate(axis.values):
+            trial = copy.deepcopy(base)
+            where = f"axes[{i}].values[{j}]" if axis.kind == "grid" else f"axes[{i}] (draw {j})"
+            try:
+                _apply_axis(trial, axis.key, value, ctx)
+            except ConfigError as exc:
+                msg = str(exc)
+                if any(t in msg for t in ("unknown key", "not a table", "out of range")):
+                    raise ConfigError(f"axes[{i}].key: {_unknown_field(msg)}") from None
+                raise ConfigError(f"{where} = {_short(value)}: {msg}") from None
+            _validate(trial, f"{where} = {_short(value)}: ")
+
+    timeseries = _parse_timeseries(data.get("timeseries"), axes)
+    runs = _expand(base, axes, seeds, ctx, timeseries)
+    if timeseries["select"]:
+        for k, sel in enumerate(timeseries["select"]):
+            if not any(_matches(sel, r) for r in runs):
+                raise ConfigError(f"timeseries.select[{k}]: matches no run of the study")
+    labels = {}
+    if experiment is not None:
+        labels = {c.name: c.label for c in experiment.config.controllers}
+    study = Study(
+        name=name,
+        description=description,
+        source=source,
+        base=base,
+        base_source=base_source,
+        axes=axes,
+        seeds=seeds,
+        seed_axis=seed_axis,
+        design_seed=design_seed,
+        keep=keep,
+        keep_names=keep_names,
+        timeseries=timeseries,
+        runs=runs,
+        labels=labels,
+    )
+    study.hash = _hash(study.resolved())
+    return study
+
+
+def _unknown_field(msg: str) -> str:
+    return msg.replace(": unknown key;", ": unknown field;")
+
+
+def _parse_timeseries(spec: Any, axes: list[Axis]) -> dict[str, Any]:
+    out: dict[str, Any] = {"select": [], "every": 1}
+    if spec is None:
+        return out
+    if not isinstance(spec, dict):
+        raise ConfigError("timeseries: must be a table, e.g. timeseries = {select = [{seed = 0}]}")
+    for k in spec:
+        if k not in ("select", "every"):
+            raise ConfigError(f"timeseries.{k}: unknown key; allowed: select, every")
+    every = spec.get("every", 1)
+    if not isinstance(every, int) or isinstance(every, bool) or every < 1:
+        raise ConfigError(f"timeseries.every: must be an integer >= 1 (got {_short(every)})")
+    select = spec.get("select", [])
+    if not isinstance(select, list):
+        raise ConfigError("timeseries.select: must be a list of tables")
+    columns = [a.column for a in axes] + ["seed"]
+    for i, sel in enumerate(select):
+        if not isinstance(sel, dict):
+            raise ConfigError(
+                f"timeseries.select[{i}]: must be a table of axis values, e.g. {{seed = 0}}"
+            )
+        for k in sel:
+            if k not in columns:
+                raise ConfigError(
+                    f"timeseries.select[{i}].{k}: not an axis of the study; axes: "
+                    f"{', '.join(columns)}"
+                )
+    out.update(select=select, every=every)
+    return out
+
+
+def _matches(sel: dict[str, Any], run: StudyRun) -> bool:
+    for k, want in sel.items():
+        have = run.seed if k == "seed" else run.values.get(k)
+        if _is_number(want) and _is_number(have):
+            if float(want) != float(have):
+                return False
+        elif want != have:
+            return False
+    return True
+
+
+def _blocks(axes: list[Axis]) -> list[list[int]]:
+    """Axes crossed with each other (lists of axes zipped together)."""
+    blocks: list[list[int]] = []
+    groups: dict[str, int] = {}
+    for i, axis in enumerate(axes):
+        if axis.group is None:
+            blocks.append([i])
+        elif axis.group in groups:
+            block = blocks[groups[axis.group]]
+            first = axes[block[0]]
+            if len(first.values) != len(axis.values):
+                raise ConfigError(
+                    f"axes[{i}]: group {axis.group!r} zips its axes, which need the same "
+                    f"number of values ({len(axis.values)} here, {len(first.values)} in "
+                    f"axes[{block[0]}])"
+                )
+            block.append(i)
+        else:
+            groups[axis.group] = len(blocks)
+            blocks.append([i])
+    return blocks
+
+
+def _expand(
+    base: dict[str, Any],
+    axes: list[Axis],
+    seeds: list[int],
+    ctx: _Ctx,
+    timeseries: dict[str, Any],
+) -> list[StudyRun]:
+    blocks = _blocks(axes)
+    choices = [range(len(axes[b[0]].values)) for b in blocks]
+    runs: list[StudyRun] = []
+    seen: dict[str, int] = {}
+    for combo in itertools.product(*choices):
+        data = copy.deepcopy(base)
+        values: dict[str, Any] = {}
+        raw: dict[str, Any] = {}
+        picks = {i: pos for block, pos in zip(blocks, combo, strict=True) for i in block}
+        for i, axis in enumerate(axes):
+            value = axis.values[picks[i]]
+            _apply_axis(data, axis.key, value, ctx)
+            values[axis.column] = _cell_value(value, axis.dtype)
+            raw[axis.column] = value
+        text = ", ".join(f"{k} = {_short(v)}" for k, v in raw.items())
+        cell = _validate(data, f"run ({text}): " if text else "run: ")
+        for seed in seeds:
+            cfg = copy.deepcopy(cell)
+            cfg["simulation"]["seed"] = seed
+            run_id = _hash(cfg)
+            if run_id in seen:  # the same configuration twice (e.g. repeated draws)
+                seen[run_id] += 1
+                run_id = f"{run_id}-{seen[run_id]}"
+            else:
+                seen[run_id] = 0
+            run = StudyRun(len(runs), run_id, dict(values), seed, cfg)
+            run.timeseries = any(_matches(s, run) for s in timeseries["select"])
+            runs.append(run)
+    return runs
+
+
+# ---------------------------------------------------------------------------
+# running a chunk (in this process, a worker process or a Dask worker)
+# ---------------------------------------------------------------------------
+
+
+def _row_metrics(metrics: dict[str, Any] | None, keep: Sequence[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for col in keep:
+        value = None
+        if metrics is not None:
+            m = re.fullmatch(r"(.+)_(x|y|phi)", col)
+            if m and m.group(1) in AXIS_METRICS:
+                row = metrics.get(m.group(2)) or {}
+                value = row.get(m.group(1))
+                if value is None and m.group(1) == "t_ss" and not row.get("note"):
+                    value = math.inf  # never settled (None with a note: undefined)
+            else:
+                m = re.fullmatch(r"(.+)_u([123])", col)
+                control = metrics.get("control") or {}
+                if m:
+                    seq = control.get(m.group(1)) or []
+                    j = int(m.group(2)) - 1
+                    value = seq[j] if j < len(seq) else None
+                else:
+                    value = control.get(col)
+        out[col] = None if value is None else float(value)
+    return out
+
+
+def _maybe_crash(worker: bool) -> None:
+    flag = os.environ.get(CRASH_HOOK)
+    if not (worker and flag):
+        return
+    try:
+        os.unlink(flag)
+    except FileNotFoundError:
+        return
+    os._exit(3)
+
+
+def run_chunk(
+    payload: dict[str, Any],
+    workers: int | None = 1,
+    progress: Callable[[int, int], None] | None = None,
+    _worker: bool = False,
+) -> dict[str, Any]:
+    """Run a chunk of study runs; everything in and out is plain data (picklable).
+
+    Parameters
+    ----------
+    payload : dict
+        ``{"runs": [{"run_id", "config", "timeseries"}, ...], "keep": [metric columns],
+        "every": n}``.
+    workers : int, optional
+        Cores for :func:`omnirobot.batch.simulate_batch` (default 1; None: all).
+
+    Returns
+    -------
+    dict
+        ``{"rows": [{"run_id", "status", "reason", <metrics>}, ...], "lost": [run_id,
+        ...], "timeseries": {run_id: {column: array}}, "seconds", "host", "pid"}``.
+        ``lost`` lists runs whose worker process died (not a result: run them again).
+    """
+    from .batch import Scenario, simulate_batch
+
+    _maybe_crash(_worker)
+    start = time.perf_counter()
+    keep = payload["keep"]
+    every = int(payload.get("every", 1))
+    defaults = RunConfig().metrics
+    items: list[tuple[dict, Any, Scenario | None, str | None]] = []
+    for run in payload["runs"]:
+        try:
+            cfg = RunConfig.model_validate(run["config"])
+            plant, controller, reference, kw = cfg.build()
+            scn = Scenario(plant, controller, reference, **kw, name=run["run_id"])
+            items.append((run, cfg, scn, None))
+        except Exception as exc:  # noqa: BLE001 - e.g. another omnirobot version
+            items.append((run, None, None, _one_line(f"cannot build the run: {exc}")))
+    rows: dict[str, dict[str, Any]] = {}
+    lost: list[str] = []
+    series: dict[str, dict[str, Any]] = {}
+    full = [
+        k
+        for k, (run, cfg, scn, _) in enumerate(items)
+        if scn is not None and (run.get("timeseries") or cfg.metrics != defaults)
+    ]
+    fast = [k for k, (_, _, scn, _) in enumerate(items) if scn is not None and k not in full]
+    done_before = 0
+
+    def report(done: int, total: int) -> None:
+        if progress is not None:
+            progress(done_before + done, len(items))
+
+    for keep_mode, idx in (("metrics", fast), ("full", full)):
+        if not idx:
+            continue
+        batch = simulate_batch(
+            [items[k][2] for k in idx], workers=workers, keep=keep_mode, progress=report
+        )
+        for k, br in zip(idx, batch.runs, strict=True):
+            run, cfg = items[k][0], items[k][1]
+            if not br.ok and br.error and br.error.startswith(_LOST):
+                lost.append(run["run_id"])
+                continue
+            metrics = None
+            if br.ok:
+                if keep_mode == "full":
+                    mc = cfg.metrics
+                    metrics = br.result.metrics(band=mc.band, ss_fraction=mc.ss_fraction)
+                    if run.get("timeseries"):
+                        cols = br.result.columns()
+                        series[run["run_id"]] = {n: v[::every] for n, v in cols.items()}
+                else:
+                    metrics = br.metrics
+            rows[run["run_id"]] = {
+                "run_id": run["run_id"],
+                "status": "ok" if br.ok else "failed",
+                "reason": None if br.ok else _one_line(br.error or "failed"),
+                **_row_metrics(metrics, keep),
+            }
+        done_before += len(idx)
+    for run, _, scn, error in items:
+        if scn is None:
+            rows[run["run_id"]] = {
+                "run_id": run["run_id"],
+                "status": "failed",
+                "reason": error,
+                **_row_metrics(None, keep),
+            }
+    ordered = [rows[r["run_id"]] for r in payload["runs"] if r["run_id"] in rows]
+    return {
+        "rows": ordered,
+        "lost": lost,
+        "timeseries": series,
+        "seconds": time.perf_counter() - start,
+        "host": platform.node(),
+        "pid": os.getpid(),
+    }
+
+
+def _worker_chunk(payload: dict[str, Any]) -> dict[str, Any]:
+    """What a worker process or a Dask worker runs: one chunk, one core."""
+    return run_chunk(payload, workers=1, _worker=True)
+
+
+def _worker_init() -> None:
+    from . import engine
+
+    engine.compile_engine(warm=True)
+
+
+def _worker_info() -> dict[str, Any]:
+    """Run on every Dask worker before the study: is omnirobot there, which version?"""
+    return {"omnirobot": __version__, "code": code_fingerprint(), "pid": os.getpid()}
+
+
+# ---------------------------------------------------------------------------
+# backends
+# ---------------------------------------------------------------------------
+
+
+class _Chunk:
+    def __init__(self, number: int, runs: list[StudyRun], payload: dict[str, Any]):
+        self.number = number
+        self.runs = runs
+        self.payload = payload
+
+
+class _Backend:
+    name = "local"
+    workers = 1
+
+    def run(self, chunks: list[_Chunk], progress) -> Iterator[tuple[_Chunk, Any]]:
+        """Yield ``(chunk, result)`` as chunks finish; ``result`` is the dict of
+        :func:`run_chunk` or an exception (the chunk's runs were not done)."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    def describe(self) -> str:
+        return f"{self.name}, {self.workers} worker{'s' if self.workers != 1 else ''}"
+
+
+class _LocalBackend(_Backend):
+    """The compiled batch engine in this process (simulate_batch over the cores)."""
+
+    name = "local"
+
+    def __init__(self, workers: int | None = None):
+        from .batch import default_workers
+
+        self.cores = workers
+        self.workers = workers or default_workers()
+
+    def run(self, chunks, progress):
+        for chunk in chunks:
+
+            def inner(done, total, _c=chunk):
+                progress(_c, done)
+
+            try:
+                result = run_chunk(chunk.payload, workers=self.cores, progress=inner)
+            except Exception as exc:  # noqa: BLE001 - reported as runs not done
+                result = exc
+            yield chunk, result
+
+
+class _ProcessBackend(_Backend):
+    """``workers`` local worker processes (spawned), one chunk at a time each."""
+
+    name = "processes"
+
+    def __init__(self, workers: int):
+        self.workers = workers
+        self.pool = None
+
+    def _pool(self):
+        if self.pool is None:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            self.pool = ProcessPoolExecutor(
+                max_workers=self.workers,
+                mp_context=mp.get_context("spawn"),
+                initializer=_worker_init,
+            )
+        return self.pool
+
+    def run(self, chunks, progress):
+        from concurrent.futures import as_completed
+        from concurrent.futures.process import BrokenProcessPool
+
+        pool = self._pool()
+        futures = {pool.submit(_worker_chunk, c.payload): c for c in chunks}
+        broken = False
+        for fut in as_completed(futures):
+            chunk = futures[fut]
+            try:
+                yield chunk, fut.result()
+            except BrokenProcessPool as exc:
+                broken = True
+                yield chunk, exc
+            except Exception as exc:  # noqa: BLE001
+                yield chunk, exc
+        if broken:  # a worker died: the next round gets a fresh pool
+            self.pool.shutdown(wait=False, cancel_futures=True)
+            self.pool = None
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+            self.pool = None
+
+
+class _DaskBackend(_Backend):
+    """A Dask distributed cluster: one task per chunk, ``retries=2``."""
+
+    name = "dask"
+
+    def __init__(self, address: str, workers: int | None, timeout: float):
+        import logging
+
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            raise ConfigError(
+                "--dask: needs dask[distributed] (pip install 'omnirobot[dask]')"
+            ) from None
+        self.address = address
+        self.cluster = None
+        self.client = None
+        try:
+            if address == "local":
+                from .batch import default_workers
+
+                self.cluster = LocalCluster(
+                    n_workers=workers or default_workers(),
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=logging.ERROR,
+                )
+                self.client = Client(self.cluster, timeout=timeout)
+            else:
+                self.client = Client(address, timeout=timeout)
+                self.client.wait_for_workers(1, timeout=timeout)
+            info = self.client.run(_worker_info)
+        except ConfigError:
+            self.close()
+            raise
+        except Exception as exc:  # noqa: BLE001 - connection problems of every kind
+            self.close()
+            what = "start a local Dask cluster" if address == "local" else (
+                f"use the Dask scheduler at {address}"
+            )  # fmt: skip
+            text = _one_line(f"{type(exc).__name__}: {exc}") if str(exc) else type(exc).__name__
+            if "wait_for_workers" in text or "workers" in text.lower():
+                text = f"no worker connected within {timeout:g} s ({text})"
+            raise ConfigError(f"--dask: cannot {what}: {text}") from None
+        code = code_fingerprint()
+        bad = {w: i for w, i in info.items() if (i.get("omnirobot"), i.get("code")) !=
+               (__version__, code)}  # fmt: skip
+        if bad:
+            w, i = next(iter(bad.items()))
+            self.close()
+            theirs = f"omnirobot {i.get('omnirobot')} (sources {i.get('code')})"
+            raise ConfigError(
+                f"--dask: worker {w} runs {theirs}, this process omnirobot {__version__} "
+                f"(sources {code}); install the same omnirobot on every worker"
+            )
+        self.workers = len(info)
+
+    def run(self, chunks, progress):
+        from dask.distributed import as_completed
+
+        futures = {}
+        for c in chunks:
+            fut = self.client.submit(_worker_chunk, c.payload, retries=2, pure=False)
+            futures[fut] = c
+        for fut in as_completed(list(futures)):
+            chunk = futures[fut]
+            try:
+                yield chunk, fut.result()
+            except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker after retries
+                yield chunk, exc
+            finally:
+                fut.release()
+
+    def close(self):
+        for obj in (self.client, self.cluster):
+            if obj is not None:
+                try:
+                    obj.close()
+                except Exception:  # noqa: BLE001, S110 - closing is best effort
+                    pass
+        self.client = self.cluster = None
+
+    def describe(self) -> str:
+        where = "LocalCluster" if self.address == "local" else self.address
+        return f"dask ({where}), {self.workers} worker{'s' if self.workers != 1 else ''}"
+
+
+def open_backend(
+    kind: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    timeout: float = 10.0,
+) -> _Backend:
+    """A backend to run chunks on: ``"local"``, ``"processes"`` or ``"dask"``.
+
+    For ``"dask"``, ``address`` is a scheduler address (``tcp://host:8786``) or
+    ``"local"`` (a :class:`dask.distributed.LocalCluster` of ``workers`` processes,
+    one thread each).  Connecting happens here, so that an unreachable scheduler is a
+    :class:`~omnirobot.config.ConfigError` before anything is written.
+    """
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):  # fmt: skip
+        raise ConfigError(f"--workers: must be an integer >= 1 (got {_short(workers)})")
+    if kind == "local":
+        return _LocalBackend(workers)
+    if kind == "processes":
+        from .batch import default_workers
+
+        return _ProcessBackend(workers or default_workers())
+    if kind == "dask":
+        if not address:
+            raise ConfigError("--dask: give a scheduler address (tcp://HOST:8786) or 'local'")
+        if workers is not None and address != "local":
+            raise ConfigError(
+                "--workers: only with --dask local (the workers of a Dask cluster are "
+                "started with `dask worker`)"
+            )
+        return _DaskBackend(address, workers, timeout)
+    raise ConfigError(f"backend: must be local, processes or dask (got {kind!r})")
+
+
+# ---------------------------------------------------------------------------
+# the store
+# ---------------------------------------------------------------------------
+
+
+def _diff(old: Any, new: Any, path: str = "") -> list[str]:
+    """Paths where two resolved studies differ (first few)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out = []
+        for k in list(old) + [k for k in new if k not in old]:
+            sub = f"{path}.{k}" if path else str(k)
+            if k not in old:
+                out.append(f"{sub} added")
+            elif k not in new:
+                out.append(f"{sub} removed")
+            else:
+                out += _diff(old[k], new[k], sub)
+        return out
+    if (
+        isinstance(old, list)
+        and isinstance(new, list)
+        and path.endswith(("values", "seeds", "keep"))
+    ):
+        if old == new:
+            return []
+        if len(old) != len(new):
+            return [f"{path} changed ({len(old)} -> {len(new)} entries)"]
+        return [f"{path} changed ({_short(old)} -> {_short(new)})"]
+    if isinstance(old, list) and isinstance(new, list) and len(old) == len(new):
+        out = []
+        for i, (a, b) in enumerate(zip(old, new, strict=True)):
+            out += _diff(a, b, f"{path}[{i}]")
+        return out
+    if isinstance(old, list) and isinstance(new, list):
+        return [f"{path} changed ({len(old)} -> {len(new)} entries)"]
+    return [] if old == new else [f"{path}: {_short(old)} -> {_short(new)}"]
+
+
+class StudyStore:
+    """The result folder of a study (see the module docstring)."""
+
+    def __init__(self, path: str | os.PathLike[str]):
+        self.path = Path(path)
+        self.rows = self.path / "rows"
+        self.series = self.path / "timeseries"
+        self.meta_path = self.path / "study.json"
+        self._lock = None
+
+    # -- reading ------------------------------------------------------------
+    def meta(self) -> dict[str, Any] | None:
+        if not self.meta_path.exists():
+            return None
+        try:
+            return json.loads(self.meta_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise ConfigError(
+                f"{self.meta_path}: unreadable ({_one_line(exc)}); use --fresh or another --out"
+            ) from None
+
+    def parts(self) -> list[Path]:
+        if not self.rows.is_dir():
+            return []
+        return sorted(p for p in self.rows.glob("part-*.parquet") if p.is_file())
+
+    def read_rows(self, columns: Sequence[str] | None = None):
+        """Every finished row (a pandas DataFrame, design order, each run once)."""
+        import pandas as pd
+        import pyarrow.parquet as pq
+
+        tables = [pq.read_table(p, columns=columns).to_pandas() for p in self.parts()]
+        if not tables:
+            return pd.DataFrame(columns=list(columns or []))
+        df = pd.concat(tables, ignore_index=True)
+        df = df.drop_duplicates(subset="run_id", keep="first")
+        if "index" in df.columns:
+            df = df.sort_values("index", kind="stable")
+        return df.reset_index(drop=True)
+
+    def finished(self) -> set[str]:
+        if not self.parts():
+            return set()
+        return set(self.read_rows(columns=["run_id"])["run_id"])
+
+    # -- checking -----------------------------------------------------------
+    def check(self, study: Study, fresh: bool = False) -> None:
+        """Refuse a folder that is not a folder, or holds another study (unless fresh)."""
+        if self.path.exists() and not self.path.is_dir():
+            raise ConfigError(f"--out: {self.path} exists and is not a folder")
+        probe = self.path
+        while not probe.exists() and probe.parent != probe:
+            probe = probe.parent
+        if probe.exists() and not probe.is_dir():
+            raise ConfigError(f"--out: {probe} is not a folder")
+        if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
+            raise ConfigError(f"--out: cannot write in {probe} (permission denied)")
+        if fresh:
+            return
+        meta = self.meta()
+        if meta is None:
+            if self.parts():
+                raise ConfigError(
+                    f"{self.path} holds result parts but no study.json; use --fresh or "
+                    "another --out"
+                )
+            return
+        if meta.get("hash") != study.hash:
+            changes = _diff(meta.get("study") or {}, study.resolved())
+            for i, axis in enumerate(study.axes):  # name the axes: "axes[2] (model_error.M)"
+                changes = [c.replace(f"axes[{i}]", f"axes[{i}] ({axis.key})", 1) for c in changes]
+            why = "; ".join(changes[:3]) if changes else "different content"
+            if len(changes) > 3:
+                why += f"; ... and {len(changes) - 3} more"
+            raise ConfigError(
+                f"{self.path} holds a different study (hash {meta.get('hash')}, this file "
+                f"{study.hash}: {why}); use --fresh or another --out"
+            )
+
+    # -- writing ------------------------------------------------------------
+    def lock(self) -> None:
+        import fcntl
+
+        self.path.mkdir(parents=True, exist_ok=True)
+        fh = open(self.path / ".study.lock", "a+")  # noqa: SIM115 - held until unlock()
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.close()
+            raise ConfigError(
+                f"{self.path} is in use by another `omnirobot study` process"
+            ) from None
+        self._lock = fh
+
+    def unlock(self) -> None:
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
+
+    def reset(self) -> None:
+        """Remove what a study wrote here (``--fresh``)."""
+        for p in (self.meta_path, self.path / "results.parquet", self.path / "results.csv"):
+            p.unlink(missing_ok=True)
+        compare = self.path / "compare"  # what `omnirobot compare` wrote: stale now
+        if (compare / "comparison.md").is_file():
+            for name in ("comparison.md", "comparison.csv", "cells.csv"):
+                (compare / name).unlink(missing_ok=True)
+            figures = compare / "figures"
+            if figures.is_dir():
+                for p in figures.iterdir():
+                    if p.name.startswith(("dist_", "heat_")):
+                        p.unlink()
+        for folder in (self.rows, self.series):
+            if folder.is_dir():
+                for p in folder.iterdir():
+                    if p.name.endswith(".parquet") or p.name.endswith(".tmp"):
+                        p.unlink()
+                try:
+                    folder.rmdir()
+                except OSError:
+                    pass
+
+    def begin(self, study: Study) -> list[str]:
+        """Write ``study.json`` (kept from the first start) and clear stale temp files.
+        Returns warnings (e.g. the simulation sources changed since the first start)."""
+        from .io import _write_json
+
+        self.rows.mkdir(parents=True, exist_ok=True)
+        for p in self.rows.glob(".*.tmp"):
+            p.unlink(missing_ok=True)
+        if self.series.is_dir():
+            for p in self.series.glob(".*.tmp"):
+                p.unlink(missing_ok=True)
+        meta = self.meta()
+        warnings = []
+        if meta is None:
+            meta = {**study.meta(), "created": _now()}
+        elif self.parts():
+            then = (meta.get("versions_last") or meta.get("versions") or {}).get("code")
+            now = code_fingerprint()
+            if then is not None and then != now:
+                warnings.append(
+                    f"the simulation sources changed since {self.path} was last run "
+                    f"(sources {then} -> {now}): rows from before and after may differ, if "
+                    "only in the last digits; use --fresh to run every row with these"
+                )
+        meta["updated"] = _now()
+        meta["versions_last"] = _versions()
+        _write_json(self.meta_path, meta)
+        return warnings
+
+    def next_part(self) -> int:
+        numbers = [int(p.stem.split("-")[1]) for p in self.parts() if p.stem[5:].isdigit()]
+        return max(numbers, default=-1) + 1
+
+    def write_part(self, number: int, rows: list[dict[str, Any]], schema) -> Path:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        from .io import _atomic_write
+
+        table = pa.Table.from_pylist(rows, schema=schema)
+        path = self.rows / f"part-{number:05d}.parquet"
+        _atomic_write(path, lambda fh: pq.write_table(table, fh), binary=True)
+        return path
+
+    def write_timeseries(self, run_id: str, columns: dict[str, Any]) -> Path:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        from .io import _atomic_write
+
+        self.series.mkdir(parents=True, exist_ok=True)
+        table = pa.table({k: pa.array(v) for k, v in columns.items()})
+        path = self.series / f"{run_id}.parquet"
+        _atomic_write(path, lambda fh: pq.write_table(table, fh), binary=True)
+        return path
+
+    def consolidate(self, study: Study) -> list[Path]:
+        """Write ``results.parquet`` and ``results.csv`` from the parts."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        from .io import _atomic_write
+
+        df = self.read_rows()
+        ids = {r.run_id for r in study.runs}
+        df = df[df["run_id"].isin(ids)].reset_index(drop=True)
+        table = pa.Table.from_pandas(df, schema=study.schema(), preserve_index=False)
+        out_pq = self.path / "results.parquet"
+        out_csv = self.path / "results.csv"
+        _atomic_write(out_pq, lambda fh: pq.write_table(table, fh), binary=True)
+        _atomic_write(out_csv, lambda fh: df.to_csv(fh, index=False, lineterminator="\n"))
+        return [out_pq, out_csv]
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).astimezone().isoformat(timespec="seconds")
+
+
+# ---------------------------------------------------------------------------
+# running a study
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class StudyResult:
+    """What one invocation of :func:`run_study` did."""
+
+    study: Study
+    out_dir: Path
+    n_runs: int
+    done_before: int
+    ran: int
+    failed: int  # rows with status "failed" in the store
+    missing: int  # runs still not done (e.g. lost with their workers)
+    wall_time: float
+    backend: str
+    files: list[Path] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def complete(self) -> bool:
+        return self.missing == 0
+
+    @property
+    def runs_per_second(self) -> float:
+        return self.ran / self.wall_time if self.wall_time > 0 else math.nan
+
+
+def _default_chunk(n: int, workers: int) -> int:
+    return max(1, min(64, math.ceil(n / (4 * max(1, workers)))))
+
+
+def run_study(
+    study: Study,
+    out_dir: str | os.PathLike[str],
+    *,
+    backend: _Backend | None = None,
+    fresh: bool = False,
+    chunk_size: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    max_chunks: int | None = None,
+    max_rounds: int = 3,
+) -> StudyResult:
+    """Run a study into ``out_dir``, skipping the runs already stored there.
+
+    Parameters
+    ----------
+    study : Study
+        From :func:`load_study` / :func:`parse_study` (already validated).
+    out_dir : path
+        The store (created if needed).
+    backend : optional
+        From :func:`open_backend` (default: ``"local"``); closed by the caller.
+    fresh : bool
+        Remove the study files already in ``out_dir`` first (otherwise resume).
+    chunk_size : int, optional
+        Runs per chunk (one part file each); default up to 64, at least 4 chunks
+        per worker.
+    progress : callable(done, total), optional
+        Called as runs finish (``done`` counts the runs stored before too).
+    max_chunks : int, optional
+        Stop after writing this many chunks (the rest stays to be resumed).
+    max_rounds : int
+        Runs lost with their worker are run again, up to this many rounds in all.
+
+    Raises
+    ------
+    ConfigError
+        ``out_dir`` holds a different study, is not a folder, or is in use.
+    OSError
+        A file cannot be written.
+    """
+    store = StudyStore(out_dir)
+    store.check(study, fresh=fresh)
+    own_backend = backend is None
+    if backend is None:
+        backend = open_backend("local")
+    store.lock()
+    start = time.perf_counter()
+    try:
+        if fresh:
+            store.reset()
+        warnings = store.begin(study)
+        finished = store.finished()
+        done_before = sum(r.run_id in finished for r in study.runs)
+        pending = [r for r in study.runs if r.run_id not in finished]
+        schema = study.schema()
+        n_total = len(study.runs)
+        size = chunk_size or _default_chunk(len(pending), backend.workers)
+        number = store.next_part()
+        done = done_before
+        written = 0
+        errors: list[str] = []
+        inflight: dict[int, int] = {}
+
+        def on_progress(chunk: _Chunk, n_in_chunk: int) -> None:
+            inflight[chunk.number] = n_in_chunk
+            if progress is not None:
+                progress(done + sum(inflight.values()), n_total)
+
+        if progress is not None:
+            progress(done, n_total)
+        stop = False
+        for _round in range(max_rounds):
+            if not pending or stop:
+                break
+            chunks = []
+            for i in range(0, len(pending), size):
+                runs = pending[i : i + size]
+                payload = {
+                    "runs": [
+                        {"run_id": r.run_id, "config": r.config, "timeseries": r.timeseries}
+                        for r in runs
+                    ],
+                    "keep": study.keep,
+                    "every": study.timeseries["every"],
+                }
+                chunks.append(_Chunk(len(chunks), runs, payload))
+            lost: list[StudyRun] = []
+            results = backend.run(chunks, on_progress)
+            try:
+                for chunk, result in results:
+                    inflight.pop(chunk.number, None)
+                    if isinstance(result, BaseException):
+                        errors.append(_one_line(f"{type(result).__name__}: {result}"))
+                        lost += chunk.runs
+                        continue
+                    by_id = {r.run_id: r for r in chunk.runs}
+                    rows = []
+                    for row in result["rows"]:
+                        run = by_id[row["run_id"]]
+                        full = {"run_id": run.run_id, "index": run.index, **run.values}
+                        full.update(seed=run.seed, **row)
+                        rows.append(full)
+                    lost += [by_id[i] for i in result["lost"]]
+                    if result["lost"]:
+                        errors.append(f"{len(result['lost'])} runs lost with a worker process")
+                    for run_id, cols in result["timeseries"].items():
+                        store.write_timeseries(run_id, cols)
+                    if rows:
+                        store.write_part(number, rows, schema)
+                        number += 1
+                    done += len(rows)
+                    written += 1
+                    if progress is not None:
+                        progress(done + sum(inflight.values()), n_total)
+                    if max_chunks is not None and written >= max_chunks:
+                        stop = True
+                        break
+            finally:
+                close = getattr(results, "close", None)
+                if close is not None:
+                    close()
+            if stop:
+                break
+            pending = sorted(lost, key=lambda r: r.index)
+        finished = store.finished()
+        missing = sum(r.run_id not in finished for r in study.runs)
+        files: list[Path] = []
+        if missing == 0:
+            files = store.consolidate(study)
+        n_failed = 0
+        if store.parts():
+            status = store.read_rows(columns=["run_id", "status"])
+            n_failed = int((status["status"] == "failed").sum())
+    finally:
+        store.unlock()
+        if own_backend:
+            backend.close()
+    return StudyResult(
+        study=study,
+        out_dir=store.path,
+        n_runs=n_total,
+        done_before=done_before,
+        ran=done - done_before,
+        failed=n_failed,
+        missing=missing,
+        wall_time=time.perf_counter() - start,
+        backend=backend.describe(),
+        files=files,
+        errors=errors,
+        warnings=warnings,
+    )
+
+
+# ---------------------------------------------------------------------------
+# reading results
+# ---------------------------------------------------------------------------
+
+
+def read_study_meta(out_dir: str | os.PathLike[str]) -> dict[str, Any]:
+    """The ``study.json`` of a result folder."""
+    store = StudyStore(out_dir)
+    if not store.path.is_dir():
+        raise ConfigError(f"{store.path}: no such folder")
+    meta = store.meta()
+    if meta is None:
+        raise ConfigError(
+            f"{store.path}: not a study folder (no study.json); run `omnirobot study FILE "
+            f"--out {store.path}` first"
+        )
+    return meta
+
+
+def read_results(out_dir: str | os.PathLike[str]):
+    """``(table, meta)``: the rows of a study folder (pandas, one per run) and its
+    ``study.json``.  Reads ``results.parquet`` if the study finished, else the parts."""
+    import pandas as pd
+
+    store = StudyStore(out_dir)
+    meta = read_study_meta(out_dir)
+    final = store.path / "results.parquet"
+    if final.exists():
+        return pd.read_parquet(final), meta
+    return store.read_rows(), meta
+
+
+def iter_design(study: Study) -> Iterable[dict[str, Any]]:
+    """The design as rows (varied values and seed), in order."""
+    for r in study.runs:
+        yield {"run_id": r.run_id, "index": r.index, **r.values, "seed": r.seed}
