@@ -46,9 +46,7 @@ DT_STEP = T_STEP[1] - T_STEP[0]
 
 def underdamped(t: np.ndarray) -> np.ndarray:
     """Unit step response of wn^2 / (s^2 + 2 zeta wn s + wn^2), zeta < 1."""
-    return 1.0 - np.exp(-ZETA * WN * t) / math.sqrt(1 - ZETA**2) * np.sin(
-        WD * t + math.acos(ZETA)
-    )
+    return 1.0 - np.exp(-ZETA * WN * t) / math.sqrt(1 - ZETA**2) * np.sin(WD * t + math.acos(ZETA))
 
 
 def overdamped(t: np.ndarray) -> np.ndarray:
@@ -88,8 +86,10 @@ STEP_CASES = {
     "yfinal_equals_y0": (1.0 + 0.5 * T_STEP * np.exp(-T_STEP), {"yfinal": 1.0}),
     "yfinal_zero_means_last_sample": (overdamped(T_STEP), {"yfinal": 0.0}),
     "never_settles": (1.0 + 0.5 * np.sin(T_STEP), {"yfinal": 1.0}),
-    "thresholds": (underdamped(T_STEP), {"SettlingTimeThreshold": 0.05,
-                                         "RiseTimeLimits": (0.05, 0.95)}),
+    "thresholds": (
+        underdamped(T_STEP),
+        {"SettlingTimeThreshold": 0.05, "RiseTimeLimits": (0.05, 0.95)},
+    ),
 }
 
 
@@ -428,9 +428,22 @@ def test_compute_metrics_json_ready() -> None:
     _assert_plain(m)
     assert set(m) == {"x", "y", "phi", "control"}
     for axis in ("x", "y", "phi"):
-        for key in ("POT", "e_ss", "t_ss", "amplitude", "rmse", "iae", "ise", "itae",
-                    "max_abs_error", "transient_overshoot_pct", "transient_settling_time",
-                    "transient_rise_time", "transient_peak_time", "reaching_time"):
+        for key in (
+            "POT",
+            "e_ss",
+            "t_ss",
+            "amplitude",
+            "rmse",
+            "iae",
+            "ise",
+            "itae",
+            "max_abs_error",
+            "transient_overshoot_pct",
+            "transient_settling_time",
+            "transient_rise_time",
+            "transient_peak_time",
+            "reaching_time",
+        ):
             assert key in m[axis], (axis, key)
     # consistent with the building blocks
     ind = tracking_indicators(t, q[:, 1], q_ref[:, 1])

@@ -137,6 +137,9 @@ class BatchRun:
         ``"compiled"`` or ``"python"``.
     seconds : float
         Wall time of the run in its worker.
+    lost : bool
+        True if the run never finished because its worker process died (not a
+        property of the scenario: running it again may succeed).
     """
 
     index: int
@@ -147,6 +150,7 @@ class BatchRun:
     config: dict | None = None
     engine: str = "compiled"
     seconds: float = 0.0
+    lost: bool = False
     _metrics: dict | None = field(default=None, repr=False)
 
     @property
@@ -417,7 +421,9 @@ def _run_processes(resolved, engines, keep, workers, progress) -> list[BatchRun]
                     except Exception as exc:  # noqa: BLE001 - e.g. a worker died
                         reason = f"worker process failed: {type(exc).__name__}: {exc}"
                         runs.extend(
-                            BatchRun(i, resolved[i].name, False, reason, engine=engines[i])
+                            BatchRun(
+                                i, resolved[i].name, False, reason, engine=engines[i], lost=True
+                            )
                             for i in chunk
                         )
                     done += len(chunk)

@@ -92,12 +92,6 @@ def _write_json(path: Path, data: Any) -> None:
     _atomic_write(path, lambda fh: fh.write(text))
 
 
-def _metrics_options(result: Any) -> tuple[float, float]:
-    cfg = getattr(result, "config", None) or {}
-    metrics = (cfg.get("config") or {}).get("metrics") or {}
-    return float(metrics.get("band", 0.02)), float(metrics.get("ss_fraction", 0.1))
-
-
 def write_run(
     result: Any,
     out_dir: str | os.PathLike[str],
@@ -141,11 +135,7 @@ def write_run(
     if unknown or not formats:
         raise ValueError(f"fmt: must be one or more of {', '.join(FORMATS)}, got {formats!r}")
     if metrics is None:
-        default_band, default_ss = _metrics_options(result)
-        metrics = result.metrics(
-            band=default_band if band is None else band,
-            ss_fraction=default_ss if ss_fraction is None else ss_fraction,
-        )
+        metrics = result.metrics(band=band, ss_fraction=ss_fraction)
     cols = result.columns()
     names = list(cols)
     bad = [n for n in names if "," in n or not n]

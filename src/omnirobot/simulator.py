@@ -100,9 +100,21 @@ class SimulationResult:
         """Tracking error ``beta - beta_d`` on the true state, (N+1, 3)."""
         return self.q - self.q_ref
 
-    def metrics(self, band: float = 0.02, ss_fraction: float = 0.1) -> dict:
-        """Quality indicators of NOTES §5 per axis, plus the extra figures."""
+    def metrics(self, band: float | None = None, ss_fraction: float | None = None) -> dict:
+        """Quality indicators of NOTES §5 per axis, plus the extra figures.
+
+        ``band`` (settling band, fraction of the amplitude) and ``ss_fraction`` (window
+        of e_ss, fraction of the run) default to the run's configuration
+        (``config["config"]["metrics"]``, present for runs made from a
+        :class:`~omnirobot.config.RunConfig`), else 0.02 and 0.1.
+        """
         from .metrics import compute_metrics
+
+        configured = (self.config.get("config") or {}).get("metrics") or {}
+        if band is None:
+            band = float(configured.get("band", 0.02))
+        if ss_fraction is None:
+            ss_fraction = float(configured.get("ss_fraction", 0.1))
 
         return compute_metrics(
             self.t,

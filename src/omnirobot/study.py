@@ -179,7 +179,6 @@ _AXIS_KEYS = (
     "draws",
     "group",
 )
-_LOST = "worker process failed"  # batch.py's reason for runs lost with a worker process
 #: test hook: if this environment variable names an existing file, the first worker
 #: process (backends "processes" and "dask") to start a chunk removes it and dies
 CRASH_HOOK = "_OMNIROBOT_STUDY_CRASH_ONCE"
@@ -1026,13 +1025,15 @@ def run_chunk(
     start = time.perf_counter()
     keep = payload["keep"]
     every = int(payload.get("every", 1))
-    defaults = RunConfig().metrics
     items: list[tuple[dict, Any, Scenario | None, str | None]] = []
     for run in payload["runs"]:
         try:
             cfg = RunConfig.model_validate(run["config"])
             plant, controller, reference, kw = cfg.build()
-            scn = Scenario(plant, controller, reference, **kw, name=run["run_id"])
+            # the resolved config goes with the run: its metrics options are applied
+            scn = Scenario(
+                plant, controller, reference, **kw, config=run["config"], name=run["run_id"]
+            )
             items.append((run, cfg, scn, None))
         except Exception as exc:  # noqa: BLE001 - e.g. another omnirobot version
             items.append((run, None, None, _one_line(f"cannot build the run: {exc}")))
@@ -1040,9 +1041,7 @@ def run_chunk(
     lost: list[str] = []
     series: dict[str, dict[str, Any]] = {}
     full = [
-        k
-        for k, (run, cfg, scn, _) in enumerate(items)
-        if scn is not None and (run.get("timeseries") or cfg.metrics != defaults)
+        k for k, (run, cfg, scn, _) in enumerate(items) if scn is not None and run.get("timeseries")
     ]
     fast = [k for k, (_, _, scn, _) in enumerate(items) if scn is not None and k not in full]
     done_before = 0
@@ -1058,20 +1057,16 @@ def run_chunk(
             [items[k][2] for k in idx], workers=workers, keep=keep_mode, progress=report
         )
         for k, br in zip(idx, batch.runs, strict=True):
-            run, cfg = items[k][0], items[k][1]
-            if not br.ok and br.error and br.error.startswith(_LOST):
+            run = items[k][0]
+            if br.lost:
                 lost.append(run["run_id"])
                 continue
             metrics = None
             if br.ok:
+                metrics = br.metrics
                 if keep_mode == "full":
-                    mc = cfg.metrics
-                    metrics = br.result.metrics(band=mc.band, ss_fraction=mc.ss_fraction)
-                    if run.get("timeseries"):
-                        cols = br.result.columns()
-                        series[run["run_id"]] = {n: v[::every] for n, v in cols.items()}
-                else:
-                    metrics = br.metrics
+                    cols = br.result.columns()
+                    series[run["run_id"]] = {n: v[::every] for n, v in cols.items()}
             rows[run["run_id"]] = {
                 "run_id": run["run_id"],
                 "status": "ok" if br.ok else "failed",
