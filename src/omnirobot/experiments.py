@@ -851,7 +851,7 @@ def run_experiment(
     """
     from . import report as _report
     from .batch import default_workers
-    from .io import _atomic_write
+    from .io import atomic_write
 
     out = Path(out_dir)
     start = time.perf_counter()
@@ -865,7 +865,7 @@ def run_experiment(
         except FileNotFoundError:
             pass
     _write_json(out / "provenance.json", {**_public(prov), "status": "running"})
-    _atomic_write(out / "experiment.toml", lambda fh: fh.write(experiment.to_toml()))
+    atomic_write(out / "experiment.toml", lambda fh: fh.write(experiment.to_toml()))
 
     groups = experiment.groups()
     n_runs = len(experiment.runs)
@@ -993,7 +993,7 @@ def _write_group(job: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, s
     Runs in a worker process (spawn) or in the caller.  Returns the written figure
     files per figure and the PNGs' embeddable data URIs.
     """
-    from .io import _atomic_write, write_run
+    from .io import atomic_write, write_run
 
     out = Path(job["out"])
     for run in job["runs"]:
@@ -1002,13 +1002,13 @@ def _write_group(job: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, s
             folder.mkdir(parents=True, exist_ok=True)
             failure = {"status": "failed", "error": run["error"]}
             _write_json(folder / "failed.json", failure)
-            _atomic_write(folder / "run.toml", lambda fh, t=run["toml"]: fh.write(t))
+            atomic_write(folder / "run.toml", lambda fh, t=run["toml"]: fh.write(t))
             continue
         stale = folder / "failed.json"
         if stale.exists():
             stale.unlink()
         folder.mkdir(parents=True, exist_ok=True)
-        _atomic_write(folder / "run.toml", lambda fh, t=run["toml"]: fh.write(t))
+        atomic_write(folder / "run.toml", lambda fh, t=run["toml"]: fh.write(t))
         if run["mat"]:
             write_mat(run["result"], folder / "run.mat", metrics=run["metrics"])
         write_run(run["result"], folder, metrics=run["metrics"])  # config.json last
@@ -1056,7 +1056,7 @@ def write_mat(result: Any, path: str | os.PathLike[str], metrics: dict | None = 
     import numpy as np
     import scipy.io
 
-    from .io import _atomic_write, _clean, _json_default
+    from .io import _clean, _json_default, atomic_write
 
     cols = result.columns()
     data: dict[str, Any] = {n: np.asarray(v, dtype=float).reshape(-1, 1) for n, v in cols.items()}
@@ -1064,7 +1064,7 @@ def write_mat(result: Any, path: str | os.PathLike[str], metrics: dict | None = 
     if metrics is not None:
         data["metrics_json"] = json.dumps(_clean(metrics))
     target = Path(path)
-    _atomic_write(
+    atomic_write(
         target,
         lambda fh: scipy.io.savemat(fh, data, do_compression=True, oned_as="column"),
         binary=True,

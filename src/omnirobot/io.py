@@ -31,7 +31,7 @@ from typing import IO, Any
 
 import numpy as np
 
-__all__ = ["FORMATS", "RunFiles", "read_run", "write_run"]
+__all__ = ["FORMATS", "RunFiles", "atomic_write", "read_run", "write_run"]
 
 #: time-series formats ``write_run`` can write
 FORMATS = ("csv", "npz")
@@ -65,8 +65,15 @@ def _file_mode() -> int:
     return 0o666 & ~mask
 
 
-def _atomic_write(path: Path, write: Callable[[IO[Any]], None], binary: bool = False) -> None:
-    """Write ``path`` through a temporary file in the same folder and ``os.replace``."""
+def atomic_write(path: Path, write: Callable[[IO[Any]], None], binary: bool = False) -> None:
+    """Write ``path`` atomically: ``write(fh)`` fills a temporary file in the same
+    folder, which is flushed, synced and then moved into place with ``os.replace``.
+
+    A reader (or a killed process) never sees a half-written file: either the old
+    file or the complete new one.  On any error the temporary file is removed and
+    the error propagates.  Text files are UTF-8 with ``\\n`` line ends; ``binary=True``
+    passes a binary handle.
+    """
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         if binary:
@@ -89,7 +96,7 @@ def _atomic_write(path: Path, write: Callable[[IO[Any]], None], binary: bool = F
 
 def _write_json(path: Path, data: Any) -> None:
     text = json.dumps(_clean(data), indent=2, allow_nan=False, default=_json_default) + "\n"
-    _atomic_write(path, lambda fh: fh.write(text))
+    atomic_write(path, lambda fh: fh.write(text))
 
 
 def write_run(
@@ -148,7 +155,7 @@ def write_run(
     if "csv" in formats:
         table = np.column_stack([np.asarray(cols[n], dtype=float) for n in names])
         path = out / "timeseries.csv"
-        _atomic_write(
+        atomic_write(
             path,
             lambda fh: np.savetxt(
                 fh, table, fmt=CSV_FORMAT, delimiter=",", header=",".join(names), comments=""
@@ -158,7 +165,7 @@ def write_run(
     if "npz" in formats:
         arrays = {n: np.asarray(cols[n], dtype=float) for n in names}
         path = out / "timeseries.npz"
-        _atomic_write(path, lambda fh: np.savez(fh, **arrays), binary=True)
+        atomic_write(path, lambda fh: np.savez(fh, **arrays), binary=True)
         written[path.name] = path
     path = out / "metrics.json"
     _write_json(path, metrics)

@@ -32,7 +32,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import ScalarFormatter
 
-from .io import _atomic_write
+from .io import atomic_write
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
@@ -1041,7 +1041,7 @@ def save_figure(
     for fmt in fmts:
         target = base.with_name(f"{base.name}.{fmt}")
         metadata = {"Date": None} if fmt in ("svg", "pdf") else None
-        _atomic_write(
+        atomic_write(
             target,
             lambda fh, f=fmt, m=metadata: fig.savefig(fh, format=f, dpi=200, metadata=m),
             binary=True,

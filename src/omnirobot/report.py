@@ -1350,7 +1350,7 @@ def embeddable_svg(path: str | Path) -> str:
 def write_report(result: ExperimentResult) -> list[str]:
     """Write the tables, ``tables/summary.csv``, ``report.md`` and ``report.html`` into
     ``result.out_dir`` (each atomically); returns the written paths (relative)."""
-    from .io import _atomic_write
+    from .io import atomic_write
 
     out = result.out_dir
     exp = result.experiment
@@ -1359,7 +1359,7 @@ def write_report(result: ExperimentResult) -> list[str]:
     def write(rel: str, text: str) -> None:
         path = out / rel
         path.parent.mkdir(parents=True, exist_ok=True)
-        _atomic_write(path, lambda fh: fh.write(text))
+        atomic_write(path, lambda fh: fh.write(text))
         written.append(rel)
 
     tables = [build_table(result, c, r) for c, r in exp.groups()]

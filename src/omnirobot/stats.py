@@ -850,7 +850,7 @@ def write_comparison(
 ) -> list[Path]:
     """Write ``comparison.md``, ``comparison.csv``, ``cells.csv`` and the figures into
     ``out`` (default ``DIR/compare``); every file atomically.  Returns the files."""
-    from .io import _atomic_write
+    from .io import atomic_write
 
     folder = Path(out) if out is not None else cmp.out_dir / "compare"
     folder.mkdir(parents=True, exist_ok=True)
@@ -873,12 +873,12 @@ def write_comparison(
                 written += paths
                 fig_files.append(paths[0].relative_to(folder).as_posix())
     md = cmp.to_markdown(fig_files)
-    _atomic_write(folder / "comparison.md", lambda fh: fh.write(md))
+    atomic_write(folder / "comparison.md", lambda fh: fh.write(md))
     table = cmp.to_csv()
-    _atomic_write(folder / "comparison.csv", lambda fh: fh.write(table))
+    atomic_write(folder / "comparison.csv", lambda fh: fh.write(table))
     written += [folder / "comparison.md", folder / "comparison.csv"]
     if cmp.cells is not None:
         text = cmp.cells.to_csv(index=False, lineterminator="\n")
-        _atomic_write(folder / "cells.csv", lambda fh: fh.write(text))
+        atomic_write(folder / "cells.csv", lambda fh: fh.write(text))
         written.append(folder / "cells.csv")
     return written

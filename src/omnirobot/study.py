@@ -1527,23 +1527,23 @@ class StudyStore:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        from .io import _atomic_write
+        from .io import atomic_write
 
         table = pa.Table.from_pylist(rows, schema=schema)
         path = self.rows / f"part-{number:05d}.parquet"
-        _atomic_write(path, lambda fh: pq.write_table(table, fh), binary=True)
+        atomic_write(path, lambda fh: pq.write_table(table, fh), binary=True)
         return path
 
     def write_timeseries(self, run_id: str, columns: dict[str, Any]) -> Path:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        from .io import _atomic_write
+        from .io import atomic_write
 
         self.series.mkdir(parents=True, exist_ok=True)
         table = pa.table({k: pa.array(v) for k, v in columns.items()})
         path = self.series / f"{run_id}.parquet"
-        _atomic_write(path, lambda fh: pq.write_table(table, fh), binary=True)
+        atomic_write(path, lambda fh: pq.write_table(table, fh), binary=True)
         return path
 
     def consolidate(self, study: Study) -> list[Path]:
@@ -1551,7 +1551,7 @@ class StudyStore:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        from .io import _atomic_write
+        from .io import atomic_write
 
         df = self.read_rows()
         ids = {r.run_id for r in study.runs}
@@ -1559,8 +1559,8 @@ class StudyStore:
         table = pa.Table.from_pandas(df, schema=study.schema(), preserve_index=False)
         out_pq = self.path / "results.parquet"
         out_csv = self.path / "results.csv"
-        _atomic_write(out_pq, lambda fh: pq.write_table(table, fh), binary=True)
-        _atomic_write(out_csv, lambda fh: df.to_csv(fh, index=False, lineterminator="\n"))
+        atomic_write(out_pq, lambda fh: pq.write_table(table, fh), binary=True)
+        atomic_write(out_csv, lambda fh: df.to_csv(fh, index=False, lineterminator="\n"))
         return [out_pq, out_csv]
 
 
