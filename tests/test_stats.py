@@ -101,3 +101,22 @@ def test_bad_arguments():
         paired_difference([1.0], [1.0], n_boot=0)
     with pytest.raises(ValueError, match="confidence"):
         paired_difference([1.0], [1.0], confidence=1.5)
+
+
+def test_sentence_of_a_higher_metric_quotes_a_positive_interval():
+    """'higher by X (CI lo to hi)': the interval is of the same signed quantity as X."""
+    import re
+    from dataclasses import asdict
+
+    from omnirobot.stats import _sentence
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(1.0, 0.1, 50)
+    res = paired_difference(a, a + 0.5 + rng.normal(0, 0.01, 50), n_boot=2000)
+    row = {**asdict(res), "verdict": res.verdict(), "failed_a": 0, "failed_b": 0}
+    assert row["verdict"] == HIGHER
+    text = _sentence("B", "A", "t_ss_x", "on the circle", row)
+    m = re.search(r"higher by ([\d.e+-]+) s \(95 % CI ([\d.e+-]+) to ([\d.e+-]+) s", text)
+    assert m, text
+    x, lo, hi = map(float, m.groups())
+    assert 0 < lo <= x <= hi

@@ -268,7 +268,9 @@ def _sentence(lb: str, la: str, metric: str, where: str, r: dict[str, Any]) -> s
     if r["verdict"] == YES:
         return f"{what}: yes, by {_num(diff)}{u} ({ci}; {tail})."
     if r["verdict"] == HIGHER:
-        return f"{what}: no, it is higher by {_num(-diff)}{u} ({ci}; {tail})."
+        # the same interval, for the excess of B over A (so its sign matches "higher by")
+        ci_up = f"{conf} CI {_num(-r['ci_high'])} to {_num(-r['ci_low'])}{u}"
+        return f"{what}: no, it is higher by {_num(-diff)}{u} ({ci_up}; {tail})."
     return f"{what}: no, no significant difference (mean difference {_num(diff)}{u}, {ci}; {tail})."
 
 
