@@ -60,7 +60,6 @@ from typing import Any
 import numpy as np
 
 from . import maths
-from ._version import __version__
 from .controllers import (
     AdaptiveRBFSlidingModeController,
     ComputedTorqueController,
@@ -82,6 +81,7 @@ from .simulator import (
     SimulationResult,
     _check_timing,
     _check_vec3,
+    run_record,
 )
 
 __all__ = [
@@ -884,23 +884,10 @@ def _assemble(
 ) -> SimulationResult:
     """The :class:`SimulationResult`, built as :func:`simulator.simulate` builds it."""
     Q, QD, U, UC, S, Z = outputs
-    noise = prep.noise
-    base = {
-        "omnirobot_version": __version__,
-        "seed": seed,
-        "duration": float(duration),
-        "dt": float(dt),
-        "substeps": int(substeps),
-        "n_periods": prep.n_periods,
-        "q0": prep.q0.tolist(),
-        "qd0": prep.qd0.tolist(),
-        "noise": {"position_std": noise.position_std, "velocity_std": noise.velocity_std},
-        "plant": plant.describe() if hasattr(plant, "describe") else type(plant).__name__,
-        "controller": controller.describe(),
-        "reference": reference.describe(),
-    }
-    if config:
-        base["config"] = config
+    base = run_record(
+        plant, controller, reference, seed, duration, dt, substeps, prep.n_periods, prep.q0,
+        prep.qd0, prep.noise, config,
+    )  # fmt: skip
     n = 3
     if prep.noise_samples is not None:
         q_meas = Q + prep.noise_samples[:, :n]

@@ -184,6 +184,31 @@ def _check_timing(duration: float, dt: float, substeps: int) -> int:
     return int(round(duration / dt))
 
 
+def run_record(
+    plant, controller, reference, seed, duration, dt, substeps, n_periods, q0, qd0, noise, config
+) -> dict:
+    """What produced a run (``SimulationResult.config``): package version, seed, timing,
+    initial state, noise, and the descriptions of plant, controller and reference;
+    ``config`` (e.g. the resolved configuration file) under the key ``"config"``."""
+    record = {
+        "omnirobot_version": __version__,
+        "seed": seed,
+        "duration": float(duration),
+        "dt": float(dt),
+        "substeps": int(substeps),
+        "n_periods": n_periods,
+        "q0": np.asarray(q0, dtype=float).tolist(),
+        "qd0": np.asarray(qd0, dtype=float).tolist(),
+        "noise": {"position_std": noise.position_std, "velocity_std": noise.velocity_std},
+        "plant": plant.describe() if hasattr(plant, "describe") else type(plant).__name__,
+        "controller": controller.describe(),
+        "reference": reference.describe(),
+    }
+    if config:
+        record["config"] = config
+    return record
+
+
 def _omni_state_derivative(t, x, u, coeffs, d):
     """``[q, qdot]' = [qdot, eq. (1)]`` for the omni robot (used with RK4)."""
     a1, a2, a3, b1, b2 = coeffs
@@ -333,22 +358,10 @@ def simulate(
                 cause = f"{labels[j]}={x[j]:.3g} exceeds the divergence limit {divergence_limit:g}"
             raise SimulationDiverged(f"simulation diverged at t={t[k + 1]:.4f} s: {cause}")
 
-    base = {
-        "omnirobot_version": __version__,
-        "seed": seed,
-        "duration": float(duration),
-        "dt": float(dt),
-        "substeps": int(substeps),
-        "n_periods": n_periods,
-        "q0": q0.tolist(),
-        "qd0": qd0.tolist(),
-        "noise": {"position_std": noise.position_std, "velocity_std": noise.velocity_std},
-        "plant": plant.describe() if hasattr(plant, "describe") else type(plant).__name__,
-        "controller": controller.describe(),
-        "reference": reference.describe(),
-    }
-    if config:
-        base["config"] = config
+    base = run_record(
+        plant, controller, reference, seed, duration, dt, substeps, n_periods, q0, qd0, noise,
+        config,
+    )  # fmt: skip
     noise_q = noise_samples[:, :n]
     noise_qd = noise_samples[:, n:]
     return SimulationResult(
