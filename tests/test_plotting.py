@@ -423,3 +423,10 @@ def test_control_figure_marks_off_scale_transient_spikes(smc_run):
     # without spikes nothing is clipped
     plain = plot_comparison({"SMC": smc_run}, transient=0.5)["control"]
     assert not any("off scale" in t.get_text() for ax in plain.axes for t in ax.texts)
+
+
+def test_structured_weight_units_follow_the_estimated_coefficient(comparison):
+    """Net 1 and 3 estimate a1, a3 (1/s); net 2 estimates a2, which is dimensionless."""
+    labels = _ylabels(comparison["weights"])
+    units = [lab[lab.rfind("(") :] for lab in labels if "Weight" in lab]
+    assert units == ["(1/s)", "(-)", "(1/s)"], labels

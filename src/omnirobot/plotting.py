@@ -341,8 +341,9 @@ def _weight_unit(result: SimulationResult, net: str) -> str:
     """Unit of the weights of net ``w<i>`` (that of the quantity the net estimates)."""
     ctrl = (getattr(result, "config", None) or {}).get("controller", {})
     form = ctrl.get("rbf", {}).get("form") if isinstance(ctrl, dict) else None
-    if form == "structured":
-        return "1/s"  # a_i of A_w: A_w qdot is an acceleration
+    if form == "structured" and net[:1] == "w" and net[1:].isdigit():
+        # the nets estimate a1 (1/s), a2 (dimensionless: it multiplies phidot qdot) and a3
+        return ("1/s", "-", "1/s")[(int(net[1:]) - 1) % 3]
     if form == "unstructured" and net[:1] == "w" and net[1:].isdigit():
         return ("m/s$^2$", "m/s$^2$", "rad/s$^2$")[(int(net[1:]) - 1) % 3]
     return "-"
