@@ -447,8 +447,10 @@ class RBFConfig(_Model):
     )
     leakage: float = _field(
         float(_rbf_default("leakage", 0.0)),
-        doc="Sigma-modification (leakage) of the weight update (0: pure gradient law).",
-        unit="1/s",
+        doc="Sigma-modification (leakage) of the weight update, w' = gamma (h xi - "
+        "leakage w) (0: pure gradient law); gamma * leakage is the weights' decay rate in "
+        "1/s.",
+        unit="that of h*xi/w, per net",
         allowed=">= 0",
         ge=0,
     )
