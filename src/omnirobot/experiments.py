@@ -567,38 +567,50 @@ def parse_experiment(
     return Experiment(config=spec, runs=runs, source=source or "<data>", overrides=overrides)
 
 
-def shipped_experiments() -> list[str]:
-    """Names of the experiments shipped in ``omnirobot/experiments/``."""
-    folder = resources.files("omnirobot") / "experiments"
+def shipped_files(folder: str) -> list[str]:
+    """Names (without ``.toml``) of the files shipped in ``omnirobot/<folder>/``."""
+    root = resources.files("omnirobot") / folder
     try:
-        return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+        return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
     except (FileNotFoundError, NotADirectoryError):  # pragma: no cover - broken install
         return []
 
 
-def find_experiment(name_or_file: str) -> Path:
-    """The file of an experiment: an existing path, or the name of a shipped one.
+def find_shipped_or_file(name_or_file: str, kind: str, folder: str) -> Path:
+    """An existing path, or the name of a file shipped in ``omnirobot/<folder>/``.
+
+    ``kind`` ("experiment", "study") names the thing in the error messages.
 
     Raises
     ------
     ConfigError
-        Neither an existing file nor a shipped experiment.
+        Neither an existing file nor a shipped one.
     """
     path = Path(name_or_file)
     if path.is_file():
         return path
     if path.exists():
-        raise ConfigError(f"experiment file is not a regular file: {path}")
+        raise ConfigError(f"{kind} file is not a regular file: {path}")
     if re.fullmatch(_NAME_PATTERN, name_or_file) and not name_or_file.endswith(".toml"):
-        shipped = resources.files("omnirobot") / "experiments" / f"{name_or_file}.toml"
+        shipped = resources.files("omnirobot") / folder / f"{name_or_file}.toml"
         if shipped.is_file():
             return Path(str(shipped))
-        names = ", ".join(shipped_experiments()) or "none"
+        names = ", ".join(shipped_files(folder)) or "none"
         raise ConfigError(
-            f"experiment {name_or_file!r} not found: no such file, and not a shipped "
-            f"experiment (shipped: {names})"
+            f"{kind} {name_or_file!r} not found: no such file, and not a shipped "
+            f"{kind} (shipped: {names})"
         )
-    raise ConfigError(f"experiment file not found: {path}")
+    raise ConfigError(f"{kind} file not found: {path}")
+
+
+def shipped_experiments() -> list[str]:
+    """Names of the experiments shipped in ``omnirobot/experiments/``."""
+    return shipped_files("experiments")
+
+
+def find_experiment(name_or_file: str) -> Path:
+    """The file of an experiment: an existing path, or the name of a shipped one."""
+    return find_shipped_or_file(name_or_file, "experiment", "experiments")
 
 
 def load_experiment(

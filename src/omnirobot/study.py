@@ -87,12 +87,12 @@ import zlib
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from ._version import __version__
 from .config import ConfigError, RunConfig, load_config_data, set_field
+from .experiments import find_shipped_or_file, shipped_files
 
 __all__ = [
     "AXIS_SHORTHANDS",
@@ -483,30 +483,12 @@ def _validate(data: dict[str, Any], prefix: str) -> dict[str, Any]:
 
 def shipped_studies() -> list[str]:
     """Names of the studies shipped in ``omnirobot/studies/``."""
-    folder = resources.files("omnirobot") / "studies"
-    try:
-        return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
-    except (FileNotFoundError, NotADirectoryError):  # pragma: no cover - broken install
-        return []
+    return shipped_files("studies")
 
 
 def find_study(name_or_file: str) -> Path:
     """The file of a study: an existing path, or the name of a shipped study."""
-    path = Path(name_or_file)
-    if path.is_file():
-        return path
-    if path.exists():
-        raise ConfigError(f"study file is not a regular file: {path}")
-    if re.fullmatch(_NAME_PATTERN, name_or_file) and not name_or_file.endswith(".toml"):
-        shipped = resources.files("omnirobot") / "studies" / f"{name_or_file}.toml"
-        if shipped.is_file():
-            return Path(str(shipped))
-        names = ", ".join(shipped_studies()) or "none"
-        raise ConfigError(
-            f"study {name_or_file!r} not found: no such file, and not a shipped study "
-            f"(shipped: {names})"
-        )
-    raise ConfigError(f"study file not found: {path}")
+    return find_shipped_or_file(name_or_file, "study", "studies")
 
 
 def load_study(name_or_file: str) -> Study:
