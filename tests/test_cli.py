@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_process import cli
 from typer.testing import CliRunner
 
 import omnirobot
@@ -23,26 +23,8 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-SRC = Path(__file__).resolve().parents[1] / "src"
 FIRST_COLUMNS = ["t", "x", "y", "phi", "x_ref", "y_ref", "phi_ref", "u1", "u2", "u3"]
 RUN_ARGS = ["--reference", "circle", "--controller", "smc", "--duration", "1", "--noise", "0.01"]
-
-
-def cli(*args: str, cwd: Path | None = None, env: dict | None = None):
-    """Run ``python -m omnirobot.cli ARGS`` in a fresh interpreter."""
-    full_env = dict(os.environ)
-    full_env["PYTHONPATH"] = os.pathsep.join(
-        [str(SRC)] + ([full_env["PYTHONPATH"]] if full_env.get("PYTHONPATH") else [])
-    )
-    full_env.update(env or {})
-    return subprocess.run(
-        [sys.executable, "-m", "omnirobot.cli", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env=full_env,
-        timeout=120,
-    )
 
 
 @pytest.fixture(scope="module")

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from cli_process import cli
 from scipy import stats
 
 from omnirobot.config import ConfigError
@@ -88,23 +89,6 @@ def small_study(**changes):
     data = small_data()
     data.update(changes)
     return parse_study(data, source="small.toml")
-
-
-def cli(*args: str, cwd: Path | None = None, env: dict | None = None, timeout: float = 300):
-    """``python -m omnirobot.cli ARGS`` in a fresh interpreter."""
-    full_env = dict(os.environ)
-    full_env["PYTHONPATH"] = os.pathsep.join(
-        [str(SRC)] + ([full_env["PYTHONPATH"]] if full_env.get("PYTHONPATH") else [])
-    )
-    full_env.update(env or {})
-    return subprocess.run(
-        [sys.executable, "-m", "omnirobot.cli", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env=full_env,
-        timeout=timeout,
-    )
 
 
 def table(out: Path) -> pd.DataFrame:
