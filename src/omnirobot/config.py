@@ -993,8 +993,9 @@ def _num(value: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def _one_line(text: str) -> str:
-    return " ".join(text.split())
+def _one_line(text: Any) -> str:
+    """``text`` on one line (runs of white space, newlines included, become one space)."""
+    return " ".join(str(text).split())
 
 
 def _unwrap(tp: Any) -> Any:

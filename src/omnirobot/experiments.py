@@ -90,6 +90,8 @@ from ._version import __version__
 from .config import (
     ConfigError,
     RunConfig,
+    _num,
+    _one_line,
     apply_overrides,
     config_to_toml,
     load_config_data,
@@ -303,15 +305,6 @@ def _key(loc: Sequence[Any]) -> str:
     return out
 
 
-def _short(value: Any) -> str:
-    if isinstance(value, bool):
-        return str(value).lower()
-    if isinstance(value, float) and math.isfinite(value) and value.is_integer():
-        return str(int(value))
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
 def _spec_model_at(loc: Sequence[Any]) -> type[BaseModel] | None:
     import typing
 
@@ -334,7 +327,7 @@ def _describe_spec_error(err: dict[str, Any]) -> str:
     kind = err.get("type", "")
     ctx = err.get("ctx") or {}
     name = _key(loc) or "experiment"
-    got = f" (got {_short(err.get('input'))})"
+    got = f" (got {_num(err.get('input'))})"
     if kind == "extra_forbidden":
         model = _spec_model_at(loc[:-1])
         where = f"in [{_key(loc[:-1])}]" if loc[:-1] else "at the top level"
@@ -349,7 +342,7 @@ def _describe_spec_error(err: dict[str, Any]) -> str:
     bounds = {"greater_than_equal": ">=", "greater_than": ">", "less_than": "<"}
     if kind in bounds:
         limit = next(iter(ctx.values()), "?")
-        return f"{name}: must be {bounds[kind]} {_short(limit)}{got}"
+        return f"{name}: must be {bounds[kind]} {_num(limit)}{got}"
     if kind == "too_short":
         return f"{name}: must have at least {ctx.get('min_length')} entries (got none)"
     if kind in ("int_type", "int_parsing", "int_from_float"):
@@ -369,10 +362,6 @@ def _describe_spec_error(err: dict[str, Any]) -> str:
             return f"{name}.{m.group(1)}: {m.group(2)}"
         return f"{name}: {msg}" if loc else msg
     return f"{name}: {err.get('msg', 'invalid value')}{got}"
-
-
-def _one_line(text: str) -> str:
-    return " ".join(str(text).split())
 
 
 def _join(parts: list[str]) -> str:

@@ -91,7 +91,7 @@ from pathlib import Path
 from typing import Any
 
 from ._version import __version__
-from .config import ConfigError, RunConfig, load_config_data, set_field
+from .config import ConfigError, RunConfig, _num, _one_line, load_config_data, set_field
 from .experiments import find_shipped_or_file, shipped_files
 
 __all__ = [
@@ -318,19 +318,6 @@ class Study:
         }
 
 
-def _one_line(text: Any) -> str:
-    return " ".join(str(text).split())
-
-
-def _short(value: Any) -> str:
-    if isinstance(value, bool):
-        return str(value).lower()
-    if isinstance(value, float) and math.isfinite(value) and value.is_integer():
-        return str(int(value))
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
 def _is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
@@ -442,7 +429,7 @@ def _apply_axis(data: dict[str, Any], key: str, value: Any, ctx: _Ctx) -> None:
                 names = f"a controller of the base experiment ({exp_names}) or "
             raise ConfigError(
                 f"controller: must be {names}a controller type "
-                f"({', '.join(CONTROLLER_TYPES)}) (got {_short(value)})"
+                f"({', '.join(CONTROLLER_TYPES)}) (got {_num(value)})"
             )
     elif key == "condition":
         items = ctx.condition_set(value)
@@ -450,7 +437,7 @@ def _apply_axis(data: dict[str, Any], key: str, value: Any, ctx: _Ctx) -> None:
             names = ", ".join(c.name for c in ctx.experiment.config.conditions)
             raise ConfigError(
                 f"condition: must be a condition of the base experiment ({names}) "
-                f"(got {_short(value)})"
+                f"(got {_num(value)})"
             )
         _apply_items(data, items)
     elif key == "noise":
@@ -505,7 +492,7 @@ def _check_type(value: Any, kind: type | tuple, key: str, what: str) -> None:
     if kind == (int, float):
         ok = _is_number(value)
     if not ok:
-        raise ConfigError(f"{key}: must be {what} (got {_short(value)})")
+        raise ConfigError(f"{key}: must be {what} (got {_num(value)})")
 
 
 def _load_base(data: dict[str, Any], folder: Path | None):
@@ -519,7 +506,7 @@ def _load_base(data: dict[str, Any], folder: Path | None):
         return copy.deepcopy(base), "inline", None
     if not isinstance(base, str):
         raise ConfigError(
-            f"base: must be the name or file of an experiment, or a table (got {_short(base)})"
+            f"base: must be the name or file of an experiment, or a table (got {_num(base)})"
         )
     name = base
     if folder is not None and not Path(base).exists() and (folder / base).is_file():
@@ -536,7 +523,7 @@ def _load_base(data: dict[str, Any], folder: Path | None):
         names = [c.name for c in experiment.config.conditions]
         if condition not in names:
             raise ConfigError(
-                f"condition: no condition {_short(condition)} in experiment "
+                f"condition: no condition {_num(condition)} in experiment "
                 f"{experiment.name!r}; conditions: {', '.join(names)}"
             )
         _apply_items(out, dict(experiment.config.condition(condition).set))
@@ -548,14 +535,14 @@ def _parse_keep(keep: Any) -> tuple[list[str], list[str]]:
     if keep is None:
         keep = list(DEFAULT_KEEP)
     if not isinstance(keep, list):
-        raise ConfigError(f"keep: must be a list of metric names (got {_short(keep)})")
+        raise ConfigError(f"keep: must be a list of metric names (got {_num(keep)})")
     if not keep:
         raise ConfigError('keep: give at least one metric, e.g. keep = ["e_ss", "rmse"]')
     allowed = [*AXIS_METRICS, *CONTROL_METRICS]
     columns: list[str] = []
     for i, name in enumerate(keep):
         if not isinstance(name, str):
-            raise ConfigError(f"keep[{i}]: must be a metric name (got {_short(name)})")
+            raise ConfigError(f"keep[{i}]: must be a metric name (got {_num(name)})")
         cols = _metric_columns(name)
         if cols is None:
             raise ConfigError(
@@ -605,7 +592,7 @@ def _draw(spec: dict[str, Any], key: str, design_seed: int) -> list[Any]:
 def _parse_axis(i: int, item: Any, design_seed: int) -> Axis:
     where = f"axes[{i}]"
     if not isinstance(item, dict):
-        raise ConfigError(f"{where}: must be a table with key and values (got {_short(item)})")
+        raise ConfigError(f"{where}: must be a table with key and values (got {_num(item)})")
     for k in item:
         if k not in _AXIS_KEYS:
             raise ConfigError(
@@ -616,10 +603,10 @@ def _parse_axis(i: int, item: Any, design_seed: int) -> Axis:
     key = item["key"]
     if not isinstance(key, str) or not key or any(not p for p in key.split(".")):
         raise ConfigError(f"{where}.key: must be a dotted key such as model_error.M (got "
-                          f"{_short(key)})")  # fmt: skip
+                          f"{_num(key)})")  # fmt: skip
     group = item.get("group")
     if group is not None and not isinstance(group, str):
-        raise ConfigError(f"{where}.group: must be a string (got {_short(group)})")
+        raise ConfigError(f"{where}.group: must be a string (got {_num(group)})")
     has_values, dist = "values" in item, item.get("distribution")
     params = [k for k in ("low", "high", "mean", "std", "choices", "draws") if k in item]
     if has_values and dist is not None:
@@ -629,13 +616,13 @@ def _parse_axis(i: int, item: Any, design_seed: int) -> Axis:
             raise ConfigError(f"{where}.{params[0]}: only with distribution (this axis is a grid)")
         values = item["values"]
         if not isinstance(values, list):
-            raise ConfigError(f"{where}.values: must be a list (got {_short(values)})")
+            raise ConfigError(f"{where}.values: must be a list (got {_num(values)})")
         if not values:
             raise ConfigError(f"{where}.values: empty grid; give at least one value")
         for j, v in enumerate(values):
             if v in values[:j]:
                 raise ConfigError(
-                    f"{where}.values[{j}]: duplicate value {_short(v)} "
+                    f"{where}.values[{j}]: duplicate value {_num(v)} "
                     f"(also values[{values.index(v)}])"
                 )
         return Axis(key, list(values), "grid", group=group, dtype=_dtype(values))
@@ -643,7 +630,7 @@ def _parse_axis(i: int, item: Any, design_seed: int) -> Axis:
         raise ConfigError(f"{where}: give values = [...] (a grid) or distribution = ... (random)")
     if dist not in DISTRIBUTIONS:
         raise ConfigError(
-            f"{where}.distribution: must be one of {', '.join(DISTRIBUTIONS)} (got {_short(dist)})"
+            f"{where}.distribution: must be one of {', '.join(DISTRIBUTIONS)} (got {_num(dist)})"
         )
     need = DISTRIBUTIONS[dist]
     for k in params:
@@ -656,28 +643,28 @@ def _parse_axis(i: int, item: Any, design_seed: int) -> Axis:
             raise ConfigError(f"{where}.{k}: required for distribution {dist!r}")
     draws = item["draws"]
     if not isinstance(draws, int) or isinstance(draws, bool) or draws < 1:
-        raise ConfigError(f"{where}.draws: must be an integer >= 1 (got {_short(draws)})")
+        raise ConfigError(f"{where}.draws: must be an integer >= 1 (got {_num(draws)})")
     spec: dict[str, Any] = {"distribution": dist, "draws": draws}
     if dist == "choice":
         choices = item["choices"]
         if not isinstance(choices, list) or not choices:
-            raise ConfigError(f"{where}.choices: must be a non-empty list (got {_short(choices)})")
+            raise ConfigError(f"{where}.choices: must be a non-empty list (got {_num(choices)})")
         spec["choices"] = list(choices)
     else:
         for k in need:
             v = item[k]
             if not _is_number(v) or not math.isfinite(v):
-                raise ConfigError(f"{where}.{k}: must be a finite number (got {_short(v)})")
+                raise ConfigError(f"{where}.{k}: must be a finite number (got {_num(v)})")
             spec[k] = float(v)
         if dist in ("uniform", "loguniform") and not spec["low"] < spec["high"]:
             raise ConfigError(
-                f"{where}: {dist} needs low < high (got low = {_short(spec['low'])}, "
-                f"high = {_short(spec['high'])})"
+                f"{where}: {dist} needs low < high (got low = {_num(spec['low'])}, "
+                f"high = {_num(spec['high'])})"
             )
         if dist == "loguniform" and not spec["low"] > 0:
-            raise ConfigError(f"{where}.low: loguniform needs low > 0 (got {_short(spec['low'])})")
+            raise ConfigError(f"{where}.low: loguniform needs low > 0 (got {_num(spec['low'])})")
         if dist == "normal" and not spec["std"] > 0:
-            raise ConfigError(f"{where}.std: normal needs std > 0 (got {_short(spec['std'])})")
+            raise ConfigError(f"{where}.std: normal needs std > 0 (got {_num(spec['std'])})")
     values = _draw(spec, key, design_seed)
     return Axis(key, values, "random", distribution=spec, group=group, dtype=_dtype(values))
 
@@ -689,16 +676,16 @@ def _parse_seeds(data: dict[str, Any]) -> list[int]:
         seeds = data["seeds"]
         if not isinstance(seeds, list) or not seeds:
             raise ConfigError(f"seeds: must be a non-empty list of integers >= 0 (got "
-                              f"{_short(seeds)})")  # fmt: skip
+                              f"{_num(seeds)})")  # fmt: skip
         for i, s in enumerate(seeds):
             if not isinstance(s, int) or isinstance(s, bool) or s < 0:
-                raise ConfigError(f"seeds[{i}]: must be an integer >= 0 (got {_short(s)})")
+                raise ConfigError(f"seeds[{i}]: must be an integer >= 0 (got {_num(s)})")
             if s in seeds[:i]:
                 raise ConfigError(f"seeds[{i}]: duplicate seed {s}")
         return list(seeds)
     n = data.get("repetitions", 1)
     if not isinstance(n, int) or isinstance(n, bool) or n < 1:
-        raise ConfigError(f"repetitions: must be an integer >= 1 (got {_short(n)})")
+        raise ConfigError(f"repetitions: must be an integer >= 1 (got {_num(n)})")
     return list(range(n))
 
 
@@ -742,20 +729,20 @@ def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Study:
         raise ConfigError("name: required key is missing")
     if not isinstance(name, str) or not re.fullmatch(_NAME_PATTERN, name):
         raise ConfigError(
-            f"name: must be a folder-safe name: letters, digits and _ . + - (got {_short(name)})"
+            f"name: must be a folder-safe name: letters, digits and _ . + - (got {_num(name)})"
         )
     description = data.get("description", "")
     _check_type(description, str, "description", "a string")
     design_seed = data.get("seed", 0)
     if not isinstance(design_seed, int) or isinstance(design_seed, bool) or design_seed < 0:
-        raise ConfigError(f"seed: must be an integer >= 0 (got {_short(design_seed)})")
+        raise ConfigError(f"seed: must be an integer >= 0 (got {_num(design_seed)})")
 
     base, base_source, experiment = _load_base(data, folder)
     ctx = _Ctx(experiment)
     base = _validate(base, "base: ")
     sets = data.get("set", {})
     if not isinstance(sets, dict):
-        raise ConfigError(f"set: must be a table of dotted keys (got {_short(sets)})")
+        raise ConfigError(f"set: must be a table of dotted keys (got {_num(sets)})")
     for key, value in _flatten(sets):
         try:
             set_field(base, key, copy.deepcopy(value))
@@ -799,8 +786,8 @@ def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Study:
                 msg = str(exc)
                 if any(t in msg for t in ("unknown key", "not a table", "out of range")):
                     raise ConfigError(f"axes[{i}].key: {_unknown_field(msg)}") from None
-                raise ConfigError(f"{where} = {_short(value)}: {msg}") from None
-            _validate(trial, f"{where} = {_short(value)}: ")
+                raise ConfigError(f"{where} = {_num(value)}: {msg}") from None
+            _validate(trial, f"{where} = {_num(value)}: ")
 
     timeseries = _parse_timeseries(data.get("timeseries"), axes)
     runs = _expand(base, axes, seeds, ctx, timeseries)
@@ -846,7 +833,7 @@ def _parse_timeseries(spec: Any, axes: list[Axis]) -> dict[str, Any]:
             raise ConfigError(f"timeseries.{k}: unknown key; allowed: select, every")
     every = spec.get("every", 1)
     if not isinstance(every, int) or isinstance(every, bool) or every < 1:
-        raise ConfigError(f"timeseries.every: must be an integer >= 1 (got {_short(every)})")
+        raise ConfigError(f"timeseries.every: must be an integer >= 1 (got {_num(every)})")
     select = spec.get("select", [])
     if not isinstance(select, list):
         raise ConfigError("timeseries.select: must be a list of tables")
@@ -921,7 +908,7 @@ def _expand(
             _apply_axis(data, axis.key, value, ctx)
             values[axis.column] = _cell_value(value, axis.dtype)
             raw[axis.column] = value
-        text = ", ".join(f"{k} = {_short(v)}" for k, v in raw.items())
+        text = ", ".join(f"{k} = {_num(v)}" for k, v in raw.items())
         cell = _validate(data, f"run ({text}): " if text else "run: ")
         for seed in seeds:
             cfg = copy.deepcopy(cell)
@@ -1293,7 +1280,7 @@ def open_backend(
     """
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                 or workers < 1):  # fmt: skip
-        raise ConfigError(f"--workers: must be an integer >= 1 (got {_short(workers)})")
+        raise ConfigError(f"--workers: must be an integer >= 1 (got {_num(workers)})")
     if kind == "local":
         return _LocalBackend(workers)
     if kind == "processes":
@@ -1339,7 +1326,7 @@ def _diff(old: Any, new: Any, path: str = "") -> list[str]:
             return []
         if len(old) != len(new):
             return [f"{path} changed ({len(old)} -> {len(new)} entries)"]
-        return [f"{path} changed ({_short(old)} -> {_short(new)})"]
+        return [f"{path} changed ({_num(old)} -> {_num(new)})"]
     if isinstance(old, list) and isinstance(new, list) and len(old) == len(new):
         out = []
         for i, (a, b) in enumerate(zip(old, new, strict=True)):
@@ -1347,7 +1334,7 @@ def _diff(old: Any, new: Any, path: str = "") -> list[str]:
         return out
     if isinstance(old, list) and isinstance(new, list):
         return [f"{path} changed ({len(old)} -> {len(new)} entries)"]
-    return [] if old == new else [f"{path}: {_short(old)} -> {_short(new)}"]
+    return [] if old == new else [f"{path}: {_num(old)} -> {_num(new)}"]
 
 
 class StudyStore:
