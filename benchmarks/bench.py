@@ -41,8 +41,9 @@ from pathlib import Path
 import numpy as np
 
 import omnirobot as om
-from omnirobot import engine, maths
-from omnirobot.batch import Scenario, simulate_batch
+from omnirobot.sim import engine
+from omnirobot import maths
+from omnirobot.sim.batch import Scenario, simulate_batch
 
 DURATION = 20.0
 DT = 1e-3
@@ -199,7 +200,7 @@ def cli_command() -> list[str]:
     found = shutil.which("omnirobot")
     if found and Path(found).resolve().parent == Path(sys.executable).resolve().parent:
         return [found]
-    return [sys.executable, "-c", "from omnirobot.cli import main; main()"]
+    return [sys.executable, "-c", "from omnirobot.cli.app import main; main()"]
 
 
 def time_command(cmd, env) -> float:
@@ -213,7 +214,7 @@ MEMORY_SCRIPT = textwrap.dedent(
     import json, os, resource, sys, threading, time
     import numpy as np
     import omnirobot as om
-    from omnirobot.batch import Scenario, simulate_batch
+    from omnirobot.sim.batch import Scenario, simulate_batch
     n, keep, duration = int(sys.argv[1]), sys.argv[2], float(sys.argv[3])
     plant, ref = om.OmniRobot(), om.make_reference("circle")
     ctrl = om.AdaptiveRBFSlidingModeController()
@@ -465,7 +466,7 @@ def main() -> int:
     warm_default = min(time_command(cmd, dict(os.environ)) for _ in range(5))
     no_engine = min(
         time_command(
-            [sys.executable, "-c", "import omnirobot.cli, omnirobot.config"], dict(os.environ)
+            [sys.executable, "-c", "import omnirobot.cli, omnirobot.experiments.config"], dict(os.environ)
         )
         for _ in range(3)
     )

@@ -13,10 +13,10 @@ from cli_process import cli
 from typer.testing import CliRunner
 
 import omnirobot
-from omnirobot.cli import app
-from omnirobot.config import RunConfig, validate_config
+from omnirobot.analysis.metrics import compute_metrics
+from omnirobot.cli.app import app
+from omnirobot.experiments.config import RunConfig, validate_config
 from omnirobot.io import read_run, write_run
-from omnirobot.metrics import compute_metrics
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -375,7 +375,7 @@ def test_demo_bad_duration():
 
 
 def test_write_run_npz_round_trip_and_atomicity(tmp_path, monkeypatch):
-    from omnirobot.config import run_config
+    from omnirobot.experiments.config import run_config
 
     result = run_config(validate_config({"simulation": {"duration": 0.1}}))
     written = write_run(result, tmp_path / "r", fmt=("csv", "npz"))

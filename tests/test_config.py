@@ -1,4 +1,4 @@
-"""Tests of omnirobot.config: defaults, overrides, errors, TOML, building a run."""
+"""Tests of omnirobot.experiments.config: defaults, overrides, errors, TOML, building a run."""
 
 from __future__ import annotations
 
@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 from pydantic import BaseModel
 
-from omnirobot.config import (
+from omnirobot.control.controllers import (
+    AdaptiveRBFSlidingModeController,
+    ComputedTorqueController,
+    SlidingModeController,
+    default_centres,
+)
+from omnirobot.experiments.config import (
     ConfigError,
     RunConfig,
     apply_overrides,
@@ -19,21 +25,20 @@ from omnirobot.config import (
     run_config,
     validate_config,
 )
-from omnirobot.controllers import (
-    AdaptiveRBFSlidingModeController,
-    ComputedTorqueController,
-    SlidingModeController,
-    default_centres,
-)
-from omnirobot.disturbances import (
+from omnirobot.plant.disturbances import (
     ConstantDisturbance,
     NoDisturbance,
     RandomDisturbance,
     SinusoidalDisturbance,
 )
-from omnirobot.model import OmniRobot, RobotParams
-from omnirobot.references import CurveReference, SplineReference, StepReference, make_reference
-from omnirobot.simulator import MeasurementNoise
+from omnirobot.plant.omni import OmniRobot, RobotParams
+from omnirobot.plant.references import (
+    CurveReference,
+    SplineReference,
+    StepReference,
+    make_reference,
+)
+from omnirobot.sim.simulator import MeasurementNoise
 
 if sys.version_info >= (3, 11):
     import tomllib

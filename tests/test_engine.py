@@ -1,5 +1,5 @@
-"""The compiled engine (omnirobot.engine) and batches (omnirobot.batch) against the
-readable Python path (omnirobot.simulator).
+"""The compiled engine (omnirobot.sim.engine) and batches (omnirobot.sim.batch) against the
+readable Python path (omnirobot.sim.simulator).
 
 Tolerance.  The compiled loop calls the same maths functions with the same operation
 order, Numba neither fuses multiply-adds nor reassociates, and both paths call the C
@@ -28,8 +28,8 @@ import numpy as np
 import pytest
 
 import omnirobot as om
-from omnirobot import engine
-from omnirobot.batch import BatchValidationError, Scenario, monte_carlo, simulate_batch
+from omnirobot.sim import engine
+from omnirobot.sim.batch import BatchValidationError, Scenario, monte_carlo, simulate_batch
 
 _X = np.linspace(-20.0, 20.0, 4001)
 LIBM_EXACT = np.array_equal(np.sin(_X), [math.sin(v) for v in _X]) and np.array_equal(
@@ -313,7 +313,7 @@ def test_import_does_not_import_numba():
 
 def test_warm_up_command():
     out = subprocess.run(
-        [sys.executable, "-m", "omnirobot.engine"], check=True, capture_output=True, text=True
+        [sys.executable, "-m", "omnirobot.sim.engine"], check=True, capture_output=True, text=True
     )
     assert out.stdout.startswith("omnirobot compiled engine ready in")
 

@@ -1,4 +1,4 @@
-"""Tests of experiment files (omnirobot.experiments) and ``omnirobot reproduce`` input.
+"""Tests of experiment files (omnirobot.experiments.experiment) and ``omnirobot reproduce`` input.
 
 Fast: small experiments of 1 s runs written into tmp_path; figures off except where a
 test is about them (tests/test_report.py).
@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from omnirobot.cli import app
-from omnirobot.config import ConfigError
-from omnirobot.experiments import (
+from omnirobot.cli.app import app
+from omnirobot.experiments.config import ConfigError
+from omnirobot.experiments.experiment import (
     experiment_to_toml,
     find_experiment,
     load_experiment,

@@ -1,4 +1,4 @@
-"""Tests of omnirobot.metrics (NOTES.md section 5)."""
+"""Tests of omnirobot.analysis.metrics (NOTES.md section 5)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from omnirobot.metrics import (
+from omnirobot.analysis.metrics import (
     ZERO_AMPLITUDE_NOTE,
     chattering_index,
     compute_metrics,

@@ -1,4 +1,4 @@
-"""Tests of omnirobot.plotting: figure structure, labels, styles and file output."""
+"""Tests of omnirobot.figures.plotting: figure structure, labels, styles and file output."""
 
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ from matplotlib.figure import Figure  # noqa: E402
 
 import omnirobot as o  # noqa: E402
 from omnirobot import io as _io  # noqa: E402
-from omnirobot import plotting  # noqa: E402
-from omnirobot.plotting import (  # noqa: E402
+from omnirobot.figures import plotting  # noqa: E402
+from omnirobot.figures.plotting import (  # noqa: E402
     MAX_DRAW_POINTS,
     plot_comparison,
     plot_result,

@@ -1,4 +1,5 @@
-"""Tests of the tables, figures and report of ``omnirobot reproduce`` (omnirobot.report).
+"""Tests of the tables, figures and report of ``omnirobot reproduce``
+(omnirobot.experiments.report).
 
 Two small experiments, each run once per module: one without figures but with every
 kind of condition (so that every claim gets a verdict), one with figures and
@@ -17,10 +18,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from omnirobot.cli import app
-from omnirobot.config import run_config, validate_config
-from omnirobot.paper import PAPER_TABLES
-from omnirobot.report import (
+from omnirobot.cli.app import app
+from omnirobot.experiments.config import run_config, validate_config
+from omnirobot.experiments.paper import PAPER_TABLES
+from omnirobot.experiments.report import (
     CONSTANT_REF,
     DASH,
     NOT_SETTLED,

@@ -1,4 +1,4 @@
-"""Tests of omnirobot.stats: paired differences against SciPy on known cases."""
+"""Tests of omnirobot.analysis.stats: paired differences against SciPy on known cases."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from omnirobot.stats import HIGHER, NOT_SIGNIFICANT, YES, paired_difference
+from omnirobot.analysis.stats import HIGHER, NOT_SIGNIFICANT, YES, paired_difference
 
 
 def test_wilcoxon_exact_known_case():
@@ -108,7 +108,7 @@ def test_sentence_of_a_higher_metric_quotes_a_positive_interval():
     import re
     from dataclasses import asdict
 
-    from omnirobot.stats import _sentence
+    from omnirobot.analysis.stats import _sentence
 
     rng = np.random.default_rng(3)
     a = rng.normal(1.0, 0.1, 50)

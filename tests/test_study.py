@@ -1,4 +1,4 @@
-"""Tests of omnirobot.study (studies, the result store, the backends) and ``omnirobot
+"""Tests of omnirobot.experiments.study (studies, the result store, the backends) and ``omnirobot
 study`` / ``omnirobot compare``."""
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ import pytest
 from cli_process import cli
 from scipy import stats
 
-from omnirobot.config import ConfigError
-from omnirobot.stats import compare, write_comparison
-from omnirobot.study import (
+from omnirobot.analysis.stats import compare, write_comparison
+from omnirobot.experiments.config import ConfigError
+from omnirobot.experiments.study import (
     CRASH_HOOK,
     StudyStore,
     load_study,
@@ -392,7 +392,7 @@ def test_diverged_run_is_a_failed_row_with_its_reason(reference):
 
 
 def test_results_equal_single_runs(reference):
-    from omnirobot.config import RunConfig, run_config
+    from omnirobot.experiments.config import RunConfig, run_config
 
     out, _ = reference
     df = table(out)
@@ -495,14 +495,14 @@ def test_killed_study_resumes_with_every_run_once(reference, tmp_path):
     script = textwrap.dedent(
         f"""
         import sys, time
-        from omnirobot import study
+        from omnirobot.experiments import study
         write = study.StudyStore.write_part
         def slow(self, *args, **kwargs):
             path = write(self, *args, **kwargs)
             time.sleep(0.3)
             return path
         study.StudyStore.write_part = slow
-        from omnirobot.cli import main
+        from omnirobot.cli.app import main
         sys.argv = ["omnirobot", "study", {str(study_file)!r}, "--out", {str(out)!r},
                     "--chunk", "4"]
         main()
@@ -542,7 +542,7 @@ def test_killed_study_resumes_with_every_run_once(reference, tmp_path):
 
 
 def test_resume_after_a_code_change_warns(tmp_path, monkeypatch):
-    from omnirobot import study as study_module
+    from omnirobot.experiments import study as study_module
 
     out = tmp_path / "code"
     first = run_study(small_study(), out, chunk_size=8, max_chunks=1)

@@ -5,23 +5,22 @@ computed-torque controllers on the three-wheeled omni robot of Pham, Le & Nguyen
 (see ``docs/``), or on a plant of your own.
 """
 
-from ._version import __version__
-from .batch import BatchResult, BatchRun, BatchValidationError, Scenario, simulate_batch
-from .controllers import (
+from omnirobot._version import __version__
+from omnirobot.control.controllers import (
     AdaptiveRBFSlidingModeController,
     ComputedTorqueController,
     Controller,
     SlidingModeController,
 )
-from .disturbances import (
+from omnirobot.plant.disturbances import (
     ConstantDisturbance,
     Disturbance,
     NoDisturbance,
     RandomDisturbance,
     SinusoidalDisturbance,
 )
-from .model import OmniRobot, ParameterChange, RobotParams, SecondOrderPlant
-from .references import (
+from omnirobot.plant.omni import OmniRobot, ParameterChange, RobotParams, SecondOrderPlant
+from omnirobot.plant.references import (
     CurveReference,
     Heading,
     Reference,
@@ -29,7 +28,14 @@ from .references import (
     StepReference,
     make_reference,
 )
-from .simulator import MeasurementNoise, SimulationDiverged, SimulationResult, simulate
+from omnirobot.sim.batch import (
+    BatchResult,
+    BatchRun,
+    BatchValidationError,
+    Scenario,
+    simulate_batch,
+)
+from omnirobot.sim.simulator import MeasurementNoise, SimulationDiverged, SimulationResult, simulate
 
 __all__ = [
     "AdaptiveRBFSlidingModeController",

@@ -3,7 +3,7 @@
 Every function here works on Python/NumPy scalars *and* on NumPy arrays of any
 shape (element-wise broadcasting), and uses only operations that Numba compiles
 in ``nopython`` mode.  The readable Python simulator and the vectorised model
-(:class:`omnirobot.model.OmniRobot`) call these functions; so does the compiled
+(:class:`omnirobot.plant.omni.OmniRobot`) call these functions; so does the compiled
 engine.  Equation numbers refer to Pham, Le, Nguyen, "Omnidirectional Mobile Robot
 Trajectory Tracking Control with Diversity of Inputs" (``shared/paper``), and the
 section numbers ``NOTES §n`` to ``shared/paper/NOTES.md``.

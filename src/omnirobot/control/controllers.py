@@ -3,7 +3,7 @@
 
 A controller sees only what a real controller sees: the *measured* state, the
 reference and the time.  It holds its own *nominal* model of the plant (any
-:class:`~omnirobot.model.SecondOrderPlant`), which may differ from the true plant
+:class:`~omnirobot.plant.omni.SecondOrderPlant`), which may differ from the true plant
 the simulator integrates.  Its interface:
 
 ``initial_state() -> z0``
@@ -20,8 +20,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from . import maths
-from .model import OmniRobot, RobotParams, SecondOrderPlant
+from omnirobot import maths
+from omnirobot.plant.omni import OmniRobot, RobotParams, SecondOrderPlant
 
 SWITCHING = {"sign": 0, "sat": 1, "tanh": 2}
 

@@ -10,7 +10,7 @@ How it runs:
 
 * All scenarios are validated first; if any is invalid, :class:`BatchValidationError`
   lists each invalid scenario (by index) and why, and nothing runs.
-* Scenarios the compiled engine supports (:mod:`omnirobot.engine`: the built-in plant,
+* Scenarios the compiled engine supports (:mod:`omnirobot.sim.engine`: the built-in plant,
   disturbances and controllers) run on it; other scenarios (user-defined plants or
   controllers) run on the Python path.
 * ``workers`` runs go at the same time, one per core, on threads or on processes
@@ -23,7 +23,7 @@ How it runs:
 * A run that diverges (or fails in any other way) becomes a failed entry
   (``ok=False``, ``error`` = the reason, e.g. the ``SimulationDiverged`` message); the
   other runs still complete and return.
-* ``keep="full"`` keeps every :class:`~omnirobot.simulator.SimulationResult`;
+* ``keep="full"`` keeps every :class:`~omnirobot.sim.simulator.SimulationResult`;
   ``keep="metrics"`` computes the quality indicators (``result.metrics()``) in the
   worker and drops the time series, so memory stays flat however many runs there
   are.
@@ -49,8 +49,8 @@ from typing import Any
 
 import numpy as np
 
-from . import engine as _engine
-from .simulator import (
+from omnirobot.sim import engine as _engine
+from omnirobot.sim.simulator import (
     MeasurementNoise,
     SimulationDiverged,
     SimulationResult,

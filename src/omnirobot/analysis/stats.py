@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import ConfigError
+from omnirobot.experiments.config import ConfigError
 
 __all__ = [
     "Comparison",
@@ -394,7 +394,7 @@ def compare(
     ConfigError
         Not a study folder, no controller axis, unknown controller, axis or metric.
     """
-    from .study import read_results
+    from omnirobot.experiments.study import read_results
 
     df, meta = read_results(out_dir)
     ctrl = meta.get("controller_column")
@@ -685,7 +685,7 @@ def _new_figure(width: float, height: float):
 def plot_distributions(cmp: Comparison, metric: str):
     """Box plots of ``metric`` per controller (A, B) and reference; the number of failed
     runs of each controller is printed under its box."""
-    from .plotting import PALETTE
+    from omnirobot.figures.plotting import PALETTE
 
     df = cmp.data
     ctrl = cmp.meta["controller_column"]
@@ -852,7 +852,7 @@ def write_comparison(
 ) -> list[Path]:
     """Write ``comparison.md``, ``comparison.csv``, ``cells.csv`` and the figures into
     ``out`` (default ``DIR/compare``); every file atomically.  Returns the files."""
-    from .io import atomic_write
+    from omnirobot.io import atomic_write
 
     folder = Path(out) if out is not None else cmp.out_dir / "compare"
     folder.mkdir(parents=True, exist_ok=True)
@@ -862,7 +862,7 @@ def write_comparison(
         import matplotlib
 
         matplotlib.use("Agg", force=False)
-        from .plotting import save_figure
+        from omnirobot.figures.plotting import save_figure
 
         for m in cmp.metrics:
             fig = plot_distributions(cmp, m)

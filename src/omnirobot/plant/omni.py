@@ -17,8 +17,8 @@ from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
-from . import maths
-from .disturbances import Disturbance, NoDisturbance
+from omnirobot import maths
+from omnirobot.plant.disturbances import Disturbance, NoDisturbance
 
 
 @dataclass(frozen=True)

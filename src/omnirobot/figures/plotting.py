@@ -32,12 +32,12 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import ScalarFormatter
 
-from .io import atomic_write
+from omnirobot.io import atomic_write
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
 
-    from .simulator import SimulationResult
+    from omnirobot.sim.simulator import SimulationResult
 
 __all__ = [
     "MAX_DRAW_POINTS",
@@ -414,7 +414,7 @@ def plot_result(result: SimulationResult, fig: Figure | None = None) -> Figure:
     Examples
     --------
     >>> import omnirobot as o
-    >>> from omnirobot.plotting import plot_result, save_figure
+    >>> from omnirobot.figures.plotting import plot_result, save_figure
     >>> r = o.simulate(o.OmniRobot(), o.SlidingModeController(),
     ...                o.make_reference("circle"), duration=1)
     >>> fig = plot_result(r)
@@ -960,7 +960,7 @@ def plot_comparison(
     Examples
     --------
     >>> import omnirobot as o
-    >>> from omnirobot.plotting import plot_comparison
+    >>> from omnirobot.figures.plotting import plot_comparison
     >>> ref = o.make_reference("rose")
     >>> runs = {
     ...     "SMC": o.simulate(o.OmniRobot(), o.SlidingModeController(), ref, duration=1),

@@ -27,7 +27,7 @@ An experiment file (e.g. the shipped ``omnirobot/experiments/paper.toml``) holds
     [conditions.set]
     "simulation.noise.position_std" = 0.01
 
-    [base.controller]           # a run configuration (omnirobot.config.RunConfig)
+    [base.controller]           # a run configuration (omnirobot.experiments.config.RunConfig)
     k = [25.0, 25.0, 58.0]
 
 The runs are ``conditions x references x controllers x seeds``; the configuration of
@@ -49,7 +49,7 @@ controller's ``set`` and ``simulation.seed``.
 
 Everything is validated -- the experiment's own keys, ``base``, and every expanded
 run configuration -- by :func:`load_experiment` before anything runs; every problem
-is a :class:`~omnirobot.config.ConfigError` whose one-line message names the key in
+is a :class:`~omnirobot.experiments.config.ConfigError` whose one-line message names the key in
 the experiment file, e.g. ``conditions[2].set.plant.u_max: must be > 0 V (got -1)``.
 
 :func:`run_experiment` runs an experiment into an output folder::
@@ -86,8 +86,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from ._version import __version__
-from .config import (
+from omnirobot._version import __version__
+from omnirobot.experiments.config import (
     ConfigError,
     RunConfig,
     _num,
@@ -170,7 +170,7 @@ class _SetMixin(_Spec):
     set: dict[str, Any] = Field(
         default_factory=dict,
         description="Dotted run-configuration keys and their values, applied on top of "
-        "the layers before (see omnirobot.experiments).",
+        "the layers before (see omnirobot.experiments.experiment).",
     )
 
     @model_validator(mode="before")
@@ -249,7 +249,7 @@ _Seed = Annotated[int, Field(ge=0)]
 class ExperimentConfig(_Spec):
     """An experiment: ``conditions x references x controllers x seeds`` runs.
 
-    ``base`` is a run configuration (:class:`~omnirobot.config.RunConfig` tables);
+    ``base`` is a run configuration (:class:`~omnirobot.experiments.config.RunConfig` tables);
     :func:`parse_experiment` validates it and stores it fully resolved.
     """
 
@@ -372,7 +372,7 @@ def _join(parts: list[str]) -> str:
 
 def _run_config_error(exc: ValidationError, prefix: str) -> ConfigError:
     """A RunConfig validation error with every message prefixed by the experiment key."""
-    from . import config as _config
+    from omnirobot.experiments import config as _config
 
     parts = [prefix + _one_line(_config._describe_error(e)) for e in exc.errors(include_url=False)]
     return ConfigError(_join(parts))
@@ -557,8 +557,8 @@ def parse_experiment(
 
 
 def shipped_files(folder: str) -> list[str]:
-    """Names (without ``.toml``) of the files shipped in ``omnirobot/<folder>/``."""
-    root = resources.files("omnirobot") / folder
+    """Names (without ``.toml``) of the files shipped in ``omnirobot/data/<folder>/``."""
+    root = resources.files("omnirobot") / "data" / folder
     try:
         return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
     except (FileNotFoundError, NotADirectoryError):  # pragma: no cover - broken install
@@ -566,7 +566,7 @@ def shipped_files(folder: str) -> list[str]:
 
 
 def find_shipped_or_file(name_or_file: str, kind: str, folder: str) -> Path:
-    """An existing path, or the name of a file shipped in ``omnirobot/<folder>/``.
+    """An existing path, or the name of a file shipped in ``omnirobot/data/<folder>/``.
 
     ``kind`` ("experiment", "study") names the thing in the error messages.
 
@@ -581,7 +581,7 @@ def find_shipped_or_file(name_or_file: str, kind: str, folder: str) -> Path:
     if path.exists():
         raise ConfigError(f"{kind} file is not a regular file: {path}")
     if re.fullmatch(_NAME_PATTERN, name_or_file) and not name_or_file.endswith(".toml"):
-        shipped = resources.files("omnirobot") / folder / f"{name_or_file}.toml"
+        shipped = resources.files("omnirobot") / "data" / folder / f"{name_or_file}.toml"
         if shipped.is_file():
             return Path(str(shipped))
         names = ", ".join(shipped_files(folder)) or "none"
@@ -593,7 +593,7 @@ def find_shipped_or_file(name_or_file: str, kind: str, folder: str) -> Path:
 
 
 def shipped_experiments() -> list[str]:
-    """Names of the experiments shipped in ``omnirobot/experiments/``."""
+    """Names of the experiments shipped in ``omnirobot/data/experiments/``."""
     return shipped_files("experiments")
 
 
@@ -634,7 +634,7 @@ def experiment_to_toml(cfg: ExperimentConfig) -> str:
 
     ``base`` is written fully resolved, every field commented with its unit and range.
     """
-    from .config import _toml_key, _toml_string, _toml_value
+    from omnirobot.experiments.config import _toml_key, _toml_string, _toml_value
 
     lines = [
         f"# omnirobot experiment {cfg.name!r} (fully resolved; omnirobot {__version__})",
@@ -744,7 +744,7 @@ def _late_rmse(result: Any, fraction: float) -> float:
 def _run_extras(result: Any, cfg: RunConfig) -> dict[str, Any]:
     """Figures of a run the report uses beyond ``result.metrics()`` (stored in
     ``metrics.json`` under ``"extra"``)."""
-    from .report import LATE_FRACTION
+    from omnirobot.experiments.report import LATE_FRACTION
 
     e0 = (result.q[0] - result.q_ref[0]).tolist()
     return {
@@ -757,8 +757,8 @@ def _run_extras(result: Any, cfg: RunConfig) -> dict[str, Any]:
 
 
 def _run_one(spec: RunSpec) -> tuple[RunRecord, Any]:
-    from .config import run_config
-    from .simulator import SimulationDiverged
+    from omnirobot.experiments.config import run_config
+    from omnirobot.sim.simulator import SimulationDiverged
 
     start = time.perf_counter()
     try:
@@ -850,9 +850,9 @@ def run_experiment(
     A run that diverges is recorded as failed (with its reason) in the summary and the
     report; the other runs complete.
     """
-    from . import report as _report
-    from .batch import default_workers
-    from .io import atomic_write
+    from omnirobot.experiments import report as _report
+    from omnirobot.io import atomic_write
+    from omnirobot.sim.batch import default_workers
 
     out = Path(out_dir)
     start = time.perf_counter()
@@ -952,7 +952,7 @@ def _public(prov: dict[str, Any]) -> dict[str, Any]:
 
 
 def _write_json(path: Path, data: Any) -> None:
-    from .io import _write_json as write
+    from omnirobot.io import _write_json as write
 
     write(path, data)
 
@@ -994,7 +994,7 @@ def _write_group(job: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, s
     Runs in a worker process (spawn) or in the caller.  Returns the written figure
     files per figure and the PNGs' embeddable data URIs.
     """
-    from .io import atomic_write, write_run
+    from omnirobot.io import atomic_write, write_run
 
     out = Path(job["out"])
     for run in job["runs"]:
@@ -1020,8 +1020,8 @@ def _write_group(job: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, s
     import matplotlib
 
     matplotlib.use("Agg", force=False)
-    from .plotting import plot_comparison, save_figure
-    from .report import embeddable_png, embeddable_svg
+    from omnirobot.experiments.report import embeddable_png, embeddable_svg
+    from omnirobot.figures.plotting import plot_comparison, save_figure
 
     # no suptitle: plotting.py draws the figure legend where the suptitle goes (they
     # overlap); the report's captions and the file path name condition and reference
@@ -1057,7 +1057,7 @@ def write_mat(result: Any, path: str | os.PathLike[str], metrics: dict | None = 
     import numpy as np
     import scipy.io
 
-    from .io import _clean, _json_default, atomic_write
+    from omnirobot.io import _clean, _json_default, atomic_write
 
     cols = result.columns()
     data: dict[str, Any] = {n: np.asarray(v, dtype=float).reshape(-1, 1) for n, v in cols.items()}

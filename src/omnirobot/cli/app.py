@@ -25,7 +25,7 @@ from typing import Annotated, Any
 
 import typer
 
-from ._version import __version__
+from omnirobot._version import __version__
 
 app = typer.Typer(
     name="omnirobot",
@@ -287,7 +287,13 @@ def run(
     Exit codes: 0 ok, 1 the run diverged or the results could not be written,
     2 bad input.
     """
-    from .config import ConfigError, config_to_toml, load_config_data, run_config, validate_config
+    from omnirobot.experiments.config import (
+        ConfigError,
+        config_to_toml,
+        load_config_data,
+        run_config,
+        validate_config,
+    )
 
     try:
         file_data = load_config_data(config) if config is not None else {}
@@ -335,7 +341,7 @@ def run(
 
 
 def _is_valid(data: dict[str, Any]) -> bool:
-    from .config import ConfigError, validate_config
+    from omnirobot.experiments.config import ConfigError, validate_config
 
     try:
         validate_config(data)
@@ -360,7 +366,7 @@ def _merge_options(
     """The configuration file's data with the options, then the ``--set`` items, applied."""
     import copy
 
-    from .config import apply_overrides, set_field
+    from omnirobot.experiments.config import apply_overrides, set_field
 
     data = copy.deepcopy(data)
     named = {
@@ -382,7 +388,7 @@ def _merge_options(
 
 
 def _run_or_fail(run_config, cfg):
-    from .simulator import SimulationDiverged
+    from omnirobot.sim.simulator import SimulationDiverged
 
     try:
         return run_config(cfg)
@@ -394,7 +400,7 @@ def _run_or_fail(run_config, cfg):
 
 
 def _write_or_fail(result, out_dir: Path, metrics: dict[str, Any]) -> None:
-    from .io import write_run
+    from omnirobot.io import write_run
 
     try:
         write_run(result, out_dir, metrics=metrics)
@@ -437,7 +443,7 @@ def demo(
     this project's defaults (the paper does not give them), so the numbers are ours,
     not the paper's.
     """
-    from .config import ConfigError, run_config, validate_config
+    from omnirobot.experiments.config import ConfigError, run_config, validate_config
 
     try:
         configs = [
@@ -607,8 +613,8 @@ def reproduce(
     diverge are reported as failed in the report), 1 files could not be written, 2 bad
     input (one line naming the key).
     """
-    from .config import ConfigError
-    from .experiments import load_experiment, run_experiment
+    from omnirobot.experiments.config import ConfigError
+    from omnirobot.experiments.experiment import load_experiment, run_experiment
 
     fmts = formats or ["csv"]
     bad = [f for f in fmts if f not in REPRODUCE_FORMATS]
@@ -791,8 +797,8 @@ def study(
     Exit codes: 0 done, 1 some runs could not be done (e.g. workers lost; run the
     command again) or files could not be written, 2 bad input (one line).
     """
-    from .config import ConfigError
-    from .study import load_study, open_backend, run_study
+    from omnirobot.experiments.config import ConfigError
+    from omnirobot.experiments.study import load_study, open_backend, run_study
 
     n_workers = _positive_int("--workers", workers)
     chunk_size = _positive_int("--chunk", chunk)
@@ -811,7 +817,7 @@ def study(
         raise typer.Exit(0)
     out_dir = Path(out) if out is not None else Path("results") / spec.name
 
-    from .study import StudyStore
+    from omnirobot.experiments.study import StudyStore
 
     try:
         StudyStore(out_dir).check(spec, fresh=not resume)
@@ -969,9 +975,9 @@ def compare(
     cells hatched) into DIR/compare. Exit codes: 0 done, 1 files could not be written,
     2 bad input.
     """
-    from .config import ConfigError
-    from .stats import compare as compare_study
-    from .stats import write_comparison
+    from omnirobot.analysis.stats import compare as compare_study
+    from omnirobot.analysis.stats import write_comparison
+    from omnirobot.experiments.config import ConfigError
 
     boots = _positive_int("--n-boot", n_boot)
     try:

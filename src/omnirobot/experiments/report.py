@@ -1,8 +1,8 @@
 """Tables, verdicts and the report of an experiment (``omnirobot reproduce``).
 
 Everything here is computed from the runs of one invocation
-(:class:`~omnirobot.experiments.ExperimentResult`): the paper's printed values
-(:mod:`omnirobot.paper`) are only ever shown *beside* ours, never used as ours.
+(:class:`~omnirobot.experiments.experiment.ExperimentResult`): the paper's printed values
+(:mod:`omnirobot.experiments.paper`) are only ever shown *beside* ours, never used as ours.
 
 * :func:`aggregate` -- the indicators per (condition, reference, controller), averaged
   over the seeds;
@@ -32,10 +32,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .paper import PAPER_TABLES, TABLE_NUMBERS, paper_value
+from omnirobot.experiments.paper import PAPER_TABLES, TABLE_NUMBERS, paper_value
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .experiments import ExperimentResult, RunRecord
+    from omnirobot.experiments.experiment import ExperimentResult, RunRecord
 
 __all__ = [
     "Claim",
@@ -874,8 +874,8 @@ def _vec(values: Sequence[float], unit: str = "") -> str:
 def assumptions(result: ExperimentResult) -> list[str]:
     """Every setting the paper does not fix, read from the resolved configuration
     (Markdown bullet items)."""
-    from .config import RunConfig
-    from .controllers import default_centres
+    from omnirobot.control.controllers import default_centres
+    from omnirobot.experiments.config import RunConfig
 
     exp = result.experiment.config
     base = RunConfig.model_validate(exp.base)
@@ -891,7 +891,7 @@ def assumptions(result: ExperimentResult) -> list[str]:
     items = [
         "**Our numbers are never the paper's.** Every value in the tables marked as ours "
         "comes from the runs of this invocation; the paper's printed values "
-        "(`omnirobot.paper`) are only shown beside them.",
+        "(`omnirobot.experiments.paper`) are only shown beside them.",
         f"**References** (the paper gives no sizes or speeds): curves "
         f"`centre + A P(omega t + phase)` with amplitude A = {ref.amplitude:g} m, "
         f"omega = {ref.omega:g} rad/s (period {2 * math.pi / ref.omega:.3f} s), centre "
@@ -993,7 +993,7 @@ def _noise_text(result: ExperimentResult, condition: str) -> str:
 def _set_text(items: dict[str, Any]) -> str:
     if not items:
         return "(base only)"
-    from .config import _toml_value
+    from omnirobot.experiments.config import _toml_value
 
     return "; ".join(f"`{k} = {_toml_value(v)}`" for k, v in items.items())
 
@@ -1350,7 +1350,7 @@ def embeddable_svg(path: str | Path) -> str:
 def write_report(result: ExperimentResult) -> list[str]:
     """Write the tables, ``tables/summary.csv``, ``report.md`` and ``report.html`` into
     ``result.out_dir`` (each atomically); returns the written paths (relative)."""
-    from .io import atomic_write
+    from omnirobot.io import atomic_write
 
     out = result.out_dir
     exp = result.experiment

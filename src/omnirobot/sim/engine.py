@@ -1,6 +1,6 @@
 """Compiled sampled-data engine (Numba) for the built-in plant, controllers and options.
 
-This is the loop of :func:`omnirobot.simulator.simulate` (NOTES §3), compiled.  It
+This is the loop of :func:`omnirobot.sim.simulator.simulate` (NOTES §3), compiled.  It
 gives the same result as the readable Python path -- to the bit, not just to a
 tolerance -- because
 
@@ -18,7 +18,7 @@ tolerance -- because
   of NumPy agree with it; ``exp`` and ``tanh`` are called as ``math.exp``/``math.tanh``
   in :mod:`omnirobot.maths`).
 
-What is compiled: the :class:`~omnirobot.model.OmniRobot` plant (parameter changes,
+What is compiled: the :class:`~omnirobot.plant.omni.OmniRobot` plant (parameter changes,
 voltage saturation, constant / sinusoidal / random disturbances and sums of them),
 measurement noise, RK4 with any number of substeps, and the three built-in
 controllers (SMC, ASMC-RBF in both forms and with both priors, computed torque) with
@@ -36,10 +36,10 @@ The loop allocates nothing: its work arrays are allocated once per run, in Pytho
 and it is compiled without Numba's reference counting (``_nrt=False``: nothing in
 the loop touches a reference count), with NumPy's floating-point error model (a
 division by zero gives inf/nan, as on the Python path, instead of raising).  The
-kernel releases the GIL (``nogil=True``), so :mod:`omnirobot.batch` can run
+kernel releases the GIL (``nogil=True``), so :mod:`omnirobot.sim.batch` can run
 scenarios on several threads at once (or on forked processes).
 
-``python -m omnirobot.engine`` compiles the kernel (or loads it from the cache) and
+``python -m omnirobot.sim.engine`` compiles the kernel (or loads it from the cache) and
 says how long that took: run it once after installing to take the compile off the
 first real run.
 """
@@ -59,13 +59,13 @@ from typing import Any
 
 import numpy as np
 
-from . import maths
-from .controllers import (
+from omnirobot import maths
+from omnirobot.control.controllers import (
     AdaptiveRBFSlidingModeController,
     ComputedTorqueController,
     SlidingModeController,
 )
-from .disturbances import (
+from omnirobot.plant.disturbances import (
     ConstantDisturbance,
     Disturbance,
     NoDisturbance,
@@ -73,9 +73,9 @@ from .disturbances import (
     SinusoidalDisturbance,
     SumDisturbance,
 )
-from .model import OmniRobot
-from .references import CurveReference, ReferenceSample
-from .simulator import (
+from omnirobot.plant.omni import OmniRobot
+from omnirobot.plant.references import CurveReference, ReferenceSample
+from omnirobot.sim.simulator import (
     MeasurementNoise,
     SimulationDiverged,
     SimulationResult,
@@ -164,7 +164,7 @@ def _disturbance_reason(d) -> str | None:
 def unsupported_reason(plant, controller) -> str | None:
     """Why the compiled engine cannot run this plant/controller pair (``None``: it can).
 
-    The compiled engine runs the built-in :class:`~omnirobot.model.OmniRobot` with a
+    The compiled engine runs the built-in :class:`~omnirobot.plant.omni.OmniRobot` with a
     built-in disturbance, and the built-in controllers with an ``OmniRobot`` nominal
     model.  Subclasses count as user-defined (they may override any method).
     """
@@ -604,7 +604,7 @@ def compile_engine(warm: bool = False):
 
     With ``warm=True`` also run a one-step simulation, which compiles the kernel --
     or loads it from the on-disk cache -- now rather than on the first real run
-    (``python -m omnirobot.engine`` does this and reports the cost).
+    (``python -m omnirobot.sim.engine`` does this and reports the cost).
     """
     global _kernel, _warm
     if _kernel is None:
@@ -949,7 +949,7 @@ def simulate_compiled(
 
 
 def _main() -> None:  # pragma: no cover - a command
-    """``python -m omnirobot.engine``: compile the kernel (or load it from the cache)."""
+    """``python -m omnirobot.sim.engine``: compile the kernel (or load it from the cache)."""
     import time
 
     t0 = time.perf_counter()

@@ -48,7 +48,7 @@ from pydantic import (
     model_validator,
 )
 
-from .model import RobotParams
+from omnirobot.plant.omni import RobotParams
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -185,7 +185,7 @@ class _Model(BaseModel):
 class RobotConfig(_Model):
     """Parameters of the TRUE plant (the robot the simulator integrates).
 
-    Defaults are :class:`~omnirobot.model.RobotParams` (the paper, section IV).
+    Defaults are :class:`~omnirobot.plant.omni.RobotParams` (the paper, section IV).
     """
 
     M: float = _field(_DEFAULT_ROBOT.M, doc="Body mass.", unit="kg", allowed="> 0", gt=0)
@@ -227,7 +227,7 @@ class RobotConfig(_Model):
     )
 
     def params(self) -> RobotParams:
-        """The parameters as :class:`~omnirobot.model.RobotParams`."""
+        """The parameters as :class:`~omnirobot.plant.omni.RobotParams`."""
         return RobotParams(**self.model_dump())
 
 
@@ -304,8 +304,8 @@ class DisturbanceConfig(_Model):
     )
 
     def build(self):
-        """The :class:`~omnirobot.disturbances.Disturbance` object."""
-        from .disturbances import (
+        """The :class:`~omnirobot.plant.disturbances.Disturbance` object."""
+        from omnirobot.plant.disturbances import (
             ConstantDisturbance,
             NoDisturbance,
             RandomDisturbance,
@@ -391,9 +391,9 @@ class PlantConfig(_Model):
 
 
 def _rbf_default(name: str, fallback: Any) -> Any:
-    """Default of an :class:`~omnirobot.controllers.AdaptiveRBFSlidingModeController`
+    """Default of an :class:`~omnirobot.control.controllers.AdaptiveRBFSlidingModeController`
     argument (the paper does not give them; the class is the one source of truth)."""
-    from .controllers import AdaptiveRBFSlidingModeController
+    from omnirobot.control.controllers import AdaptiveRBFSlidingModeController
 
     param = inspect.signature(AdaptiveRBFSlidingModeController).parameters.get(name)
     if param is None or param.default is inspect.Parameter.empty:
@@ -403,7 +403,7 @@ def _rbf_default(name: str, fallback: Any) -> Any:
 
 
 def _rbf_accepts(name: str) -> bool:
-    from .controllers import AdaptiveRBFSlidingModeController
+    from omnirobot.control.controllers import AdaptiveRBFSlidingModeController
 
     return name in inspect.signature(AdaptiveRBFSlidingModeController).parameters
 
@@ -412,7 +412,7 @@ class RBFConfig(_Model):
     """The RBF networks of the adaptive SMC (``controller.type = "asmc-rbf"``), NOTES §4.
 
     The paper gives none of these values except 5 units per net; the defaults are those
-    of :class:`~omnirobot.controllers.AdaptiveRBFSlidingModeController`.
+    of :class:`~omnirobot.control.controllers.AdaptiveRBFSlidingModeController`.
     """
 
     form: Literal["structured", "unstructured"] = _field(
@@ -529,7 +529,7 @@ class ControllerConfig(_Model):
 
     def build(self, nominal):
         """The controller, given its nominal model ``nominal``."""
-        from .controllers import (
+        from omnirobot.control.controllers import (
             AdaptiveRBFSlidingModeController,
             ComputedTorqueController,
             SlidingModeController,
@@ -568,7 +568,7 @@ class ControllerConfig(_Model):
 
 
 class HeadingConfig(_Model):
-    """Heading profile ``phi_d(t)`` of the curves (see :class:`~omnirobot.references.Heading`)."""
+    """Heading profile ``phi_d(t)`` of the curves (:class:`~omnirobot.plant.references.Heading`)."""
 
     kind: Literal["constant", "ramp", "sinusoid"] = _field(
         "constant",
@@ -697,8 +697,8 @@ class ReferenceConfig(_Model):
         return self
 
     def build(self):
-        """The :class:`~omnirobot.references.Reference` object."""
-        from .references import Heading, make_reference
+        """The :class:`~omnirobot.plant.references.Reference` object."""
+        from omnirobot.plant.references import Heading, make_reference
 
         if self.type == "step":
             return make_reference("step", **self.step.model_dump())
@@ -891,7 +891,7 @@ class RunConfig(_Model):
         reference : Reference
             The reference trajectory.
         sim_kwargs : dict
-            Keyword arguments of :func:`omnirobot.simulator.simulate`: ``duration``,
+            Keyword arguments of :func:`omnirobot.sim.simulator.simulate`: ``duration``,
             ``dt``, ``substeps``, ``noise``, ``seed``, ``q0``, ``qd0``,
             ``divergence_limit``.
 
@@ -900,8 +900,8 @@ class RunConfig(_Model):
         ConfigError
             If a library constructor rejects a value the schema let through.
         """
-        from .model import OmniRobot, ParameterChange
-        from .simulator import MeasurementNoise
+        from omnirobot.plant.omni import OmniRobot, ParameterChange
+        from omnirobot.sim.simulator import MeasurementNoise
 
         section = "plant"
         try:
@@ -968,7 +968,7 @@ def run_config(cfg: RunConfig):
     SimulationDiverged
         If the closed loop diverges.
     """
-    from .simulator import simulate
+    from omnirobot.sim.simulator import simulate
 
     plant, controller, reference, sim_kwargs = cfg.build()
     return simulate(plant, controller, reference, **sim_kwargs, config=cfg.model_dump(mode="json"))

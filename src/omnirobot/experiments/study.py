@@ -30,7 +30,7 @@ A study file (e.g. the shipped ``omnirobot/studies/paper-robustness.toml``)::
     select = [{ reference = "rose", seed = 0 }]
     every = 10                  # every 10th sample
 
-Axis keys are dotted keys of a run configuration (:class:`~omnirobot.config.RunConfig`,
+Axis keys are dotted keys of a run configuration (:class:`~omnirobot.experiments.config.RunConfig`,
 e.g. ``model_error.M``, ``controller.k``, ``controller.k.2``, ``plant.disturbance.amplitude``,
 ``simulation.noise.position_std``) or a shorthand: ``reference`` (``reference.type``),
 ``controller`` (a controller of the base experiment, whose ``set`` is applied, or a
@@ -42,7 +42,7 @@ The runs are the product of the axes (axes of one ``group`` zipped) times the se
 A run's configuration is the base (the experiment's base, the condition's ``set``, the
 study's ``set``), then every axis value in the order of the axes, then the seed.  The
 whole design is expanded and every run's configuration validated before anything is
-written; every problem is a :class:`~omnirobot.config.ConfigError` with one line that
+written; every problem is a :class:`~omnirobot.experiments.config.ConfigError` with one line that
 names the key in the study file, e.g. ``axes[1].key: model_error.Q: unknown field ...``.
 
 Each run has a stable ``run_id``, a hash of its resolved configuration, and the study
@@ -90,9 +90,16 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from ._version import __version__
-from .config import ConfigError, RunConfig, _num, _one_line, load_config_data, set_field
-from .experiments import find_shipped_or_file, shipped_files
+from omnirobot._version import __version__
+from omnirobot.experiments.config import (
+    ConfigError,
+    RunConfig,
+    _num,
+    _one_line,
+    load_config_data,
+    set_field,
+)
+from omnirobot.experiments.experiment import find_shipped_or_file, shipped_files
 
 __all__ = [
     "AXIS_SHORTHANDS",
@@ -130,7 +137,7 @@ DISTRIBUTIONS = {
     "loguniform": ("low", "high"),
     "choice": ("choices",),
 }
-#: metrics computed per axis x, y, phi (omnirobot.metrics.compute_metrics)
+#: metrics computed per axis x, y, phi (omnirobot.analysis.metrics.compute_metrics)
 AXIS_METRICS = (
     "POT",
     "e_ss",
@@ -351,9 +358,10 @@ def _hash(data: Any, n: int = 16) -> str:
     return hashlib.sha256(_canonical(data).encode()).hexdigest()[:n]
 
 
-_CODE_MODULES = (
-    "maths", "engine", "simulator", "model", "controllers", "references", "disturbances",
-    "metrics", "config", "batch",
+#: the sources that compute a run (the simulation, the plants and controllers, the
+#: metrics, the run configuration), relative to the package folder
+_CODE_SOURCES = (
+    "maths.py", "plant", "control", "sim", "analysis/metrics.py", "experiments/config.py",
 )  # fmt: skip
 
 
@@ -361,12 +369,15 @@ def code_fingerprint() -> str:
     """A hash of the sources that compute a run (the simulation, controllers, metrics):
     rows computed by different sources may differ, if only in the last digits."""
     h = hashlib.sha256()
-    folder = Path(__file__).parent
-    for name in _CODE_MODULES:
-        try:
-            h.update((folder / f"{name}.py").read_bytes())
-        except OSError:  # pragma: no cover - e.g. a zipped install
-            h.update(name.encode())
+    root = Path(__file__).parents[1]
+    for name in _CODE_SOURCES:
+        path = root / name
+        files = sorted(path.rglob("*.py")) if path.is_dir() else [path]
+        for file in files:
+            try:
+                h.update(file.read_bytes())
+            except OSError:  # pragma: no cover - e.g. a zipped install
+                h.update(str(file.relative_to(root)).encode())
     return h.hexdigest()[:16]
 
 
@@ -412,7 +423,7 @@ def _apply_items(data: dict[str, Any], items: dict[str, Any]) -> None:
 
 def _apply_axis(data: dict[str, Any], key: str, value: Any, ctx: _Ctx) -> None:
     """Set one axis value in the configuration mapping ``data`` (in place)."""
-    from .config import CONTROLLER_TYPES
+    from omnirobot.experiments.config import CONTROLLER_TYPES
 
     if key == "reference":
         set_field(data, "reference.type", value)
@@ -451,7 +462,7 @@ def _validate(data: dict[str, Any], prefix: str) -> dict[str, Any]:
     """Validate and build a run configuration; returns its resolved JSON form."""
     from pydantic import ValidationError
 
-    from . import config as _config
+    from omnirobot.experiments import config as _config
 
     try:
         cfg = RunConfig.model_validate(data)
@@ -497,7 +508,7 @@ def _check_type(value: Any, kind: type | tuple, key: str, what: str) -> None:
 
 def _load_base(data: dict[str, Any], folder: Path | None):
     """The base configuration mapping, its description and the experiment (or None)."""
-    from .experiments import find_experiment, load_experiment
+    from omnirobot.experiments.experiment import find_experiment, load_experiment
 
     base = data.get("base", {})
     if isinstance(base, dict):
@@ -717,7 +728,7 @@ def parse_study(
 
 
 def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Study:
-    from .experiments import _flatten
+    from omnirobot.experiments.experiment import _flatten
 
     if not isinstance(data, dict):
         raise ConfigError("study: must be a table")
@@ -979,7 +990,7 @@ def run_chunk(
         ``{"runs": [{"run_id", "config", "timeseries"}, ...], "keep": [metric columns],
         "every": n}``.
     workers : int, optional
-        Cores for :func:`omnirobot.batch.simulate_batch` (default 1; None: all).
+        Cores for :func:`omnirobot.sim.batch.simulate_batch` (default 1; None: all).
 
     Returns
     -------
@@ -988,7 +999,7 @@ def run_chunk(
         ...], "timeseries": {run_id: {column: array}}, "seconds", "host", "pid"}``.
         ``lost`` lists runs whose worker process died (not a result: run them again).
     """
-    from .batch import Scenario, simulate_batch
+    from omnirobot.sim.batch import Scenario, simulate_batch
 
     _maybe_crash(_worker)
     start = time.perf_counter()
@@ -1068,7 +1079,7 @@ def _worker_chunk(payload: dict[str, Any]) -> dict[str, Any]:
 
 
 def _worker_init() -> None:
-    from . import engine
+    from omnirobot.sim import engine
 
     engine.compile_engine(warm=True)
 
@@ -1112,7 +1123,7 @@ class _LocalBackend(_Backend):
     name = "local"
 
     def __init__(self, workers: int | None = None):
-        from .batch import default_workers
+        from omnirobot.sim.batch import default_workers
 
         self.cores = workers
         self.workers = workers or default_workers()
@@ -1196,7 +1207,7 @@ class _DaskBackend(_Backend):
         self.client = None
         try:
             if address == "local":
-                from .batch import default_workers
+                from omnirobot.sim.batch import default_workers
 
                 self.cluster = LocalCluster(
                     n_workers=workers or default_workers(),
@@ -1276,7 +1287,7 @@ def open_backend(
     For ``"dask"``, ``address`` is a scheduler address (``tcp://host:8786``) or
     ``"local"`` (a :class:`dask.distributed.LocalCluster` of ``workers`` processes,
     one thread each).  Connecting happens here, so that an unreachable scheduler is a
-    :class:`~omnirobot.config.ConfigError` before anything is written.
+    :class:`~omnirobot.experiments.config.ConfigError` before anything is written.
     """
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                 or workers < 1):  # fmt: skip
@@ -1284,7 +1295,7 @@ def open_backend(
     if kind == "local":
         return _LocalBackend(workers)
     if kind == "processes":
-        from .batch import default_workers
+        from omnirobot.sim.batch import default_workers
 
         return _ProcessBackend(workers or default_workers())
     if kind == "dask":
@@ -1462,7 +1473,7 @@ class StudyStore:
     def begin(self, study: Study) -> list[str]:
         """Write ``study.json`` (kept from the first start) and clear stale temp files.
         Returns warnings (e.g. the simulation sources changed since the first start)."""
-        from .io import _write_json
+        from omnirobot.io import _write_json
 
         self.rows.mkdir(parents=True, exist_ok=True)
         for p in self.rows.glob(".*.tmp"):
@@ -1496,7 +1507,7 @@ class StudyStore:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        from .io import atomic_write
+        from omnirobot.io import atomic_write
 
         table = pa.Table.from_pylist(rows, schema=schema)
         path = self.rows / f"part-{number:05d}.parquet"
@@ -1507,7 +1518,7 @@ class StudyStore:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        from .io import atomic_write
+        from omnirobot.io import atomic_write
 
         self.series.mkdir(parents=True, exist_ok=True)
         table = pa.table({k: pa.array(v) for k, v in columns.items()})
@@ -1520,7 +1531,7 @@ class StudyStore:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        from .io import atomic_write
+        from omnirobot.io import atomic_write
 
         df = self.read_rows()
         ids = {r.run_id for r in study.runs}

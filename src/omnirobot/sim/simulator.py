@@ -30,11 +30,11 @@ from typing import Any
 
 import numpy as np
 
-from . import maths
-from ._version import __version__
-from .controllers import Controller
-from .model import OmniRobot, SecondOrderPlant
-from .references import Reference
+from omnirobot import maths
+from omnirobot._version import __version__
+from omnirobot.control.controllers import Controller
+from omnirobot.plant.omni import OmniRobot, SecondOrderPlant
+from omnirobot.plant.references import Reference
 
 
 class SimulationDiverged(RuntimeError):
@@ -106,9 +106,9 @@ class SimulationResult:
         ``band`` (settling band, fraction of the amplitude) and ``ss_fraction`` (window
         of e_ss, fraction of the run) default to the run's configuration
         (``config["config"]["metrics"]``, present for runs made from a
-        :class:`~omnirobot.config.RunConfig`), else 0.02 and 0.1.
+        :class:`~omnirobot.experiments.config.RunConfig`), else 0.02 and 0.1.
         """
-        from .metrics import compute_metrics
+        from omnirobot.analysis.metrics import compute_metrics
 
         configured = (self.config.get("config") or {}).get("metrics") or {}
         if band is None:
@@ -162,7 +162,7 @@ class SimulationResult:
 
     def plot(self, **kwargs):
         """Quick look: path, errors, control and sliding variables (matplotlib figure)."""
-        from .plotting import plot_result
+        from omnirobot.figures.plotting import plot_result
 
         return plot_result(self, **kwargs)
 
@@ -244,7 +244,7 @@ def simulate(
     Parameters
     ----------
     plant : SecondOrderPlant
-        The *true* plant (e.g. :class:`~omnirobot.model.OmniRobot`).
+        The *true* plant (e.g. :class:`~omnirobot.plant.omni.OmniRobot`).
     controller : Controller
         The controller, with its own nominal model.
     reference : Reference
@@ -267,7 +267,7 @@ def simulate(
         Extra description recorded in ``result.config`` (e.g. the resolved
         configuration file).
     engine : {"auto", "compiled", "python"}
-        ``"auto"`` runs the compiled engine (:mod:`omnirobot.engine`) whenever it
+        ``"auto"`` runs the compiled engine (:mod:`omnirobot.sim.engine`) whenever it
         supports the plant and controller (the built-in ones) and this readable loop
         otherwise (user-defined plants and controllers); both give the same result.
         ``"compiled"`` insists (``ValueError`` if unsupported); ``"python"`` forces
@@ -281,7 +281,7 @@ def simulate(
     if engine not in ("auto", "compiled", "python"):
         raise ValueError(f"engine: must be 'auto', 'compiled' or 'python', got {engine!r}")
     if engine != "python":
-        from . import engine as _engine
+        from omnirobot.sim import engine as _engine
 
         reason = _engine.unsupported_reason(plant, controller)
         if reason is None:

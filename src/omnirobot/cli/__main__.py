@@ -1,0 +1,5 @@
+"""``python -m omnirobot.cli``."""
+
+from omnirobot.cli.app import main
+
+main()
