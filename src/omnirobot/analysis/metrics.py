@@ -1,4 +1,4 @@
-"""Quality indicators of a tracking run (NOTES.md section 5).
+"""Quality indicators of a tracking run (``docs/conventions.md`` §5).
 
 Everything here works on sampled arrays (the output of a simulation) and is
 pure NumPy.  The indicators are:
@@ -319,7 +319,7 @@ def tracking_indicators(
 ) -> dict[str, float | str | None]:
     """The paper's quality indicators POT, ``t_ss`` and ``e_ss`` for one axis.
 
-    Definitions follow NOTES.md section 5, with ``e = y - y_ref``.
+    Definitions follow conventions §5 (``docs/conventions.md``), with ``e = y - y_ref``.
 
     Parameters
     ----------

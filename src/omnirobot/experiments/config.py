@@ -23,7 +23,7 @@ names the dotted field and what is allowed, e.g.
 ``simulation.duration: must be > 0 s (got -5)``.
 
 Defaults are the paper's values where the paper gives them (robot parameters,
-``k``, ``eta``) and the project's documented choices (NOTES §6) elsewhere.
+``k``, ``eta``) and the project's documented choices (``docs/conventions.md`` §6) elsewhere.
 """
 
 from __future__ import annotations
@@ -409,7 +409,7 @@ def _rbf_accepts(name: str) -> bool:
 
 
 class RBFConfig(_Model):
-    """The RBF networks of the adaptive SMC (``controller.type = "asmc-rbf"``), NOTES §4.
+    """The RBF networks of the adaptive SMC (``controller.type = "asmc-rbf"``), conventions §4.
 
     The paper gives none of these values except 5 units per net; the defaults are those
     of :class:`~omnirobot.control.controllers.AdaptiveRBFSlidingModeController`.
@@ -442,7 +442,7 @@ class RBFConfig(_Model):
     gamma: NonNegativeVec3 = _field(
         factory=lambda: _rbf_default("gamma", [50.0, 50.0, 50.0]),
         doc="Learning rates gamma_i of the three nets.",
-        unit="per-axis adaptation units (NOTES §4)",
+        unit="per-axis adaptation units (conventions §4)",
         allowed="three numbers >= 0 (or one, used for all nets)",
     )
     leakage: float = _field(
@@ -736,7 +736,7 @@ class NoiseConfig(_Model):
 
 
 class SimulationConfig(_Model):
-    """Timing, initial state, randomness of the sampled-data loop (NOTES §3)."""
+    """Timing, initial state, randomness of the sampled-data loop (conventions §3)."""
 
     duration: float = _field(10.0, doc="Run length T.", unit="s", allowed="> 0", gt=0)
     dt: float = _field(
@@ -789,7 +789,7 @@ class SimulationConfig(_Model):
 
 
 class MetricsConfig(_Model):
-    """Parameters of the quality indicators (NOTES §5)."""
+    """Parameters of the quality indicators (conventions §5)."""
 
     band: float = _field(
         0.02,

@@ -911,7 +911,7 @@ def assumptions(result: ExperimentResult) -> list[str]:
         f"**Timing** (not in the paper; it used MATLAB/Simulink, solver and step unknown): "
         f"{sim.duration:g} s per run, sampled-data loop with a controller period "
         f"Ts = {sim.dt:g} s, zero-order hold, {sim.substeps} classic RK4 step(s) per "
-        f"period (NOTES §3).",
+        f"period (docs/conventions.md §3).",
         "**Measurement noise** (the paper says only 'white-noise'): additive Gaussian, "
         "independent per channel and control period, drawn from one "
         "`numpy.random.Generator(seed)` so both controllers see the same realisation; per "
@@ -931,14 +931,14 @@ def assumptions(result: ExperimentResult) -> list[str]:
         f"{_vec(centres)}, width b = {rbf.width:g}, learning rates gamma = "
         f"{_vec(rbf.gamma)}, initial weights w0 = {rbf.w0:g}, leakage {rbf.leakage:g} 1/s, "
         f"prior '{rbf.prior}', dead zone {rbf.dead_zone:g}. The weight update law is not "
-        "printed in the paper; ours is the gradient law derived in NOTES §4.",
+        "printed in the paper; ours is the gradient law derived in conventions §4.",
         "**Model** (eq. 1): coefficients a1, a2, a3, b1, b2 derived from the paper's robot "
-        f"parameters (NOTES §1; M = {base.robot.M:g} kg, Iv = {base.robot.Iv:g} kg m^2, "
+        f"parameters (conventions §1; M = {base.robot.M:g} kg, Iv = {base.robot.Iv:g} kg m^2, "
         f"c = {base.robot.c:g}, L = {base.robot.L:g} m, r = {base.robot.r:g} m, "
         f"Iw = {base.robot.Iw:g} kg m^2, k = {base.robot.k:g}); misprints of eqs. (12) and "
-        "(21) corrected (NOTES §2). The controllers use D_f = 0 in eqs. (14) and (22) "
+        "(21) corrected (conventions §2). The controllers use D_f = 0 in eqs. (14) and (22) "
         "(the disturbance is unknown to them).",
-        f"**Indicators** (the paper does not define them; NOTES §5): POT = how far the "
+        f"**Indicators** (the paper does not define them; conventions §5): POT = how far the "
         f"robot goes beyond the reference's extent, in % of A; t_ss = first time after "
         f"which |e| <= {100 * met.band:g} % of A for the rest of the run; e_ss = mean |e| "
         f"over the last {100 * met.ss_fraction:g} % of the run; all on the true state "
