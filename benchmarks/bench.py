@@ -42,7 +42,7 @@ import numpy as np
 
 import omnirobot as om
 from omnirobot.sim import engine
-from omnirobot import maths
+from omnirobot.plant import omni as omni_model
 from omnirobot.sim.batch import Scenario, simulate_batch
 
 DURATION = 20.0
@@ -88,10 +88,10 @@ def opensmc_classes():
         def dynamics(self, t, x, u, d=None):
             a1, a2, a3, b1, b2 = self.coeffs
             d = np.zeros(6) if d is None else d
-            acc = maths.omni_accel(
-                x[2], x[3], x[4], x[5], u[0], u[1], u[2], a1, a2, a3, b1, b2, d[0], d[1], d[2]
+            acc = omni_model.omni_accel(
+                x[2], x[3], x[4], x[5], u[0], u[1], u[2], a1, a2, a3, b1, b2
             )
-            return np.array([x[3], x[4], x[5], acc[0], acc[1], acc[2]])
+            return np.array([x[3], x[4], x[5], acc[0] + d[0], acc[1] + d[1], acc[2] + d[2]])
 
     class OmniSMC(OSController):
         """Eq. (14) from OpenSMC parts: a ``LinearSurface`` and a ``ConstantRate``
@@ -117,19 +117,19 @@ def opensmc_classes():
             e_os, edot_os = xref[:3] - q, xref[3:] - qd
             ed = qd - xref[3:]
             a1, a2, a3, b1, b2 = self.nominal
-            f_hat = maths.omni_drift(qd[0], qd[1], qd[2], a1, a2, a3)
+            f_hat = omni_model.omni_drift(qd[0], qd[1], qd[2], a1, a2, a3)
             v = np.empty(3)
             s = np.empty(3)
             for i, (surface, reaching) in enumerate(self.axes):
                 s_os = surface.compute(e_os[i], edot_os[i])
                 s[i] = -s_os
                 v[i] = f_hat[i] - qrdd[i] + self.k[i] * ed[i] + reaching.compute(s_os)
-            u = -np.stack(maths.omni_input_solve(q[2], v[0], v[1], v[2], b1, b2))
+            u = -np.stack(omni_model.omni_input_solve(q[2], v[0], v[1], v[2], b1, b2))
             return u, {"s": s}
 
     class OmniASMC(OSController):
         """The RBF-adaptive law as an OpenSMC controller; its weights are its state,
-        updated by forward Euler after each control (as in NOTES §3)."""
+        updated by forward Euler after each control (as in docs/conventions.md §3)."""
 
         def __init__(self, law: om.AdaptiveRBFSlidingModeController, qdd_ref, dt) -> None:
             super().__init__(surface=None, reaching=None)
@@ -178,9 +178,7 @@ def run_python_control(name: str, duration: float):
     def updfcn(t, x, u, params):
         r = REFERENCE.evaluate(t)
         uu, _, zdot = law.compute(t, x[:3], x[3:6], r.q[0], r.qd[0], r.qdd[0], x[6:])
-        acc = maths.omni_accel(
-            x[2], x[3], x[4], x[5], uu[0], uu[1], uu[2], a1, a2, a3, b1, b2, 0.0, 0.0, 0.0
-        )
+        acc = omni_model.omni_accel(x[2], x[3], x[4], x[5], uu[0], uu[1], uu[2], a1, a2, a3, b1, b2)
         return np.concatenate([x[3:6], acc, zdot])
 
     sys_ = ct.nlsys(updfcn, None, inputs=0, outputs=6 + nz, states=6 + nz, name="closed_loop")
@@ -373,14 +371,11 @@ def main() -> int:
             best_a[name] = (min(old[0], wall), min(old[1], cpu))
             traj[("a", name)] = res.q
             prep_args = (PLANT, law, REFERENCE, DURATION, DT, 1, None, 0, None, None, 1e6)
-            tp, _, prep = best_of(lambda pa=prep_args: engine._prepare(*pa), rep_a)
-            tk, _, outs = best_of(lambda p=prep: engine._run_prepared(p), rep_a)
-            ta, _, _ = best_of(
-                lambda p=prep, o=outs, lw=law: engine._assemble(
-                    p, o, PLANT, lw, REFERENCE, DURATION, DT, 1, 0, None
-                ),
-                rep_a,
+            tp, _, prep = best_of(
+                lambda pa=prep_args: engine.prepare(*pa, engine="compiled"), rep_a
             )
+            tk, _, outs = best_of(lambda p=prep: engine.execute(p), rep_a)
+            ta, _, _ = best_of(lambda p=prep, o=outs: engine.assemble(p, o), rep_a)
             old = breakdown.get(name, (float("inf"),) * 3)
             breakdown[name] = tuple(min(x, y) for x, y in zip(old, (tp, tk, ta), strict=True))
 
@@ -466,7 +461,8 @@ def main() -> int:
     warm_default = min(time_command(cmd, dict(os.environ)) for _ in range(5))
     no_engine = min(
         time_command(
-            [sys.executable, "-c", "import omnirobot.cli, omnirobot.experiments.config"], dict(os.environ)
+            [sys.executable, "-c", "import omnirobot.cli, omnirobot.experiments.config"],
+            dict(os.environ),
         )
         for _ in range(3)
     )

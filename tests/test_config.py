@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from pydantic import BaseModel
 
-from omnirobot.control.controllers import (
+from omnirobot.control import (
     AdaptiveRBFSlidingModeController,
     ComputedTorqueController,
     SlidingModeController,
@@ -38,7 +38,7 @@ from omnirobot.plant.references import (
     StepReference,
     make_reference,
 )
-from omnirobot.sim.simulator import MeasurementNoise
+from omnirobot.sim.result import MeasurementNoise
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from omnirobot import OmniRobot, ParameterChange, RobotParams
-from omnirobot.maths import WHEEL_ANGLES
+from omnirobot.plant.omni import WHEEL_ANGLES
 
 
 def wheel_level_accelerations(params: RobotParams, q, qd, u):

@@ -6,7 +6,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import omnirobot as o
-from omnirobot.sim.simulator import SimulationDiverged
+from omnirobot.sim.result import SimulationDiverged
 
 
 def _python(*args, **kwargs):

@@ -6,12 +6,14 @@ computed-torque controllers on the three-wheeled omni robot of Pham, Le & Nguyen
 """
 
 from omnirobot._version import __version__
-from omnirobot.control.controllers import (
+from omnirobot.control import (
     AdaptiveRBFSlidingModeController,
     ComputedTorqueController,
     Controller,
     SlidingModeController,
+    SuperTwistingController,
 )
+from omnirobot.plant.base import ParameterChange, Plant, SecondOrderPlant
 from omnirobot.plant.disturbances import (
     ConstantDisturbance,
     Disturbance,
@@ -19,7 +21,7 @@ from omnirobot.plant.disturbances import (
     RandomDisturbance,
     SinusoidalDisturbance,
 )
-from omnirobot.plant.omni import OmniRobot, ParameterChange, RobotParams, SecondOrderPlant
+from omnirobot.plant.omni import OmniRobot, RobotParams
 from omnirobot.plant.references import (
     CurveReference,
     Heading,
@@ -35,7 +37,8 @@ from omnirobot.sim.batch import (
     Scenario,
     simulate_batch,
 )
-from omnirobot.sim.simulator import MeasurementNoise, SimulationDiverged, SimulationResult, simulate
+from omnirobot.sim.result import MeasurementNoise, SimulationDiverged, SimulationResult
+from omnirobot.sim.simulator import simulate
 
 __all__ = [
     "AdaptiveRBFSlidingModeController",
@@ -52,6 +55,7 @@ __all__ = [
     "NoDisturbance",
     "OmniRobot",
     "ParameterChange",
+    "Plant",
     "RandomDisturbance",
     "Reference",
     "RobotParams",
@@ -61,6 +65,7 @@ __all__ = [
     "SimulationResult",
     "SinusoidalDisturbance",
     "SlidingModeController",
+    "SuperTwistingController",
     "SplineReference",
     "StepReference",
     "__version__",

@@ -388,7 +388,7 @@ def _merge_options(
 
 
 def _run_or_fail(run_config, cfg):
-    from omnirobot.sim.simulator import SimulationDiverged
+    from omnirobot.sim.result import SimulationDiverged
 
     try:
         return run_config(cfg)

@@ -29,26 +29,18 @@ Defaults are the paper's values where the paper gives them (robot parameters,
 from __future__ import annotations
 
 import copy
-import inspect
 import math
 import re
 import sys
 import typing
 from collections.abc import Sequence
-from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import (
-    BaseModel,
-    BeforeValidator,
-    ConfigDict,
-    Field,
-    ValidationError,
-    model_validator,
-)
+from pydantic import BaseModel, ValidationError, create_model, model_validator
 
-from omnirobot.plant.omni import RobotParams
+from omnirobot import registry
+from omnirobot.schema import NonNegativeVec3, Point2, Pose3, Table, Vec3, setting
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -57,17 +49,11 @@ else:  # pragma: no cover - Python 3.10
 
 __all__ = [
     "ConfigError",
-    "ControllerConfig",
     "DisturbanceConfig",
     "HeadingConfig",
     "MetricsConfig",
-    "ModelErrorConfig",
     "NoiseConfig",
-    "ParameterChangeConfig",
-    "PlantConfig",
-    "RBFConfig",
     "ReferenceConfig",
-    "RobotConfig",
     "RunConfig",
     "SimulationConfig",
     "SplineConfig",
@@ -76,18 +62,17 @@ __all__ = [
     "config_to_toml",
     "load_config",
     "load_config_data",
+    "model_for",
     "parse_value",
     "run_config",
+    "run_config_class",
     "set_field",
     "validate_config",
 ]
 
-REFERENCE_TYPES = ("circle", "rose", "astroid", "eight", "step", "spline")
-CONTROLLER_TYPES = ("smc", "asmc-rbf", "ctc")
 AXIS_ACCEL_UNITS = ("m/s^2", "m/s^2", "rad/s^2")
 POSE_UNITS = ("m", "m", "rad")
 VELOCITY_UNITS = ("m/s", "m/s", "rad/s")
-_DEFAULT_ROBOT = RobotParams()
 
 
 class ConfigError(ValueError):
@@ -95,167 +80,42 @@ class ConfigError(ValueError):
 
 
 # ---------------------------------------------------------------------------
-# field helpers
-# ---------------------------------------------------------------------------
-
-
-def _field(
-    default: Any = ...,
-    *,
-    doc: str,
-    unit: str | tuple[str, ...] = "none",
-    allowed: str,
-    factory: Any = None,
-    **constraints: Any,
-) -> Any:
-    """A pydantic ``Field`` whose description states the unit and the allowed range.
-
-    ``unit`` may be a tuple of per-entry units (x, y, phi); it is also stored in the
-    JSON schema (``"unit"``) and used in error messages.
-    """
-    unit_text = ", ".join(unit) if isinstance(unit, tuple) else unit
-    if isinstance(unit, tuple):
-        unit_text = f"{unit_text} (per entry)"
-    description = f"{doc} Unit: {unit_text}. Allowed: {allowed}."
-    extra = {"unit": list(unit) if isinstance(unit, tuple) else unit}
-    if factory is not None:
-        return Field(
-            default_factory=factory, description=description, json_schema_extra=extra, **constraints
-        )
-    return Field(default, description=description, json_schema_extra=extra, **constraints)
-
-
-def _plain(value: Any) -> Any:
-    """NumPy scalars and arrays -> Python numbers and lists; tuples -> lists."""
-    if hasattr(value, "tolist") and not isinstance(value, (int, float)):
-        value = value.tolist()
-    return list(value) if isinstance(value, tuple) else value
-
-
-def _broadcast(n: int):
-    """Before-validator: a single number means the same value on all ``n`` entries."""
-
-    def convert(value: Any) -> Any:
-        value = _plain(value)
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return [value] * n
-        return value
-
-    return convert
-
-
-def _as_list(value: Any) -> Any:
-    value = _plain(value)
-    return [_plain(v) for v in value] if isinstance(value, list) else value
-
-
-_Positive = Annotated[float, Field(gt=0)]
-_NonNegative = Annotated[float, Field(ge=0)]
-
-#: three numbers (per axis x, y, phi); a single number is broadcast
-Vec3 = Annotated[list[float], BeforeValidator(_broadcast(3)), Field(min_length=3, max_length=3)]
-PositiveVec3 = Annotated[
-    list[_Positive], BeforeValidator(_broadcast(3)), Field(min_length=3, max_length=3)
-]
-NonNegativeVec3 = Annotated[
-    list[_NonNegative], BeforeValidator(_broadcast(3)), Field(min_length=3, max_length=3)
-]
-#: a pose or velocity (x, y, phi): exactly three numbers, no broadcasting
-Pose3 = Annotated[list[float], BeforeValidator(_as_list), Field(min_length=3, max_length=3)]
-Point2 = Annotated[list[float], BeforeValidator(_as_list), Field(min_length=2, max_length=2)]
-
-
-class _Model(BaseModel):
-    """Base of all configuration tables: strict types, no unknown keys, finite floats."""
-
-    model_config = ConfigDict(
-        extra="forbid",
-        strict=True,
-        allow_inf_nan=False,
-        validate_default=True,
-        validate_assignment=True,
-    )
-
-
-# ---------------------------------------------------------------------------
 # the robot and the controller's nominal model
 # ---------------------------------------------------------------------------
 
 
-class RobotConfig(_Model):
-    """Parameters of the TRUE plant (the robot the simulator integrates).
+def _float_fields(params: type[BaseModel]) -> dict[str, Any]:
+    return {name: info for name, info in params.model_fields.items() if info.annotation is float}
 
-    Defaults are :class:`~omnirobot.plant.omni.RobotParams` (the paper, section IV).
-    """
 
-    M: float = _field(_DEFAULT_ROBOT.M, doc="Body mass.", unit="kg", allowed="> 0", gt=0)
-    Iv: float = _field(
-        _DEFAULT_ROBOT.Iv,
-        doc="Yaw moment of inertia of the body.",
-        unit="kg m^2",
-        allowed="> 0",
-        gt=0,
+def _unit(info: Any) -> str:
+    extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
+    unit = extra.get("unit", "1")
+    return unit if isinstance(unit, str) else ", ".join(unit)
+
+
+def _model_error_table(params: type[BaseModel]) -> type[Table]:
+    """``[model_error]``: the relative error of each parameter of the plant's table."""
+    fields = {
+        name: (
+            float,
+            setting(
+                0.0,
+                doc=f"Relative error of the controller's nominal {name}: "
+                f"nominal = true * (1 + error), e.g. 0.3 = 30 % too large.",
+                unit="1 (relative)",
+                allowed="> -1",
+                gt=-1,
+            ),
+        )
+        for name in _float_fields(params)
+    }
+    doc = (
+        "Relative error of the controller's nominal model with respect to the true robot.\n\n"
+        "The controller is given the plant built from ``true_params.scaled(**model_error)``; "
+        "the plant keeps the true parameters."
     )
-    Iw: float = _field(
-        _DEFAULT_ROBOT.Iw,
-        doc="Moment of inertia of one wheel about its shaft.",
-        unit="kg m^2",
-        allowed="> 0",
-        gt=0,
-    )
-    r: float = _field(_DEFAULT_ROBOT.r, doc="Wheel radius.", unit="m", allowed="> 0", gt=0)
-    L: float = _field(
-        _DEFAULT_ROBOT.L,
-        doc="Distance from the centre to each wheel.",
-        unit="m",
-        allowed="> 0",
-        gt=0,
-    )
-    c: float = _field(
-        _DEFAULT_ROBOT.c,
-        doc="Viscous friction factor of a wheel.",
-        unit="N m s/rad",
-        allowed=">= 0 (0 = no friction)",
-        ge=0,
-    )
-    k: float = _field(
-        _DEFAULT_ROBOT.k,
-        doc="Driving gain, wheel torque per volt.",
-        unit="N m/V",
-        allowed="> 0",
-        gt=0,
-    )
-
-    def params(self) -> RobotParams:
-        """The parameters as :class:`~omnirobot.plant.omni.RobotParams`."""
-        return RobotParams(**self.model_dump())
-
-
-def _rel_error(name: str) -> Any:
-    return _field(
-        0.0,
-        doc=f"Relative error of the controller's nominal {name}: "
-        f"nominal = true * (1 + error), e.g. 0.3 = 30 % too large.",
-        unit="1 (relative)",
-        allowed="> -1",
-        gt=-1,
-    )
-
-
-class ModelErrorConfig(_Model):
-    """Relative error of the controller's nominal model with respect to the true robot.
-
-    The controller is given ``OmniRobot(true_params.scaled(**model_error))``; the plant
-    keeps the true parameters.
-    """
-
-    M: float = _rel_error("M")
-    Iv: float = _rel_error("Iv")
-    Iw: float = _rel_error("Iw")
-    r: float = _rel_error("r")
-    L: float = _rel_error("L")
-    c: float = _rel_error("c")
-    k: float = _rel_error("k")
+    return create_model("ModelErrorConfig", __base__=Table, __doc__=doc, **fields)
 
 
 # ---------------------------------------------------------------------------
@@ -263,39 +123,39 @@ class ModelErrorConfig(_Model):
 # ---------------------------------------------------------------------------
 
 
-class DisturbanceConfig(_Model):
+class DisturbanceConfig(Table):
     """Additive disturbance ``D_f(t)`` of eq. (1), in acceleration units."""
 
-    kind: Literal["none", "constant", "sinusoid", "random"] = _field(
+    kind: Literal["none", "constant", "sinusoid", "random"] = setting(
         "none",
         doc="Disturbance type.",
         allowed="'none', 'constant', 'sinusoid', 'random'",
     )
-    value: Vec3 = _field(
+    value: Vec3 = setting(
         factory=lambda: [0.0, 0.0, 0.0],
         doc="Constant disturbance (kind 'constant').",
         unit=AXIS_ACCEL_UNITS,
         allowed="three finite numbers (or one, used for all axes)",
     )
-    amplitude: Vec3 = _field(
+    amplitude: Vec3 = setting(
         factory=lambda: [0.0, 0.0, 0.0],
         doc="Amplitude of the sinusoid (kind 'sinusoid').",
         unit=AXIS_ACCEL_UNITS,
         allowed="three finite numbers (or one, used for all axes)",
     )
-    frequency: NonNegativeVec3 = _field(
+    frequency: NonNegativeVec3 = setting(
         factory=lambda: [1.0, 1.0, 1.0],
         doc="Frequency of the sinusoid (kind 'sinusoid').",
         unit="Hz",
         allowed="three numbers >= 0 (or one, used for all axes)",
     )
-    phase: Vec3 = _field(
+    phase: Vec3 = setting(
         factory=lambda: [0.0, 0.0, 0.0],
         doc="Phase of the sinusoid (kind 'sinusoid').",
         unit="rad",
         allowed="three finite numbers (or one, used for all axes)",
     )
-    std: NonNegativeVec3 = _field(
+    std: NonNegativeVec3 = setting(
         factory=lambda: [0.0, 0.0, 0.0],
         doc="Standard deviation of the white disturbance, constant over each control "
         "period (kind 'random').",
@@ -321,68 +181,104 @@ class DisturbanceConfig(_Model):
         return NoDisturbance()
 
 
-def _new_value(name: str, unit: str, allowed: str, **constraints: Any) -> Any:
-    return _field(
-        None,
-        doc=f"New value of {name} from time t on (unset: keep the value in force).",
-        unit=unit,
-        allowed=f"{allowed}, or unset",
-        **constraints,
-    )
-
-
-class ParameterChangeConfig(_Model):
-    """A step change of the true robot's parameters at time ``t``.
-
-    Values are absolute.  Changes apply in order of ``t`` and accumulate: a field left
-    unset keeps the value in force just before the change (the robot's own value if no
-    earlier change set it).
-    """
-
-    t: float = _field(
-        ...,
-        doc="Time of the change (takes effect from the first control period starting "
-        "at or after t).",
-        unit="s",
-        allowed=">= 0",
-        ge=0,
-    )
-    M: float | None = _new_value("M", "kg", "> 0", gt=0)
-    Iv: float | None = _new_value("Iv", "kg m^2", "> 0", gt=0)
-    Iw: float | None = _new_value("Iw", "kg m^2", "> 0", gt=0)
-    r: float | None = _new_value("r", "m", "> 0", gt=0)
-    L: float | None = _new_value("L", "m", "> 0", gt=0)
-    c: float | None = _new_value("c", "N m s/rad", ">= 0", ge=0)
-    k: float | None = _new_value("k", "N m/V", "> 0", gt=0)
-
+class _ChangeBase(Table):
     def values(self) -> dict[str, float]:
         """The parameters this change sets."""
         return {n: v for n, v in self.model_dump(exclude={"t"}).items() if v is not None}
 
 
-class PlantConfig(_Model):
-    """Options of the true plant: actuator limit, disturbance, parameter changes."""
+def _change_table(params: type[BaseModel]) -> type[Table]:
+    """``[[plant.changes]]``: a step change of some of the plant's parameters."""
+    fields: dict[str, Any] = {
+        "t": (
+            float,
+            setting(
+                ...,
+                doc="Time of the change (takes effect from the first control period starting "
+                "at or after t).",
+                unit="s",
+                allowed=">= 0",
+                ge=0,
+            ),
+        )
+    }
+    for name, info in _float_fields(params).items():
+        bounds = {type(m).__name__: m for m in info.metadata}
+        constraints = {}
+        allowed = "finite"
+        if "Gt" in bounds:
+            constraints["gt"] = bounds["Gt"].gt
+            allowed = f"> {bounds['Gt'].gt}"
+        if "Ge" in bounds:
+            constraints["ge"] = bounds["Ge"].ge
+            allowed = f">= {bounds['Ge'].ge}"
+        fields[name] = (
+            float | None,
+            setting(
+                None,
+                doc=f"New value of {name} from time t on (unset: keep the value in force).",
+                unit=_unit(info),
+                allowed=f"{allowed}, or unset",
+                **constraints,
+            ),
+        )
 
-    u_max: float | None = _field(
-        None,
-        doc="Actuator voltage limit: each wheel voltage is clipped to [-u_max, u_max] "
-        "(unset or none: unlimited).",
-        unit="V",
-        allowed="> 0, or none",
-        gt=0,
+    doc = (
+        "A step change of the true robot's parameters at time ``t``.\n\n"
+        "Values are absolute.  Changes apply in order of ``t`` and accumulate: a field left "
+        "unset keeps the value in force just before the change (the robot's own value if no "
+        "earlier change set it)."
     )
-    disturbance: DisturbanceConfig = _field(
-        factory=DisturbanceConfig,
-        doc="Additive disturbance D_f(t).",
-        unit="see the table",
-        allowed="a [plant.disturbance] table",
-    )
-    changes: list[ParameterChangeConfig] = _field(
-        factory=list,
-        doc="Step changes of the robot's parameters during the run.",
-        unit="see the table",
-        allowed="a list of [[plant.changes]] tables",
-    )
+    return create_model("ParameterChangeConfig", __base__=_ChangeBase, __doc__=doc, **fields)
+
+
+def _plant_table(spec: registry.PlantSpec) -> type[Table]:
+    """``[plant]``: which registered plant, and the options of the true plant."""
+    names = tuple(registry.plant_names())
+    listed = ", ".join(f"'{n}'" for n in names)
+    fields: dict[str, Any] = {
+        "type": (
+            Literal[spec.name],
+            setting(
+                spec.name,
+                doc="Plant model (registered plants: "
+                + "; ".join(f"'{n}': {s.description}" for n, s in registry.plants().items())
+                + "). Its parameters are the [robot] table.",
+                allowed=listed,
+            ),
+        ),
+        "u_max": (
+            float | None,
+            setting(
+                None,
+                doc="Actuator limit: each input is clipped to [-u_max, u_max] "
+                "(unset or none: unlimited).",
+                unit=spec.input_unit or "units of the inputs",
+                allowed="> 0, or none",
+                gt=0,
+            ),
+        ),
+        "disturbance": (
+            DisturbanceConfig,
+            setting(
+                factory=DisturbanceConfig,
+                doc="Additive disturbance D_f(t).",
+                unit="see the table",
+                allowed="a [plant.disturbance] table",
+            ),
+        ),
+        "changes": (
+            list[_change_table(spec.config)],  # type: ignore[misc]
+            setting(
+                factory=list,
+                doc="Step changes of the robot's parameters during the run.",
+                unit="see the table",
+                allowed="a list of [[plant.changes]] tables",
+            ),
+        ),
+    }
+    doc = "Options of the true plant: the model, the actuator limit, disturbance, changes."
+    return create_model("PlantConfig", __base__=Table, __doc__=doc, **fields)
 
 
 # ---------------------------------------------------------------------------
@@ -390,176 +286,62 @@ class PlantConfig(_Model):
 # ---------------------------------------------------------------------------
 
 
-def _rbf_default(name: str, fallback: Any) -> Any:
-    """Default of an :class:`~omnirobot.control.controllers.AdaptiveRBFSlidingModeController`
-    argument (the paper does not give them; the class is the one source of truth)."""
-    from omnirobot.control.controllers import AdaptiveRBFSlidingModeController
-
-    param = inspect.signature(AdaptiveRBFSlidingModeController).parameters.get(name)
-    if param is None or param.default is inspect.Parameter.empty:
-        return fallback
-    value = param.default
-    return list(value) if isinstance(value, tuple) else value
+def _same_field(a: Any, b: Any) -> bool:
+    return a is b or (
+        a.annotation == b.annotation
+        and a.get_default(call_default_factory=True) == b.get_default(call_default_factory=True)
+        and a.metadata == b.metadata
+    )
 
 
-def _rbf_accepts(name: str) -> bool:
-    from omnirobot.control.controllers import AdaptiveRBFSlidingModeController
+def _controller_table() -> tuple[type[Table], dict[str, str]]:
+    """``[controller]``: ``type`` and the fields of every registered controller, each
+    declared once in its controller's own table (a field shared by several controllers,
+    such as ``k``, must mean the same in each).  A run uses, and its controller reads,
+    only the fields of its ``type``; the others keep their defaults.
 
-    return name in inspect.signature(AdaptiveRBFSlidingModeController).parameters
-
-
-class RBFConfig(_Model):
-    """The RBF networks of the adaptive SMC (``controller.type = "asmc-rbf"``), conventions §4.
-
-    The paper gives none of these values except 5 units per net; the defaults are those
-    of :class:`~omnirobot.control.controllers.AdaptiveRBFSlidingModeController`.
+    Returns the table and the controllers left out because a field of theirs clashes
+    with an earlier one (name -> reason).
     """
-
-    form: Literal["structured", "unstructured"] = _field(
-        "structured",
-        doc="'structured' (the paper: the nets estimate a1, a2, a3 of A_w) or "
-        "'unstructured' (textbook: one net per axis estimates the whole drift).",
-        allowed="'structured', 'unstructured'",
+    fields: dict[str, Any] = {}
+    owners: dict[str, str] = {}
+    clashes: dict[str, str] = {}
+    specs = registry.controllers()
+    for name, spec in specs.items():
+        own = {f: i for f, i in spec.config.model_fields.items() if f != "type"}
+        bad = [f for f, i in own.items() if f in fields and not _same_field(fields[f][1], i)]
+        if bad:
+            clashes[name] = (
+                f"field(s) {bad} differ from those of controller {owners[bad[0]]!r} "
+                "(rename them, or give them the same type, default and range)"
+            )
+            continue
+        for f, info in own.items():
+            fields.setdefault(f, (info.annotation, info))
+            owners.setdefault(f, name)
+    names = tuple(n for n in specs if n not in clashes)
+    listed = ", ".join(f"'{n}'" for n in names)
+    fields = {
+        "type": (
+            Literal[names],  # type: ignore[valid-type]
+            setting(
+                "smc",
+                doc="Controller: "
+                + "; ".join(f"'{n}' ({specs[n].description})" for n in names)
+                + ". Each reads its own fields of this table.",
+                allowed=listed,
+            ),
+        ),
+        **fields,
+    }
+    doc = (
+        "The controller and its gains (the paper's values by default).\n\n"
+        "The table holds ``type`` and the fields of every registered controller; a run "
+        "reads those of its ``type``."
     )
-    n_units: int = _field(
-        5, doc="Gaussian units per net (paper: 5).", unit="1", allowed="integer >= 1", ge=1
-    )
-    centre_span: float = _field(
-        1.0,
-        doc="Centres of unit j at c_j (1, ..., 1), c_j evenly spaced in "
-        "[-centre_span, centre_span] (controllers.default_centres).",
-        unit="units of the net inputs X_i = [e, edot, beta_d, beta_d', beta_d'']",
-        allowed="> 0",
-        gt=0,
-    )
-    width: float = _field(
-        float(_rbf_default("widths", 2.0)),
-        doc="Width b_ij of every Gaussian unit.",
-        unit="units of the net inputs X_i",
-        allowed="> 0",
-        gt=0,
-    )
-    gamma: NonNegativeVec3 = _field(
-        factory=lambda: _rbf_default("gamma", [50.0, 50.0, 50.0]),
-        doc="Learning rates gamma_i of the three nets.",
-        unit="per-axis adaptation units (conventions §4)",
-        allowed="three numbers >= 0 (or one, used for all nets)",
-    )
-    leakage: float = _field(
-        float(_rbf_default("leakage", 0.0)),
-        doc="Sigma-modification (leakage) of the weight update, w' = gamma (h xi - "
-        "leakage w) (0: pure gradient law); gamma * leakage is the weights' decay rate in "
-        "1/s.",
-        unit="that of h*xi/w, per net",
-        allowed=">= 0",
-        ge=0,
-    )
-    prior: Literal["zero", "nominal"] = _field(
-        "zero",
-        doc="'zero' (the paper: the nets alone estimate the terms) or 'nominal' (they "
-        "estimate the correction to the nominal model).",
-        allowed="'zero', 'nominal'",
-    )
-    w0: float = _field(
-        float(_rbf_default("w0", 0.0)),
-        doc="Initial value of every weight.",
-        unit="units of the estimated term",
-        allowed="finite number",
-    )
-    dead_zone: float = _field(
-        float(_rbf_default("dead_zone", 0.0)),
-        doc="Adaptation is switched off on axes with |S_i| <= dead_zone (0: the pure law).",
-        unit="units of S (m/s, m/s, rad/s)",
-        allowed=">= 0",
-        ge=0,
-    )
-
-
-class ControllerConfig(_Model):
-    """The controller and its gains (paper's values by default)."""
-
-    type: Literal["smc", "asmc-rbf", "ctc"] = _field(
-        "smc",
-        doc="'smc' (classical SMC, eq. 14), 'asmc-rbf' (RBF-adaptive SMC, section III.B) "
-        "or 'ctc' (computed-torque PD baseline).",
-        allowed="'smc', 'asmc-rbf', 'ctc'",
-    )
-    k: PositiveVec3 = _field(
-        factory=lambda: [25.0, 25.0, 58.0],
-        doc="Sliding-surface slopes S = edot + k e (smc, asmc-rbf; paper: 25, 25, 58).",
-        unit="1/s",
-        allowed="three numbers > 0 (or one, used for all axes)",
-    )
-    eta: NonNegativeVec3 = _field(
-        factory=lambda: [20.0, 20.0, 20.0],
-        doc="Switching gains (smc, asmc-rbf; paper: 20, 20, 20).",
-        unit=AXIS_ACCEL_UNITS,
-        allowed="three numbers >= 0 (or one, used for all axes)",
-    )
-    switching: Literal["sign", "sat", "tanh"] = _field(
-        "sign",
-        doc="Switching function: 'sign' (the paper) or a boundary layer 'sat' / 'tanh'.",
-        allowed="'sign', 'sat', 'tanh'",
-    )
-    boundary: float = _field(
-        0.05,
-        doc="Boundary-layer half-width for 'sat' and 'tanh'.",
-        unit="units of S (m/s, m/s, rad/s)",
-        allowed="> 0",
-        gt=0,
-    )
-    kp: PositiveVec3 = _field(
-        factory=lambda: [400.0, 400.0, 400.0],
-        doc="Proportional gains (ctc only).",
-        unit="1/s^2",
-        allowed="three numbers > 0 (or one, used for all axes)",
-    )
-    kd: PositiveVec3 = _field(
-        factory=lambda: [40.0, 40.0, 40.0],
-        doc="Derivative gains (ctc only).",
-        unit="1/s",
-        allowed="three numbers > 0 (or one, used for all axes)",
-    )
-    rbf: RBFConfig = _field(
-        factory=RBFConfig,
-        doc="RBF networks (asmc-rbf only).",
-        unit="see the table",
-        allowed="a [controller.rbf] table",
-    )
-
-    def build(self, nominal):
-        """The controller, given its nominal model ``nominal``."""
-        from omnirobot.control.controllers import (
-            AdaptiveRBFSlidingModeController,
-            ComputedTorqueController,
-            SlidingModeController,
-            default_centres,
-        )
-
-        if self.type == "ctc":
-            return ComputedTorqueController(nominal, kp=self.kp, kd=self.kd)
-        gains = dict(k=self.k, eta=self.eta, switching=self.switching, boundary=self.boundary)
-        if self.type == "smc":
-            return SlidingModeController(nominal, **gains)
-        rbf = self.rbf
-        extra = {}
-        if _rbf_accepts("dead_zone"):
-            extra["dead_zone"] = rbf.dead_zone
-        elif rbf.dead_zone != 0:
-            raise ConfigError("controller.rbf.dead_zone: not supported by this controller version")
-        return AdaptiveRBFSlidingModeController(
-            nominal,
-            **gains,
-            form=rbf.form,
-            n_units=rbf.n_units,
-            centres=default_centres(rbf.n_units, 5, rbf.centre_span),
-            widths=rbf.width,
-            gamma=rbf.gamma,
-            leakage=rbf.leakage,
-            prior=rbf.prior,
-            w0=rbf.w0,
-            **extra,
-        )
+    table = create_model("ControllerConfig", __base__=Table, __doc__=doc, **fields)
+    table._owners = owners  # type: ignore[attr-defined]
+    return table, clashes
 
 
 # ---------------------------------------------------------------------------
@@ -567,107 +349,107 @@ class ControllerConfig(_Model):
 # ---------------------------------------------------------------------------
 
 
-class HeadingConfig(_Model):
+class HeadingConfig(Table):
     """Heading profile ``phi_d(t)`` of the curves (:class:`~omnirobot.plant.references.Heading`)."""
 
-    kind: Literal["constant", "ramp", "sinusoid"] = _field(
+    kind: Literal["constant", "ramp", "sinusoid"] = setting(
         "constant",
         doc="'constant': phi_d = value; 'ramp': value + rate t; "
         "'sinusoid': value + amplitude sin(omega t + phase).",
         allowed="'constant', 'ramp', 'sinusoid'",
     )
-    value: float = _field(0.0, doc="Constant part of phi_d.", unit="rad", allowed="finite")
-    rate: float = _field(0.0, doc="Rate of the ramp.", unit="rad/s", allowed="finite")
-    amplitude: float = _field(0.0, doc="Amplitude of the sinusoid.", unit="rad", allowed="finite")
-    omega: float = _field(
+    value: float = setting(0.0, doc="Constant part of phi_d.", unit="rad", allowed="finite")
+    rate: float = setting(0.0, doc="Rate of the ramp.", unit="rad/s", allowed="finite")
+    amplitude: float = setting(0.0, doc="Amplitude of the sinusoid.", unit="rad", allowed="finite")
+    omega: float = setting(
         1.0, doc="Angular frequency of the sinusoid.", unit="rad/s", allowed="> 0", gt=0
     )
-    phase: float = _field(0.0, doc="Phase of the sinusoid.", unit="rad", allowed="finite")
+    phase: float = setting(0.0, doc="Phase of the sinusoid.", unit="rad", allowed="finite")
 
 
-class StepConfig(_Model):
+class StepConfig(Table):
     """A step in pose (``reference.type = "step"``)."""
 
-    target: Pose3 = _field(
+    target: Pose3 = setting(
         factory=lambda: [1.0, 1.0, 0.0],
         doc="Pose from t_step on.",
         unit=POSE_UNITS,
         allowed="three finite numbers",
     )
-    start: Pose3 = _field(
+    start: Pose3 = setting(
         factory=lambda: [0.0, 0.0, 0.0],
         doc="Pose before t_step.",
         unit=POSE_UNITS,
         allowed="three finite numbers",
     )
-    t_step: float = _field(0.0, doc="Time of the step.", unit="s", allowed=">= 0", ge=0)
+    t_step: float = setting(0.0, doc="Time of the step.", unit="s", allowed=">= 0", ge=0)
 
 
-class SplineConfig(_Model):
+class SplineConfig(Table):
     """A C2 cubic spline through sample poses (``reference.type = "spline"``)."""
 
-    times: list[float] = _field(
+    times: list[float] = setting(
         factory=list,
         doc="Sample times (used when reference.type = 'spline').",
         unit="s",
         allowed="at least two, strictly increasing",
     )
-    poses: list[Pose3] = _field(
+    poses: list[Pose3] = setting(
         factory=list,
         doc="Poses (x, y, phi) at the sample times, one per time.",
         unit=POSE_UNITS,
         allowed="one [x, y, phi] per time",
     )
-    bc_type: Literal["clamped", "natural", "not-a-knot", "periodic"] = _field(
+    bc_type: Literal["clamped", "natural", "not-a-knot", "periodic"] = setting(
         "clamped",
         doc="Boundary condition of scipy's CubicSpline ('clamped': start and end at rest).",
         allowed="'clamped', 'natural', 'not-a-knot', 'periodic'",
     )
 
 
-class ReferenceConfig(_Model):
+class ReferenceConfig(Table):
     """The reference trajectory ``beta_d(t)``."""
 
-    type: Literal["circle", "rose", "astroid", "eight", "step", "spline"] = _field(
+    type: Literal["circle", "rose", "astroid", "eight", "step", "spline"] = setting(
         "circle",
         doc="Reference trajectory (curves: centre + amplitude * P(omega t + phase)).",
         allowed="'circle', 'rose', 'astroid', 'eight', 'step', 'spline'",
     )
-    amplitude: float = _field(1.0, doc="Amplitude A of the curves.", unit="m", allowed="> 0", gt=0)
-    omega: float = _field(
+    amplitude: float = setting(1.0, doc="Amplitude A of the curves.", unit="m", allowed="> 0", gt=0)
+    omega: float = setting(
         1.0,
         doc="Rate of the curves' phase variable (period 2 pi / omega).",
         unit="rad/s",
         allowed="> 0",
         gt=0,
     )
-    centre: Point2 = _field(
+    centre: Point2 = setting(
         factory=lambda: [0.0, 0.0],
         doc="Centre of the curves.",
         unit=("m", "m"),
         allowed="two finite numbers",
     )
-    phase: float = _field(0.0, doc="Phase offset of the curves.", unit="rad", allowed="finite")
-    petals: float = _field(
+    phase: float = setting(0.0, doc="Phase offset of the curves.", unit="rad", allowed="finite")
+    petals: float = setting(
         2.0,
         doc="n of the rose r = A cos(n s) (2n petals for even n).",
         unit="1",
         allowed="> 0",
         gt=0,
     )
-    heading: HeadingConfig = _field(
+    heading: HeadingConfig = setting(
         factory=HeadingConfig,
         doc="Heading profile phi_d(t) of the curves.",
         unit="see the table",
         allowed="a [reference.heading] table",
     )
-    step: StepConfig = _field(
+    step: StepConfig = setting(
         factory=StepConfig,
         doc="Step reference (type 'step').",
         unit="see the table",
         allowed="a [reference.step] table",
     )
-    spline: SplineConfig = _field(
+    spline: SplineConfig = setting(
         factory=SplineConfig,
         doc="Spline reference (type 'spline').",
         unit="see the table",
@@ -720,13 +502,13 @@ class ReferenceConfig(_Model):
 # ---------------------------------------------------------------------------
 
 
-class NoiseConfig(_Model):
+class NoiseConfig(Table):
     """Additive Gaussian measurement noise (standard deviations)."""
 
-    position_std: float = _field(
+    position_std: float = setting(
         0.0, doc="Noise on x, y and phi.", unit="m, m, rad", allowed=">= 0", ge=0
     )
-    velocity_std: float = _field(
+    velocity_std: float = setting(
         0.0,
         doc="Noise on xdot, ydot and phidot.",
         unit="m/s, m/s, rad/s",
@@ -735,43 +517,43 @@ class NoiseConfig(_Model):
     )
 
 
-class SimulationConfig(_Model):
+class SimulationConfig(Table):
     """Timing, initial state, randomness of the sampled-data loop (conventions §3)."""
 
-    duration: float = _field(10.0, doc="Run length T.", unit="s", allowed="> 0", gt=0)
-    dt: float = _field(
+    duration: float = setting(10.0, doc="Run length T.", unit="s", allowed="> 0", gt=0)
+    dt: float = setting(
         0.001, doc="Controller period Ts.", unit="s", allowed="> 0 and <= duration", gt=0
     )
-    substeps: int = _field(
+    substeps: int = setting(
         1, doc="RK4 steps per control period.", unit="1", allowed="integer >= 1", ge=1
     )
-    seed: int = _field(
+    seed: int = setting(
         0,
         doc="Seed of the run's numpy.random.Generator (noise, random disturbance).",
         unit="1",
         allowed="integer >= 0",
         ge=0,
     )
-    q0: Pose3 = _field(
+    q0: Pose3 = setting(
         factory=lambda: [0.0, 0.0, 0.0],
         doc="Initial pose (x, y, phi).",
         unit=POSE_UNITS,
         allowed="three finite numbers",
     )
-    qd0: Pose3 = _field(
+    qd0: Pose3 = setting(
         factory=lambda: [0.0, 0.0, 0.0],
         doc="Initial velocity (xdot, ydot, phidot).",
         unit=VELOCITY_UNITS,
         allowed="three finite numbers",
     )
-    divergence_limit: float = _field(
+    divergence_limit: float = setting(
         1e6,
         doc="A state entry whose magnitude exceeds this stops the run as diverged.",
         unit="m, m/s, rad or rad/s",
         allowed="> 0",
         gt=0,
     )
-    noise: NoiseConfig = _field(
+    noise: NoiseConfig = setting(
         factory=NoiseConfig,
         doc="Measurement noise.",
         unit="see the table",
@@ -788,10 +570,10 @@ class SimulationConfig(_Model):
         return self
 
 
-class MetricsConfig(_Model):
+class MetricsConfig(Table):
     """Parameters of the quality indicators (conventions §5)."""
 
-    band: float = _field(
+    band: float = setting(
         0.02,
         doc="Settling band of t_ss as a fraction of the reference amplitude.",
         unit="1 (fraction)",
@@ -799,7 +581,7 @@ class MetricsConfig(_Model):
         gt=0,
         lt=1,
     )
-    ss_fraction: float = _field(
+    ss_fraction: float = setting(
         0.1,
         doc="Final fraction of the run averaged for e_ss.",
         unit="1 (fraction)",
@@ -814,7 +596,7 @@ class MetricsConfig(_Model):
 # ---------------------------------------------------------------------------
 
 
-class RunConfig(_Model):
+class _RunConfigBase(Table):
     """The complete configuration of one closed-loop run.
 
     Attributes
@@ -835,59 +617,17 @@ class RunConfig(_Model):
         Parameters of the quality indicators.
     """
 
-    robot: RobotConfig = _field(
-        factory=RobotConfig,
-        doc="True plant parameters.",
-        unit="see the table",
-        allowed="a [robot] table",
-    )
-    model_error: ModelErrorConfig = _field(
-        factory=ModelErrorConfig,
-        doc="Relative error of the controller's nominal model.",
-        unit="see the table",
-        allowed="a [model_error] table",
-    )
-    plant: PlantConfig = _field(
-        factory=PlantConfig,
-        doc="True plant options.",
-        unit="see the table",
-        allowed="a [plant] table",
-    )
-    controller: ControllerConfig = _field(
-        factory=ControllerConfig,
-        doc="Controller.",
-        unit="see the table",
-        allowed="a [controller] table",
-    )
-    reference: ReferenceConfig = _field(
-        factory=ReferenceConfig,
-        doc="Reference trajectory.",
-        unit="see the table",
-        allowed="a [reference] table",
-    )
-    simulation: SimulationConfig = _field(
-        factory=SimulationConfig,
-        doc="Simulation options.",
-        unit="see the table",
-        allowed="a [simulation] table",
-    )
-    metrics: MetricsConfig = _field(
-        factory=MetricsConfig,
-        doc="Quality-indicator options.",
-        unit="see the table",
-        allowed="a [metrics] table",
-    )
-
     def build(self) -> tuple[Any, Any, Any, dict[str, Any]]:
         """The objects of one run.
 
         Returns
         -------
-        plant : OmniRobot
-            The true plant (true parameters, disturbance, parameter changes, u_max).
+        plant : Plant
+            The true plant (``plant.type``; true parameters, disturbance, parameter
+            changes, u_max).
         controller : Controller
-            The controller; its only model is the nominal
-            ``OmniRobot(true_params.scaled(**model_error))``.
+            The controller (``controller.type``); its only model is the nominal plant
+            built from ``true_params.scaled(**model_error)``.
         reference : Reference
             The reference trajectory.
         sim_kwargs : dict
@@ -900,27 +640,29 @@ class RunConfig(_Model):
         ConfigError
             If a library constructor rejects a value the schema let through.
         """
-        from omnirobot.plant.omni import OmniRobot, ParameterChange
-        from omnirobot.sim.simulator import MeasurementNoise
+        from omnirobot.plant.base import ParameterChange
+        from omnirobot.sim.result import MeasurementNoise
 
         section = "plant"
         try:
-            true_params = self.robot.params()
+            spec = registry.plant_spec(self.plant.type)
+            true_params = self.robot
             changes = []
             params = true_params
             for ch in sorted(self.plant.changes, key=lambda c: c.t):
-                params = replace(params, **ch.values())
+                params = params.replace(**ch.values())
                 changes.append(ParameterChange(ch.t, params))
-            plant = OmniRobot(
+            plant = spec.cls.from_config(
                 true_params,
                 disturbance=self.plant.disturbance.build(),
                 changes=changes,
                 u_max=self.plant.u_max,
             )
             section = "model_error"
-            nominal = OmniRobot(true_params.scaled(**self.model_error.model_dump()))
+            nominal = spec.cls.from_config(true_params.scaled(**self.model_error.model_dump()))
             section = "controller"
-            controller = self.controller.build(nominal)
+            cspec = registry.controller_spec(self.controller.type)
+            controller = cspec.cls.from_config(self.controller, nominal)
             section = "reference"
             if self.reference.type in ("step", "spline"):
                 section = f"reference.{self.reference.type}"
@@ -946,6 +688,101 @@ class RunConfig(_Model):
                 msg = f"{section}: {msg}"
             raise ConfigError(msg) from exc
         return plant, controller, reference, sim_kwargs
+
+
+_RUN_CONFIGS: dict[tuple, type[_RunConfigBase]] = {}
+
+
+def run_config_class(plant: str = "omni") -> type[_RunConfigBase]:
+    """The :class:`RunConfig` model of runs on the registered plant ``plant`` (its
+    ``[robot]``, ``[model_error]`` and ``[[plant.changes]]`` tables are the plant's)."""
+    spec = registry.plant_spec(plant)
+    key = (plant, tuple(registry.controller_names()))
+    cls = _RUN_CONFIGS.get(key)
+    if cls is not None:
+        return cls
+    controller, _ = _controller_table()
+    fields = {
+        "robot": (
+            spec.config,
+            setting(
+                factory=spec.config,
+                doc="True plant parameters.",
+                unit="see the table",
+                allowed="a [robot] table",
+            ),
+        ),
+        "model_error": (
+            (err := _model_error_table(spec.config)),
+            setting(
+                factory=err,
+                doc="Relative error of the controller's nominal model.",
+                unit="see the table",
+                allowed="a [model_error] table",
+            ),
+        ),
+        "plant": (
+            (opts := _plant_table(spec)),
+            setting(
+                factory=opts,
+                doc="True plant options.",
+                unit="see the table",
+                allowed="a [plant] table",
+            ),
+        ),
+        "controller": (
+            controller,
+            setting(
+                factory=controller,
+                doc="Controller.",
+                unit="see the table",
+                allowed="a [controller] table",
+            ),
+        ),
+        "reference": (
+            ReferenceConfig,
+            setting(
+                factory=ReferenceConfig,
+                doc="Reference trajectory.",
+                unit="see the table",
+                allowed="a [reference] table",
+            ),
+        ),
+        "simulation": (
+            SimulationConfig,
+            setting(
+                factory=SimulationConfig,
+                doc="Simulation options.",
+                unit="see the table",
+                allowed="a [simulation] table",
+            ),
+        ),
+        "metrics": (
+            MetricsConfig,
+            setting(
+                factory=MetricsConfig,
+                doc="Quality-indicator options.",
+                unit="see the table",
+                allowed="a [metrics] table",
+            ),
+        ),
+    }
+    cls = create_model("RunConfig", __base__=_RunConfigBase, __doc__=_RunConfigBase.__doc__,
+                       **fields)  # fmt: skip
+    _RUN_CONFIGS[key] = cls
+    return cls
+
+
+def plant_type_of(data: Any) -> str:
+    """The ``plant.type`` of configuration data (default ``"omni"``)."""
+    plant = data.get("plant") if isinstance(data, dict) else None
+    kind = plant.get("type", "omni") if isinstance(plant, dict) else "omni"
+    return kind if isinstance(kind, str) else "omni"
+
+
+#: The run configuration of the default plant (the paper's omni robot); runs on another
+#: registered plant use :func:`run_config_class` (``validate_config`` picks it).
+RunConfig = run_config_class("omni")
 
 
 def run_config(cfg: RunConfig):
@@ -1016,10 +853,15 @@ def _is_model(tp: Any) -> bool:
     return isinstance(tp, type) and issubclass(tp, BaseModel)
 
 
+#: the run-configuration model errors and comments are described against (set per call)
+_ROOT: list[type[BaseModel]] = []
+
+
 def _walk(loc: Sequence[Any]) -> tuple[Any, Any, int | None]:
-    """Follow ``loc`` from :class:`RunConfig`: ``(type at loc, FieldInfo of the last named
-    field, last list index)``; the type is None where the path leaves the schema."""
-    tp: Any = RunConfig
+    """Follow ``loc`` from the run configuration (:class:`RunConfig`, or the model of the
+    plant being validated): ``(type at loc, FieldInfo of the last named field, last list
+    index)``; the type is None where the path leaves the schema."""
+    tp: Any = _ROOT[-1] if _ROOT else RunConfig
     info = None
     index = None
     for part in loc:
@@ -1087,7 +929,10 @@ def _describe_error(err: dict[str, Any]) -> str:
         keys = ", ".join(_allowed_keys(parent))
         return f"{name}: unknown field; allowed {where}: {keys}"
     if kind == "literal_error":
-        return f"{name}: must be one of {ctx.get('expected', '?')}{got}"
+        text = f"{name}: must be one of {ctx.get('expected', '?')}{got}"
+        if loc == ("controller", "type"):
+            text += _plugin_note()
+        return text
     if kind in ("too_short", "too_long"):
         info = _walk(loc)[1]
         meta = {type(m).__name__: m for m in getattr(info, "metadata", [])}
@@ -1131,6 +976,35 @@ def _from_validation_error(exc: ValidationError, prefix: str = "") -> ConfigErro
     return ConfigError(prefix + "; ".join(parts))
 
 
+def _plugin_note() -> str:
+    """``"; plug-ins that failed to load: ..."`` (empty if none failed)."""
+    broken = registry.plugin_errors()
+    _, clashes = _controller_table()
+    broken.update({name: reason for name, reason in clashes.items()})
+    if not broken:
+        return ""
+    return "; plug-ins that failed to load: " + "; ".join(f"{n} ({e})" for n, e in broken.items())
+
+
+def model_for(data: Any) -> type[BaseModel]:
+    """The run-configuration model for ``data`` (by its ``plant.type``).
+
+    Raises
+    ------
+    ConfigError
+        ``plant.type`` is not a registered plant (the message lists them).
+    """
+    kind = data.get("plant", {}).get("type", "omni") if isinstance(data, dict) and isinstance(
+        data.get("plant", {}), dict) else "omni"  # fmt: skip
+    names = registry.plant_names()
+    if kind not in names:
+        listed = ", ".join(repr(n) for n in names)
+        raise ConfigError(
+            f"plant.type: must be one of {listed} (got {_num(kind)})" + _plugin_note()
+        )
+    return run_config_class(kind)
+
+
 def validate_config(data: dict[str, Any], *, source: str | None = None) -> RunConfig:
     """Validate a configuration mapping (e.g. parsed TOML) into a :class:`RunConfig`.
 
@@ -1148,10 +1022,18 @@ def validate_config(data: dict[str, Any], *, source: str | None = None) -> RunCo
     """
     if not isinstance(data, dict):
         raise ConfigError(f"config: must be a table (got {_num(data)})")
+    prefix = f"{source}: " if source else ""
     try:
-        return RunConfig.model_validate(data)
+        model = model_for(data)
+    except ConfigError as exc:
+        raise ConfigError(prefix + str(exc)) from None
+    _ROOT.append(model)
+    try:
+        return model.model_validate(data)
     except ValidationError as exc:
-        raise _from_validation_error(exc, f"{source}: " if source else "") from None
+        raise _from_validation_error(exc, prefix) from None
+    finally:
+        _ROOT.pop()
 
 
 # ---------------------------------------------------------------------------
@@ -1317,7 +1199,11 @@ def config_to_toml(cfg: RunConfig | dict[str, Any], comments: bool = False) -> s
     """
     data = cfg.model_dump(mode="json") if isinstance(cfg, BaseModel) else cfg
     lines = ["# omnirobot run configuration (fully resolved)"]
-    _toml_table(data, [], lines, comments)
+    _ROOT.append(type(cfg) if isinstance(cfg, BaseModel) else RunConfig)
+    try:
+        _toml_table(data, [], lines, comments)
+    finally:
+        _ROOT.pop()
     return "\n".join(lines).strip("\n") + "\n"
 
 
@@ -1396,7 +1282,12 @@ def set_field(data: dict[str, Any], key: str, value: Any) -> dict[str, Any]:
 
 
 def _set_path(root: dict[str, Any], parts: list[str], value: Any, key: str) -> None:
-    model: type[BaseModel] = RunConfig
+    if parts == ["plant", "type"]:
+        plant = root.setdefault("plant", {})
+        if isinstance(plant, dict):
+            plant["type"] = value
+            return
+    model: type[BaseModel] = model_for(root)
     node = root
     for i, part in enumerate(parts):
         here = ".".join(parts[:i]) or None

@@ -758,7 +758,7 @@ def _run_extras(result: Any, cfg: RunConfig) -> dict[str, Any]:
 
 def _run_one(spec: RunSpec) -> tuple[RunRecord, Any]:
     from omnirobot.experiments.config import run_config
-    from omnirobot.sim.simulator import SimulationDiverged
+    from omnirobot.sim.result import SimulationDiverged
 
     start = time.perf_counter()
     try:

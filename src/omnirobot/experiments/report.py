@@ -874,7 +874,7 @@ def _vec(values: Sequence[float], unit: str = "") -> str:
 def assumptions(result: ExperimentResult) -> list[str]:
     """Every setting the paper does not fix, read from the resolved configuration
     (Markdown bullet items)."""
-    from omnirobot.control.controllers import default_centres
+    from omnirobot.control import default_centres
     from omnirobot.experiments.config import RunConfig
 
     exp = result.experiment.config

@@ -361,7 +361,8 @@ def _hash(data: Any, n: int = 16) -> str:
 #: the sources that compute a run (the simulation, the plants and controllers, the
 #: metrics, the run configuration), relative to the package folder
 _CODE_SOURCES = (
-    "maths.py", "plant", "control", "sim", "analysis/metrics.py", "experiments/config.py",
+    "registry.py", "schema.py", "plant", "control", "sim", "analysis/metrics.py",
+    "experiments/config.py",
 )  # fmt: skip
 
 
@@ -423,15 +424,16 @@ def _apply_items(data: dict[str, Any], items: dict[str, Any]) -> None:
 
 def _apply_axis(data: dict[str, Any], key: str, value: Any, ctx: _Ctx) -> None:
     """Set one axis value in the configuration mapping ``data`` (in place)."""
-    from omnirobot.experiments.config import CONTROLLER_TYPES
+    from omnirobot import registry
 
+    controller_types = registry.controller_names()
     if key == "reference":
         set_field(data, "reference.type", value)
     elif key == "controller":
         items = ctx.controller_set(value)
         if items is not None:
             _apply_items(data, items)
-        elif value in CONTROLLER_TYPES:
+        elif value in controller_types:
             set_field(data, "controller.type", value)
         else:
             names = ""
@@ -440,7 +442,7 @@ def _apply_axis(data: dict[str, Any], key: str, value: Any, ctx: _Ctx) -> None:
                 names = f"a controller of the base experiment ({exp_names}) or "
             raise ConfigError(
                 f"controller: must be {names}a controller type "
-                f"({', '.join(CONTROLLER_TYPES)}) (got {_num(value)})"
+                f"({', '.join(controller_types)}) (got {_num(value)})"
             )
     elif key == "condition":
         items = ctx.condition_set(value)

@@ -37,7 +37,7 @@ from omnirobot.io import atomic_write
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
 
-    from omnirobot.sim.simulator import SimulationResult
+    from omnirobot.sim.result import SimulationResult
 
 __all__ = [
     "MAX_DRAW_POINTS",

@@ -5,6 +5,11 @@ A disturbance is *realised* once per run (:meth:`Disturbance.realise`): random
 disturbances draw their samples from the run's generator at that moment, so a
 run is fully determined by its seed.  The realised disturbance is evaluated at
 any time ``t`` inside control period ``k`` as ``d(t, k)``.
+
+The simulator (both the readable Python loop and the compiled engine) evaluates a
+realised disturbance through :func:`disturbance_at`, one Numba-compilable function
+over the arrays of :func:`encode`; ``d(t, k)`` of the objects is the same formula for
+users and tests.
 """
 
 from __future__ import annotations
@@ -16,7 +21,11 @@ import numpy as np
 
 
 def _vec3(name: str, value: float | Sequence[float], *, nonneg: bool = False) -> np.ndarray:
-    arr = np.broadcast_to(np.asarray(value, dtype=float), (3,)).copy()
+    """One entry per coordinate: a single number is the same on the three axes of the
+    omni robot (x, y, phi); give an array for a plant with another number of
+    coordinates."""
+    arr = np.asarray(value, dtype=float)
+    arr = np.broadcast_to(arr, (3,)).copy() if arr.ndim == 0 else arr.ravel().copy()
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: must be finite, got {value!r}")
     if nonneg and np.any(arr < 0):
@@ -96,7 +105,7 @@ class RandomDisturbance(Disturbance):
     """Gaussian white disturbance, constant over each control period.
 
     ``std`` per axis.  Samples are drawn from the run's generator when the run
-    starts, after the measurement noise (NOTES §3), so adding a random disturbance
+    starts, after the measurement noise (docs/conventions.md §3), so adding a random disturbance
     does not change the noise realisation.
     """
 
@@ -107,7 +116,7 @@ class RandomDisturbance(Disturbance):
         self._samples = _samples
 
     def realise(self, rng: np.random.Generator, n_periods: int, dt: float) -> Disturbance:
-        samples = rng.standard_normal((max(n_periods, 1), 3)) * self.std
+        samples = rng.standard_normal((max(n_periods, 1), self.std.shape[0])) * self.std
         return RandomDisturbance(self.std, samples)
 
     def __call__(self, t: float, k: int) -> np.ndarray:
@@ -141,3 +150,87 @@ class SumDisturbance(Disturbance):
 
     def describe(self) -> dict:
         return {"kind": self.kind, "parts": [p.describe() for p in self.parts]}
+
+
+# -- the encoded form the simulation loop evaluates -------------------------------------
+
+#: part kinds of :func:`encode`
+D_NONE, D_CONSTANT, D_SINUSOID, D_RANDOM = 0, 1, 2, 3
+TWO_PI = 2.0 * math.pi  # the constant the objects form first, 2.0 * math.pi
+
+
+def _parts(d: Disturbance) -> list[Disturbance]:
+    if isinstance(d, SumDisturbance):
+        return list(d.parts)
+    return [] if d.kind == "none" else [d]
+
+
+def encode(d: Disturbance, n: int) -> tuple:
+    """The arrays of a *realised* built-in disturbance for :func:`disturbance_at`:
+    ``(kind, par, rand, ridx, is_sum)``; ``kind`` (parts,), ``par`` (parts, 3, n): value
+    / amplitude, frequency, phase; ``rand`` (random parts, periods, n) the samples.
+
+    Raises ``TypeError`` for a disturbance that is not built in (user subclasses are
+    evaluated by calling them, on the Python path).
+    """
+    parts = _parts(d)
+    kind = np.zeros(len(parts), dtype=np.int64)
+    par = np.zeros((len(parts), 3, n))
+    ridx = np.zeros(len(parts), dtype=np.int64)
+    randoms = []
+    for i, part in enumerate(parts):
+        if type(part) is ConstantDisturbance:
+            kind[i] = D_CONSTANT
+            par[i, 0] = part.value
+        elif type(part) is SinusoidalDisturbance:
+            kind[i] = D_SINUSOID
+            par[i, 0] = part.amplitude
+            par[i, 1] = part.frequency
+            par[i, 2] = part.phase
+        elif type(part) is RandomDisturbance:
+            if part._samples is None:
+                raise RuntimeError("RandomDisturbance must be realised before it is encoded")
+            kind[i] = D_RANDOM
+            ridx[i] = len(randoms)
+            randoms.append(np.asarray(part._samples, dtype=np.float64))
+        elif type(part) is NoDisturbance:
+            kind[i] = D_NONE
+        else:
+            raise TypeError(f"disturbance {type(part).__name__} is not a built-in disturbance")
+    rand = np.ascontiguousarray(np.stack(randoms)) if randoms else np.zeros((0, 1, n))
+    return kind, par, rand, ridx, int(isinstance(d, SumDisturbance))
+
+
+def is_builtin(d: Disturbance) -> bool:
+    """Whether :func:`encode` can encode ``d`` (built-in kinds, no subclasses)."""
+    kinds = (NoDisturbance, ConstantDisturbance, SinusoidalDisturbance, RandomDisturbance)
+    if type(d) is SumDisturbance:
+        return all(type(p) in kinds for p in d.parts)
+    return type(d) in kinds or type(d) is Disturbance
+
+
+def _part_at(p, tt, k, kind, par, rand, ridx, i):
+    """Entry ``i`` of part ``p`` at time ``tt`` of period ``k``."""
+    kp = kind[p]
+    if kp == D_CONSTANT:
+        return par[p, 0, i]
+    if kp == D_SINUSOID:
+        return par[p, 0, i] * np.sin(TWO_PI * par[p, 1, i] * tt + par[p, 2, i])
+    if kp == D_RANDOM:
+        r = ridx[p]
+        return rand[r, min(k, rand.shape[1] - 1), i]
+    return 0.0
+
+
+def disturbance_at(tt, k, kind, par, rand, ridx, is_sum, out):
+    """``out <- d(tt)`` in period ``k``; a sum adds its parts to zeros in order."""
+    for i in range(out.shape[0]):
+        if kind.shape[0] == 0:
+            out[i] = 0.0
+        elif is_sum == 0:
+            out[i] = _part_at(0, tt, k, kind, par, rand, ridx, i)
+        else:
+            total = 0.0
+            for p in range(kind.shape[0]):
+                total += _part_at(p, tt, k, kind, par, rand, ridx, i)
+            out[i] = total

@@ -1,145 +1,194 @@
-"""Plant models: the three-wheeled omnidirectional robot of eq. (1) and the generic
-fully actuated second-order plant the controllers work with.
+"""The three-wheeled omnidirectional robot of eq. (1), registered as plant ``"omni"``.
 
-A plant is anything with the interface of :class:`SecondOrderPlant`::
+Generalised coordinates ``q = (x_w, y_w, phi)`` in the world frame (m, m, rad); wheel
+``i`` sits at body angle ``delta_i`` = (pi/6, 5 pi/6, 3 pi/2) at distance ``L`` from
+the centre, its rolling direction in the world frame is ``t_i(phi) = (-sin(phi +
+delta_i), cos(phi + delta_i))``; inputs ``u_i`` are wheel voltages (V), wheel torque
+``k u_i``.  Eq. (1)::
 
-    qddot = f(q, qdot) + G(q) u + d(t)
+    qddot = A_w(phidot) qdot + B_w(phi) u + D_f
 
-The built-in :class:`OmniRobot` implements it with the coefficients of NOTES §1.
+with the coefficients derived from the wheel-level Newton-Euler equations
+(docs/conventions.md §1, docs/model.md).  The maths is written once, as functions over
+floats that broadcast over arrays (``omni_*``); the registered functions (``accel``,
+``drift``, ``solve_input`` over flat arrays, Numba-compilable) and the vectorised
+methods of :class:`OmniRobot` both call them.
 """
 
 from __future__ import annotations
 
-import math
-import numbers
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass, fields, replace
-
 import numpy as np
 
-from omnirobot import maths
-from omnirobot.plant.disturbances import Disturbance, NoDisturbance
+from omnirobot.plant.base import PhysicalParams, Plant
+from omnirobot.registry import PlantSpec, register
+from omnirobot.schema import setting
+
+__all__ = ["OmniRobot", "RobotParams", "WHEEL_ANGLES", "omni_coefficients"]
 
 
-@dataclass(frozen=True)
-class RobotParams:
-    """Physical parameters of the three-wheeled omni robot (SI units).
-
-    Defaults are the values printed in section IV of the paper.
-
-    Parameters
-    ----------
-    M : float
-        Body mass (kg).
-    Iv : float
-        Yaw moment of inertia of the body (kg m^2).
-    Iw : float
-        Moment of inertia of one wheel about its driving shaft (kg m^2).
-    r : float
-        Wheel radius (m).
-    L : float
-        Distance from the centre to each wheel assembly (m).
-    c : float
-        Viscous friction factor of a wheel (N m s / rad; the paper prints kg m^2/s).
-    k : float
-        Driving gain: wheel torque per volt (N m / V).
+class RobotParams(PhysicalParams):
+    """Physical parameters of the three-wheeled omni robot (SI units), the ``[robot]``
+    table of a run configuration.  Defaults: the values printed in section IV of the
+    paper.
     """
 
-    M: float = 9.4
-    Iv: float = 11.25
-    Iw: float = 0.02108
-    r: float = 0.0245
-    L: float = 0.178
-    c: float = 0.1889
-    k: float = 0.448
-
-    #: fields that must be strictly positive; ``c`` may be zero (no friction).
-    _POSITIVE = ("M", "Iv", "Iw", "r", "L", "k")
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-                raise ValueError(f"RobotParams.{f.name}: must be a number, got {value!r}")
-            if not math.isfinite(float(value)):
-                raise ValueError(f"RobotParams.{f.name}: must be finite, got {value!r}")
-            if f.name in self._POSITIVE and value <= 0:
-                raise ValueError(f"RobotParams.{f.name}: must be > 0, got {value!r}")
-            if f.name == "c" and value < 0:
-                raise ValueError(f"RobotParams.c: must be >= 0, got {value!r}")
-            object.__setattr__(self, f.name, float(value))
+    M: float = setting(9.4, doc="Body mass.", unit="kg", allowed="> 0", gt=0)
+    Iv: float = setting(
+        11.25, doc="Yaw moment of inertia of the body.", unit="kg m^2", allowed="> 0", gt=0
+    )
+    Iw: float = setting(
+        0.02108,
+        doc="Moment of inertia of one wheel about its shaft.",
+        unit="kg m^2",
+        allowed="> 0",
+        gt=0,
+    )
+    r: float = setting(0.0245, doc="Wheel radius.", unit="m", allowed="> 0", gt=0)
+    L: float = setting(
+        0.178, doc="Distance from the centre to each wheel.", unit="m", allowed="> 0", gt=0
+    )
+    c: float = setting(
+        0.1889,
+        doc="Viscous friction factor of a wheel (the paper prints kg m^2/s).",
+        unit="N m s/rad",
+        allowed=">= 0 (0 = no friction)",
+        ge=0,
+    )
+    k: float = setting(
+        0.448, doc="Driving gain, wheel torque per volt.", unit="N m/V", allowed="> 0", gt=0
+    )
 
     def coefficients(self) -> tuple[float, float, float, float, float]:
-        """``(a1, a2, a3, b1, b2)`` of eq. (1), NOTES §1."""
-        return maths.omni_coefficients(self.M, self.Iv, self.Iw, self.r, self.L, self.c, self.k)
+        """``(a1, a2, a3, b1, b2)`` of eq. (1), docs/conventions.md §1."""
+        return omni_coefficients(self.M, self.Iv, self.Iw, self.r, self.L, self.c, self.k)
 
-    def scaled(self, **factors: float) -> RobotParams:
-        """A copy with fields multiplied by ``1 + factor`` (e.g. ``M=0.3`` is 30 % heavier)."""
-        unknown = set(factors) - {f.name for f in fields(self)}
-        if unknown:
-            raise ValueError(f"RobotParams has no field(s) {sorted(unknown)}")
-        return replace(self, **{n: getattr(self, n) * (1.0 + f) for n, f in factors.items()})
-
-    def to_dict(self) -> dict[str, float]:
-        return asdict(self)
+    def params(self) -> RobotParams:
+        """These parameters (the ``[robot]`` table is the parameter set itself)."""
+        return self
 
 
-@dataclass(frozen=True)
-class ParameterChange:
-    """A step change of the true plant's parameters at time ``t`` (s).
+#: Body angles of the three wheel assemblies (rad), docs/conventions.md §1.
+DELTA1 = np.pi / 6.0
+DELTA2 = 5.0 * np.pi / 6.0
+DELTA3 = 3.0 * np.pi / 2.0
+WHEEL_ANGLES = np.array([DELTA1, DELTA2, DELTA3])
 
-    The change takes effect from the first control period that starts at or after
-    ``t`` (the plant is integrated period by period, NOTES §3).  ``params`` are the
-    new parameters, e.g. ``RobotParams(M=14.4)`` for a 5 kg payload.
+
+def omni_coefficients(M, Iv, Iw, r, L, c, k):
+    """Coefficients ``a1, a2, a3, b1, b2`` of eq. (1) (docs/conventions.md §1).
+
+    ``a1 = -3c/(3Iw + 2Mr^2)``, ``a2 = 3Iw/(3Iw + 2Mr^2)``,
+    ``a3 = -3cL^2/(3Iw L^2 + Iv r^2)``, ``b1 = kr/(3Iw + 2Mr^2)``,
+    ``b2 = krL/(3Iw L^2 + Iv r^2)``.
     """
+    den_t = 3.0 * Iw + 2.0 * M * r * r
+    den_r = 3.0 * Iw * L * L + Iv * r * r
+    a1 = -3.0 * c / den_t
+    a2 = 3.0 * Iw / den_t
+    a3 = -3.0 * c * L * L / den_r
+    b1 = k * r / den_t
+    b2 = k * r * L / den_r
+    return a1, a2, a3, b1, b2
 
-    t: float
-    params: RobotParams
 
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.t) and self.t >= 0):
-            raise ValueError(f"ParameterChange.t: must be finite and >= 0, got {self.t!r}")
+def omni_drift(xd, yd, phid, a1, a2, a3):
+    """Drift term ``A_w(phidot) qdot`` of eq. (1).
 
-
-class SecondOrderPlant:
-    """A fully actuated plant ``qddot = f(q, qdot) + G(q) u + d``.
-
-    Subclass and implement :meth:`drift`, :meth:`input_matrix` (and, if you have a
-    closed form, :meth:`solve_input`) to bring your own plant.  All methods take
-    arrays with the coordinates on the last axis, so they work on batches.
+    ``A_w = [[a1, -a2 phidot, 0], [a2 phidot, a1, 0], [0, 0, a3]]``.
     """
-
-    #: number of generalised coordinates (= number of inputs)
-    n: int = 3
-    #: names of the coordinates, used in tables and plots
-    coordinate_names: tuple[str, ...] = ("x", "y", "phi")
-    #: units of the coordinates
-    coordinate_units: tuple[str, ...] = ("m", "m", "rad")
-
-    def drift(self, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
-
-    def input_matrix(self, q: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
-
-    def solve_input(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """``G(q)^-1 v`` (generic: a linear solve)."""
-        G = self.input_matrix(q)
-        return np.linalg.solve(G, v[..., None])[..., 0]
-
-    def dynamics(
-        self, q: np.ndarray, qdot: np.ndarray, u: np.ndarray, d: np.ndarray | None = None
-    ) -> np.ndarray:
-        """Accelerations ``f(q, qdot) + G(q) u + d``."""
-        q, qdot, u = (np.asarray(a, dtype=float) for a in (q, qdot, u))
-        G = self.input_matrix(q)
-        acc = self.drift(q, qdot) + np.einsum("...ij,...j->...i", G, u)
-        if d is not None:
-            acc = acc + np.asarray(d, dtype=float)
-        return acc
+    fx = a1 * xd - a2 * phid * yd
+    fy = a2 * phid * xd + a1 * yd
+    fphi = a3 * phid
+    return fx, fy, fphi
 
 
-class OmniRobot(SecondOrderPlant):
+#: ``sqrt(3) / 2`` = cos(pi/6) = sin(pi/3)
+HALF_SQRT3 = 0.8660254037844386
+
+
+def wheel_directions(phi):
+    """``sin(phi + delta_i)`` and ``cos(phi + delta_i)`` of the three wheels.
+
+    Returns ``(s1, c1, s2, c2, s3, c3)``.  One ``sin``/``cos`` pair of ``phi`` and the
+    addition formulas with the exact values of ``sin``/``cos`` of pi/6, 5 pi/6 and
+    3 pi/2 (half the transcendental calls of evaluating each angle).
+    """
+    sp = np.sin(phi)
+    cp = np.cos(phi)
+    s1 = HALF_SQRT3 * sp + 0.5 * cp
+    c1 = HALF_SQRT3 * cp - 0.5 * sp
+    s2 = 0.5 * cp - HALF_SQRT3 * sp
+    c2 = -HALF_SQRT3 * cp - 0.5 * sp
+    return s1, c1, s2, c2, -cp, sp
+
+
+def omni_input(phi, u1, u2, u3, b1, b2):
+    """Input term ``B_w(phi) u`` of eq. (1).
+
+    Column ``i`` of ``B_w`` is ``(2 b1 t_i(phi), b2)``; this equals the paper's
+    ``gamma_1..gamma_4`` form (``gamma_1 = -sqrt(3) sin(phi) - cos(phi) =
+    -2 sin(phi + pi/6)`` and so on).
+    """
+    s1, c1, s2, c2, s3, c3 = wheel_directions(phi)
+    gx = 2.0 * b1 * (-s1 * u1 - s2 * u2 - s3 * u3)
+    gy = 2.0 * b1 * (c1 * u1 + c2 * u2 + c3 * u3)
+    gphi = b2 * (u1 + u2 + u3)
+    return gx, gy, gphi
+
+
+def omni_input_solve(phi, v1, v2, v3, b1, b2):
+    """Closed-form ``u = B_w(phi)^-1 v`` (docs/conventions.md §1, eq. 15).
+
+    ``B_w P(phi) = diag(3 b1, 3 b1, 3 b2 L)`` with ``P`` rows
+    ``[-sin(phi+delta_i), cos(phi+delta_i), L]``, so
+    ``u_i = (-sin(phi+delta_i) v1 + cos(phi+delta_i) v2) / (3 b1) + v3 / (3 b2)``;
+    ``L`` cancels.  ``det B_w = 6 sqrt(3) b1^2 b2`` never vanishes.
+    """
+    s1, c1, s2, c2, s3, c3 = wheel_directions(phi)
+    p = 1.0 / (3.0 * b1)
+    w = v3 / (3.0 * b2)
+    u1 = (-s1 * v1 + c1 * v2) * p + w
+    u2 = (-s2 * v1 + c2 * v2) * p + w
+    u3 = (-s3 * v1 + c3 * v2) * p + w
+    return u1, u2, u3
+
+
+def omni_accel(phi, xd, yd, phid, u1, u2, u3, a1, a2, a3, b1, b2):
+    """Accelerations of eq. (1) without the disturbance: ``A_w(phidot) qdot + B_w(phi) u``."""
+    fx, fy, fphi = omni_drift(xd, yd, phid, a1, a2, a3)
+    gx, gy, gphi = omni_input(phi, u1, u2, u3, b1, b2)
+    return fx + gx, fy + gy, fphi + gphi
+
+
+# -- the registered functions: flat float64 arrays, p = (a1, a2, a3, b1, b2) -----------
+
+
+def accel(q, qd, u, p, out):
+    """``out <- A_w(phidot) qdot + B_w(phi) u`` (eq. (1) without ``D_f``)."""
+    ax, ay, aphi = omni_accel(q[2], qd[0], qd[1], qd[2], u[0], u[1], u[2], p[0], p[1], p[2],
+                              p[3], p[4])  # fmt: skip
+    out[0] = ax
+    out[1] = ay
+    out[2] = aphi
+
+
+def drift(q, qd, p, out):
+    """``out <- A_w(phidot) qdot``."""
+    fx, fy, fphi = omni_drift(qd[0], qd[1], qd[2], p[0], p[1], p[2])
+    out[0] = fx
+    out[1] = fy
+    out[2] = fphi
+
+
+def solve_input(q, a, p, u):
+    """``u <- B_w(phi)^-1 a`` (closed form, docs/conventions.md §1)."""
+    u1, u2, u3 = omni_input_solve(q[2], a[0], a[1], a[2], p[3], p[4])
+    u[0] = u1
+    u[1] = u2
+    u[2] = u3
+
+
+class OmniRobot(Plant):
     """The three-wheeled omnidirectional robot of eq. (1).
 
     Parameters
@@ -159,19 +208,10 @@ class OmniRobot(SecondOrderPlant):
     later change); the simulator asks :meth:`params_at` for the parameters in force.
     """
 
-    def __init__(
-        self,
-        params: RobotParams | None = None,
-        disturbance: Disturbance | None = None,
-        changes: Sequence[ParameterChange] = (),
-        u_max: float | None = None,
-    ) -> None:
-        self.params = params if params is not None else RobotParams()
-        self.disturbance = disturbance if disturbance is not None else NoDisturbance()
-        self.changes = tuple(sorted(changes, key=lambda ch: ch.t))
-        if u_max is not None and not (math.isfinite(u_max) and u_max > 0):
-            raise ValueError(f"OmniRobot.u_max: must be > 0 (V) or None, got {u_max!r}")
-        self.u_max = None if u_max is None else float(u_max)
+    Params = RobotParams
+
+    def pack(self, params: RobotParams) -> np.ndarray:
+        return np.array(params.coefficients(), dtype=np.float64)
 
     # -- eq. (1) -----------------------------------------------------------------
     @property
@@ -194,7 +234,7 @@ class OmniRobot(SecondOrderPlant):
         """``B_w(phi)`` of eq. (1), shape ``(..., 3, 3)``."""
         _, _, _, b1, b2 = self.coefficients
         phi = np.asarray(q, dtype=float)[..., 2]
-        sc = maths.wheel_directions(phi)
+        sc = wheel_directions(phi)
         B = np.empty(phi.shape + (3, 3))
         for i in range(3):
             B[..., 0, i] = -2.0 * b1 * sc[2 * i]
@@ -203,10 +243,10 @@ class OmniRobot(SecondOrderPlant):
         return B
 
     def B_w_inv(self, q: np.ndarray) -> np.ndarray:
-        """Closed-form ``B_w(phi)^-1`` (NOTES §1), shape ``(..., 3, 3)``."""
+        """Closed-form ``B_w(phi)^-1`` (docs/conventions.md §1), shape ``(..., 3, 3)``."""
         _, _, _, b1, b2 = self.coefficients
         phi = np.asarray(q, dtype=float)[..., 2]
-        sc = maths.wheel_directions(phi)
+        sc = wheel_directions(phi)
         Binv = np.empty(phi.shape + (3, 3))
         for i in range(3):
             Binv[..., i, 0] = -sc[2 * i] / (3.0 * b1)
@@ -214,11 +254,11 @@ class OmniRobot(SecondOrderPlant):
             Binv[..., i, 2] = 1.0 / (3.0 * b2)
         return Binv
 
-    # -- SecondOrderPlant interface ------------------------------------------------
+    # -- the array interface, vectorised over batches ------------------------------
     def drift(self, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
         a1, a2, a3, _, _ = self.coefficients
         qdot = np.asarray(qdot, dtype=float)
-        return np.stack(maths.omni_drift(qdot[..., 0], qdot[..., 1], qdot[..., 2], a1, a2, a3), -1)
+        return np.stack(omni_drift(qdot[..., 0], qdot[..., 1], qdot[..., 2], a1, a2, a3), -1)
 
     def input_matrix(self, q: np.ndarray) -> np.ndarray:
         return self.B_w(q)
@@ -226,9 +266,7 @@ class OmniRobot(SecondOrderPlant):
     def solve_input(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         _, _, _, b1, b2 = self.coefficients
         q, v = np.asarray(q, dtype=float), np.asarray(v, dtype=float)
-        return np.stack(
-            maths.omni_input_solve(q[..., 2], v[..., 0], v[..., 1], v[..., 2], b1, b2), -1
-        )
+        return np.stack(omni_input_solve(q[..., 2], v[..., 0], v[..., 1], v[..., 2], b1, b2), -1)
 
     def dynamics(
         self, q: np.ndarray, qdot: np.ndarray, u: np.ndarray, d: np.ndarray | None = None
@@ -236,48 +274,30 @@ class OmniRobot(SecondOrderPlant):
         """Eq. (1): ``qddot = A_w qdot + B_w u + D_f`` on single states or batches."""
         a1, a2, a3, b1, b2 = self.coefficients
         q, qdot, u = (np.asarray(a, dtype=float) for a in (q, qdot, u))
-        d = np.zeros(3) if d is None else np.asarray(d, dtype=float)
-        acc = maths.omni_accel(
+        acc = omni_accel(
             q[..., 2], qdot[..., 0], qdot[..., 1], qdot[..., 2],
             u[..., 0], u[..., 1], u[..., 2], a1, a2, a3, b1, b2,
-            d[..., 0], d[..., 1], d[..., 2],
         )  # fmt: skip
-        return np.stack(np.broadcast_arrays(*acc), -1)
-
-    # -- options used by the simulator ---------------------------------------------
-    def params_at(self, t: float) -> RobotParams:
-        """Parameters in force at time ``t`` (the last change with ``change.t <= t``)."""
-        params = self.params
-        for ch in self.changes:
-            if ch.t <= t:
-                params = ch.params
-        return params
-
-    def saturate(self, u: np.ndarray) -> np.ndarray:
-        if self.u_max is None:
-            return u
-        return np.clip(u, -self.u_max, self.u_max)
-
-    def describe(self) -> dict:
-        """A JSON-ready description (recorded in every result)."""
-        return {
-            "type": "omni",
-            "params": self.params.to_dict(),
-            "disturbance": self.disturbance.describe(),
-            "changes": [{"t": ch.t, "params": ch.params.to_dict()} for ch in self.changes],
-            "u_max": self.u_max,
-        }
+        acc = np.stack(np.broadcast_arrays(*acc), -1)
+        if d is not None:
+            acc = acc + np.asarray(d, dtype=float)
+        return acc
 
 
-def default_params() -> RobotParams:
-    """The paper's parameters (section IV)."""
-    return RobotParams()
-
-
-__all__ = [
-    "OmniRobot",
-    "ParameterChange",
-    "RobotParams",
-    "SecondOrderPlant",
-    "default_params",
-]
+OmniRobot.spec = SPEC = register(
+    PlantSpec(
+        name="omni",
+        cls=OmniRobot,
+        config=RobotParams,
+        n=3,
+        m=3,
+        accel=accel,
+        drift=drift,
+        solve_input=solve_input,
+        coordinate_names=("x", "y", "phi"),
+        coordinate_units=("m", "m", "rad"),
+        input_names=("u1", "u2", "u3"),
+        input_unit="V",
+        description="three-wheeled omnidirectional robot, eq. (1) of the paper",
+    )
+)

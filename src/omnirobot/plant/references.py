@@ -31,7 +31,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class ReferenceSample:
-    """``beta_d``, ``beta_d'`` and ``beta_d''`` at a set of times, each ``(n, 3)``."""
+    """``beta_d``, ``beta_d'`` and ``beta_d''`` at a set of times, each ``(len(t), n)``."""
 
     q: np.ndarray
     qd: np.ndarray
@@ -224,8 +224,11 @@ class StepReference(Reference):
     ) -> None:
         self.target = np.array([_finite("reference.target", v) for v in target])
         self.start = np.array([_finite("reference.start", v) for v in start])
-        if self.target.shape != (3,) or self.start.shape != (3,):
-            raise ValueError("reference.target/start: must be three numbers (x m, y m, phi rad)")
+        if self.target.ndim != 1 or self.target.shape != self.start.shape or not self.target.size:
+            raise ValueError(
+                "reference.target/start: must be one number per coordinate each, the same "
+                "count (x m, y m, phi rad for the omni robot)"
+            )
         self.t_step = _finite("reference.t_step", t_step)
         if self.t_step < 0:
             raise ValueError(f"reference.t_step: must be >= 0 (s), got {t_step!r}")
@@ -233,7 +236,7 @@ class StepReference(Reference):
     def evaluate(self, t: np.ndarray | float) -> ReferenceSample:
         t = np.atleast_1d(np.asarray(t, dtype=float))
         q = np.where((t >= self.t_step)[:, None], self.target, self.start)
-        z = np.zeros((len(t), 3))
+        z = np.zeros((len(t), self.target.shape[0]))
         return ReferenceSample(q, z, z.copy())
 
     def describe(self) -> dict:
@@ -275,9 +278,9 @@ class SplineReference(Reference):
         self.poses = np.asarray(poses, dtype=float)
         if self.times.ndim != 1 or len(self.times) < 2:
             raise ValueError("reference.times: need at least two sample times")
-        if self.poses.shape != (len(self.times), 3):
+        if self.poses.ndim != 2 or self.poses.shape[0] != len(self.times):
             raise ValueError(
-                f"reference.poses: need shape ({len(self.times)}, 3), got {self.poses.shape}"
+                f"reference.poses: need shape ({len(self.times)}, n), got {self.poses.shape}"
             )
         if not (np.all(np.isfinite(self.times)) and np.all(np.isfinite(self.poses))):
             raise ValueError("reference.times/poses: must be finite")

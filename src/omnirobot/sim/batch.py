@@ -50,13 +50,12 @@ from typing import Any
 import numpy as np
 
 from omnirobot.sim import engine as _engine
-from omnirobot.sim.simulator import (
+from omnirobot.sim.result import (
     MeasurementNoise,
     SimulationDiverged,
     SimulationResult,
-    _check_timing,
-    _check_vec3,
-    simulate,
+    check_timing,
+    check_vector,
 )
 
 __all__ = [
@@ -248,9 +247,9 @@ def _validate(scn: Scenario, engine: str) -> str:
         raise ValueError(f"controller: not a Controller, got {type(controller).__name__}")
     if not callable(getattr(reference, "evaluate", None)):
         raise ValueError(f"reference: not a Reference, got {type(reference).__name__}")
-    _check_timing(scn.duration, scn.dt, scn.substeps)
-    _check_vec3("simulation.q0", scn.q0)
-    _check_vec3("simulation.qd0", scn.qd0)
+    check_timing(scn.duration, scn.dt, scn.substeps)
+    check_vector("simulation.q0", scn.q0, int(plant.n))
+    check_vector("simulation.qd0", scn.qd0, int(plant.n))
     if scn.noise is not None and not isinstance(scn.noise, MeasurementNoise):
         raise ValueError(f"noise: must be a MeasurementNoise or None, got {scn.noise!r}")
     _check_seed(scn.seed)
@@ -277,19 +276,12 @@ def _validate(scn: Scenario, engine: str) -> str:
 def _run_one(index: int, scn: Scenario, engine: str, keep: str, refs) -> BatchRun:
     start = time.perf_counter()
     try:
-        if engine == "compiled":
-            args = scn.simulate_kwargs()
-            prep = _engine._prepare(
-                scn.plant, scn.controller, scn.reference, scn.duration, scn.dt, scn.substeps,
-                scn.noise, scn.seed, scn.q0, scn.qd0, scn.divergence_limit, ref_cache=refs,
-            )  # fmt: skip
-            outputs = _engine._run_prepared(prep)
-            result = _engine._assemble(
-                prep, outputs, scn.plant, scn.controller, scn.reference, scn.duration,
-                scn.dt, scn.substeps, scn.seed, args["config"],
-            )  # fmt: skip
-        else:
-            result = simulate(**scn.simulate_kwargs(), engine="python")
+        args = scn.simulate_kwargs()
+        config = args.pop("config")
+        # compiled runs share the reference arrays of the batch; Python runs evaluate
+        # their own (as a single run does)
+        result = _engine.run(**args, config=config, engine=engine,
+                             ref_cache=refs if engine == "compiled" else None)  # fmt: skip
         metrics = result.metrics() if keep == "metrics" else None
     except SimulationDiverged as exc:
         return BatchRun(
@@ -510,9 +502,13 @@ def simulate_batch(
 
     start = time.perf_counter()
     n = len(resolved)
-    if "compiled" in engines:
-        _engine.compile_engine(warm=True)  # load (or compile) before threads/forks start
-    refs: dict = {}  # references evaluated once per batch (engine._prepare)
+    # load (or compile) the kernels before threads or forked workers start
+    _engine.ensure_compiled(
+        (scn.plant, scn.controller)
+        for scn, e in zip(resolved, engines, strict=True)
+        if e == "compiled"
+    )
+    refs: dict = {}  # references evaluated once per batch (engine.prepare)
     runs: list[BatchRun | None] = [None] * n
     done = 0
 

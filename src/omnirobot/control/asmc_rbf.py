@@ -1,0 +1,477 @@
+"""RBF-neural-network adaptive sliding mode control, GD-ASMC-RBF (section III.B of the
+paper, with the update law of docs/conventions.md §4), registered as ``"asmc-rbf"``.
+
+One Gaussian RBF net per coordinate (eq. 16), ``h_ij = exp(-|X_i - c_ij|^2 / (2
+b_ij^2))``, fed with a choice per net of
+
+* ``"tracking"`` (the paper, eq. 17): ``X_i = [e_i, edot_i, beta_d_i, beta_d_i',
+  beta_d_i'']``;
+* ``"state"`` (the textbook examples): ``X_i = [q, qdot]`` (``2 n`` entries).
+
+``form="structured"`` (the paper): the nets estimate ``a1, a2, a3`` of ``A_w`` of the
+omni robot, ``a_i_hat = prior_i + w_i^T h_i``, and ``A_hat qdot`` replaces ``A_w qdot``
+in eq. (22).  ``form="unstructured"`` (textbook): net ``i`` estimates the whole drift
+``f_i_hat = prior_i(q, qdot) + w_i^T h_i`` of any plant.  Update laws
+(docs/conventions.md §4), with the dead-zoned surface ``S'`` and leakage ``sigma``::
+
+    structured:   w1' = g1 (h1 (Sx' xdot + Sy' ydot)        - sigma w1)
+                  w2' = g2 (h2 phidot (Sy' xdot - Sx' ydot) - sigma w2)
+                  w3' = g3 (h3 Sphi' phidot                 - sigma w3)
+    unstructured: wi' = gi (Si' hi                          - sigma wi)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Literal, NamedTuple
+
+import numpy as np
+
+from omnirobot.control.base import per_axis
+from omnirobot.control.sliding import SlidingConfig, SlidingController, smc_command, surface
+from omnirobot.plant.omni import omni_drift
+from omnirobot.registry import ControllerSpec, register
+from omnirobot.schema import NonNegativeVec3, Table, setting
+
+__all__ = ["ASMCConfig", "AdaptiveRBFSlidingModeController", "RBFConfig", "default_centres"]
+
+#: network inputs: name -> the code the law reads
+NET_INPUTS = {"tracking": 0, "state": 1}
+NetInput = Literal["tracking", "state"]
+
+
+class RBFConfig(Table):
+    """The RBF networks of the adaptive SMC (``controller.type = "asmc-rbf"``),
+    docs/conventions.md §4.  The paper gives none of these values except 5 units per
+    net; the defaults come from the sweep in docs/controllers.md."""
+
+    form: Literal["structured", "unstructured"] = setting(
+        "structured",
+        doc="'structured' (the paper: the nets estimate a1, a2, a3 of A_w) or "
+        "'unstructured' (textbook: one net per axis estimates the whole drift).",
+        allowed="'structured', 'unstructured'",
+    )
+    n_units: int = setting(
+        5, doc="Gaussian units per net (paper: 5).", unit="1", allowed="integer >= 1", ge=1
+    )
+    centre_span: float = setting(
+        1.0,
+        doc="Centres of unit j at c_j (1, ..., 1), c_j evenly spaced in "
+        "[-centre_span, centre_span] (asmc_rbf.default_centres).",
+        unit="units of the net inputs",
+        allowed="> 0",
+        gt=0,
+    )
+    width: float = setting(
+        10.0,
+        doc="Width b_ij of every Gaussian unit.",
+        unit="units of the net inputs",
+        allowed="> 0",
+        gt=0,
+    )
+    gamma: NonNegativeVec3 = setting(
+        factory=lambda: [10.0, 10.0, 10.0],
+        doc="Learning rates gamma_i of the three nets.",
+        unit="per-axis adaptation units (conventions §4)",
+        allowed="three numbers >= 0 (or one, used for all nets)",
+    )
+    leakage: float = setting(
+        0.0,
+        doc="Sigma-modification (leakage) of the weight update, w' = gamma (h xi - "
+        "leakage w) (0: pure gradient law); gamma * leakage is the weights' decay rate in "
+        "1/s.",
+        unit="that of h*xi/w, per net",
+        allowed=">= 0",
+        ge=0,
+    )
+    prior: Literal["zero", "nominal"] = setting(
+        "zero",
+        doc="'zero' (the paper: the nets alone estimate the terms) or 'nominal' (they "
+        "estimate the correction to the nominal model).",
+        allowed="'zero', 'nominal'",
+    )
+    w0: float = setting(
+        0.0,
+        doc="Initial value of every weight.",
+        unit="units of the estimated term",
+        allowed="finite number",
+    )
+    dead_zone: float = setting(
+        0.0,
+        doc="Adaptation is switched off on axes with |S_i| <= dead_zone (0: the pure law).",
+        unit="units of S (m/s, m/s, rad/s)",
+        allowed=">= 0",
+        ge=0,
+    )
+    inputs: NetInput | list[NetInput] = setting(
+        "tracking",
+        doc="Input of the nets: 'tracking' (the paper, eq. 17: [e_i, edot_i, beta_d_i, "
+        "beta_d_i', beta_d_i'']) or 'state' (textbook: [q, qdot]); one for all nets or a "
+        "list with one per net.",
+        allowed="'tracking', 'state', or a list of them (one per net)",
+    )
+
+
+class ASMCConfig(SlidingConfig):
+    """``[controller]`` table of ``type = "asmc-rbf"``."""
+
+    type: Literal["asmc-rbf"] = setting("asmc-rbf", doc="Controller type.", allowed="'asmc-rbf'")
+    rbf: RBFConfig = setting(
+        factory=RBFConfig,
+        doc="RBF networks (asmc-rbf only).",
+        unit="see the table",
+        allowed="a [controller.rbf] table",
+    )
+
+
+def default_centres(n_units: int = 5, n_inputs: int = 5, span: float = 1.0) -> np.ndarray:
+    """Default RBF centres: unit ``j`` at ``c_j (1, ..., 1)`` with ``c_j`` evenly spaced
+    in ``[-span, span]`` (``-1, -0.5, 0, 0.5, 1`` for 5 units)."""
+    values = np.linspace(-span, span, n_units) if n_units > 1 else np.zeros(1)
+    return np.repeat(values[:, None], n_inputs, axis=1)
+
+
+class RBFParams(NamedTuple):
+    k: np.ndarray
+    eta: np.ndarray
+    boundary: np.ndarray
+    switching: int
+    structured: int
+    prior: np.ndarray  # (n,) structured: prior values of a1, a2, a3
+    prior_nominal: int  # unstructured: add the nominal drift
+    inputs: np.ndarray  # (n,) int: NET_INPUTS code per net
+    centres: np.ndarray  # (n, n_units, n_in_max)
+    widths: np.ndarray  # (n, n_units)
+    gamma: np.ndarray  # (n,)
+    leakage: float
+    dead_zone: float
+
+
+class RBFWork(NamedTuple):
+    h: np.ndarray  # (n, n_units) activations
+    x: np.ndarray  # (n_in_max,) the input of one net
+    s_learn: np.ndarray  # (n,) dead-zoned surface
+    f_hat: np.ndarray  # (n,) estimated drift
+    a_hat: np.ndarray  # (n,) structured: estimated a1, a2, a3
+
+
+def net_input(i, q, qd, r, rd, rdd, kind, x):
+    """Write the input of net ``i`` into ``x``; returns its length."""
+    if kind == 0:
+        x[0] = q[i] - r[i]
+        x[1] = qd[i] - rd[i]
+        x[2] = r[i]
+        x[3] = rd[i]
+        x[4] = rdd[i]
+        return 5
+    n = q.shape[0]
+    for j in range(n):
+        x[j] = q[j]
+        x[n + j] = qd[j]
+    return 2 * n
+
+
+def gaussian_units(x, n_in, centres, widths, i, h):
+    """Gaussian hidden layer of net ``i`` (eq. 16): ``h_ij = exp(-|x - c_ij|^2 / (2 b_ij^2))``.
+
+    ``math.exp`` (the C library's, also what compiled code calls), not NumPy's SIMD
+    ``np.exp``: both engines evaluate the same function.
+    """
+    for j in range(h.shape[1]):
+        d2 = 0.0
+        for m in range(n_in):
+            dm = x[m] - centres[i, j, m]
+            d2 += dm * dm
+        h[i, j] = math.exp(-d2 / (2.0 * widths[i, j] * widths[i, j]))
+
+
+def net_output(z, h, i, n_units):
+    """``w_i^T h_i`` with the weights of net ``i`` at ``z[i n_units : (i + 1) n_units]``."""
+    total = 0.0
+    for j in range(n_units):
+        total += z[i * n_units + j] * h[i, j]
+    return total
+
+
+def law(t, q, qd, r, rd, rdd, f_nom, z, p, w, a, s, zdot):
+    """Eqs. (16)-(22) with the update law of conventions §4 (module docstring)."""
+    n = q.shape[0]
+    nu = p.widths.shape[1]
+    h = w.h
+    sl = w.s_learn
+    fh = w.f_hat
+    surface(q, qd, r, rd, p.k, s)
+    for i in range(n):
+        n_in = net_input(i, q, qd, r, rd, rdd, p.inputs[i], w.x)
+        gaussian_units(w.x, n_in, p.centres, p.widths, i, h)
+    # adaptation ignores axes inside the dead zone |S_i| <= dead_zone
+    for i in range(n):
+        sl[i] = 0.0 if abs(s[i]) <= p.dead_zone else s[i]
+    if p.structured:
+        ah = w.a_hat
+        for i in range(3):
+            ah[i] = p.prior[i] + net_output(z, h, i, nu)
+        fx, fy, fphi = omni_drift(qd[0], qd[1], qd[2], ah[0], ah[1], ah[2])
+        fh[0] = fx
+        fh[1] = fy
+        fh[2] = fphi
+        xi0 = sl[0] * qd[0] + sl[1] * qd[1]
+        xi1 = qd[2] * (sl[1] * qd[0] - sl[0] * qd[1])
+        xi2 = sl[2] * qd[2]
+        for j in range(nu):
+            zdot[j] = p.gamma[0] * (h[0, j] * xi0 - p.leakage * z[j])
+            zdot[nu + j] = p.gamma[1] * (h[1, j] * xi1 - p.leakage * z[nu + j])
+            zdot[2 * nu + j] = p.gamma[2] * (h[2, j] * xi2 - p.leakage * z[2 * nu + j])
+    else:
+        for i in range(n):
+            prior = f_nom[i] if p.prior_nominal else 0.0
+            fh[i] = net_output(z, h, i, nu) + prior
+            for j in range(nu):
+                zdot[i * nu + j] = p.gamma[i] * (sl[i] * h[i, j] - p.leakage * z[i * nu + j])
+    smc_command(qd, rd, rdd, fh, s, p.k, p.eta, p.switching, p.boundary, a)
+
+
+class AdaptiveRBFSlidingModeController(SlidingController):
+    """RBF-neural-network adaptive SMC (GD-ASMC-RBF), section III.B and conventions §4.
+
+    Parameters
+    ----------
+    model : plant, optional
+        Nominal model (default: the paper's robot); ``form="structured"`` needs an
+        :class:`~omnirobot.plant.omni.OmniRobot`.
+    k, eta, switching, boundary
+        As for :class:`~omnirobot.control.smc.SlidingModeController`.
+    form : {"structured", "unstructured"}
+    n_units : int
+        Hidden units per net (paper: 5).
+    centres : array, optional
+        Centres ``c_ij``: ``(n_units, n_in)`` for every net, or ``(n, n_units, n_in)``
+        (default :func:`default_centres` with span 1).  ``n_in`` is 5 for
+        ``"tracking"`` nets and ``2 n`` for ``"state"`` nets.
+    widths : float or array
+        Widths ``b_ij``, broadcast to ``(n, n_units)`` (default 10: wide units, so each
+        net is a smooth, nearly constant function of its input over the references'
+        range; see docs/controllers.md).
+    gamma : float or (n,) array
+        Learning rates ``gamma_i``.
+    leakage : float
+        Sigma-modification ``sigma >= 0`` (0: the pure gradient law).
+    prior : {"zero", "nominal"}
+        ``zero`` (the paper): the nets alone estimate ``a_i`` (or ``f_i``);
+        ``nominal``: they estimate the correction to the nominal model's value.
+    w0 : float or array
+        Initial weights, broadcast to ``(n, n_units)``.
+    dead_zone : float
+        Adaptation is switched off on axes with ``|S_i| <= dead_zone`` (0: the pure law).
+    inputs : {"tracking", "state"} or sequence of them
+        Input of the nets (module docstring), one for all or one per net.
+
+    Defaults are those of :class:`ASMCConfig` and :class:`RBFConfig`.
+    """
+
+    name = "asmc-rbf"
+    FORMS = ("structured", "unstructured")
+    PRIORS = ("zero", "nominal")
+
+    def __init__(
+        self,
+        model=None,
+        k: float | Sequence[float] | None = None,
+        eta: float | Sequence[float] | None = None,
+        switching: str | None = None,
+        boundary: float | Sequence[float] | None = None,
+        form: str | None = None,
+        n_units: int | None = None,
+        centres: np.ndarray | None = None,
+        widths: float | np.ndarray | None = None,
+        gamma: float | Sequence[float] | None = None,
+        leakage: float | None = None,
+        prior: str | None = None,
+        w0: float | np.ndarray | None = None,
+        dead_zone: float | None = None,
+        inputs: str | Sequence[str] | None = None,
+    ) -> None:
+        d, r = ASMCConfig(), RBFConfig()
+        super().__init__(
+            model,
+            d.k if k is None else k,
+            d.eta if eta is None else eta,
+            d.switching if switching is None else switching,
+            d.boundary if boundary is None else boundary,
+        )
+        form = r.form if form is None else form
+        prior = r.prior if prior is None else prior
+        n_units = r.n_units if n_units is None else n_units
+        n = self.n
+        if form not in self.FORMS:
+            raise ValueError(f"controller.rbf.form: must be one of {self.FORMS}, got {form!r}")
+        from omnirobot.plant.omni import OmniRobot
+
+        if form == "structured" and not isinstance(self.model, OmniRobot):
+            raise ValueError(
+                "controller.rbf.form: 'structured' needs an OmniRobot nominal model; "
+                "use 'unstructured' for other plants"
+            )
+        if prior not in self.PRIORS:
+            raise ValueError(f"controller.rbf.prior: must be one of {self.PRIORS}, got {prior!r}")
+        if int(n_units) != n_units or n_units < 1:
+            raise ValueError(f"controller.rbf.n_units: must be an integer >= 1, got {n_units!r}")
+        self.form = form
+        self.prior = prior
+        self.n_units = nu = int(n_units)
+        names = r.inputs if inputs is None else inputs
+        names = [names] * n if isinstance(names, str) else list(names)
+        if len(names) != n or any(x not in NET_INPUTS for x in names):
+            raise ValueError(
+                f"controller.rbf.inputs: need 'tracking' or 'state', one for all nets or "
+                f"one per net ({n}), got {inputs!r}"
+            )
+        self.inputs = names
+        n_in = [5 if x == "tracking" else 2 * n for x in names]
+        self.n_in = n_in
+        width_max = max(n_in)
+        if centres is None:
+            c = np.zeros((n, nu, width_max))
+            for i in range(n):
+                c[i, :, : n_in[i]] = default_centres(nu, n_in[i], r.centre_span)
+        else:
+            c = np.asarray(centres, dtype=float)
+            if c.ndim == 2:
+                c = np.broadcast_to(c, (n,) + c.shape)
+            if c.ndim != 3 or c.shape[:2] != (n, nu) or c.shape[2] < width_max:
+                raise ValueError(
+                    f"controller.rbf.centres: need shape ({nu}, n_in) or ({n}, {nu}, n_in) "
+                    f"with n_in = {width_max} inputs, got {np.shape(centres)}"
+                )
+            if not np.all(np.isfinite(c)):
+                raise ValueError("controller.rbf.centres: must be finite numbers")
+        self.centres = np.ascontiguousarray(c, dtype=float)
+        b = np.asarray(r.width if widths is None else widths, dtype=float)
+        try:
+            b = np.broadcast_to(b, (n, nu)).copy()
+        except ValueError:
+            raise ValueError(
+                f"controller.rbf.widths: need a number or shape ({nu},) or ({n}, {nu}), "
+                f"got {b.shape}"
+            ) from None
+        if np.any(~np.isfinite(b) | (b <= 0)):
+            raise ValueError(f"controller.rbf.widths: must be > 0, got {widths!r}")
+        self.widths = b
+        self.gamma = per_axis("controller.rbf.gamma", r.gamma if gamma is None else gamma, n,
+                              strict=False)  # fmt: skip
+        leakage = r.leakage if leakage is None else leakage
+        if not (np.isfinite(leakage) and leakage >= 0):
+            raise ValueError(f"controller.rbf.leakage: must be >= 0, got {leakage!r}")
+        self.leakage = float(leakage)
+        dead_zone = r.dead_zone if dead_zone is None else dead_zone
+        if not (np.isfinite(dead_zone) and dead_zone >= 0):
+            raise ValueError(f"controller.rbf.dead_zone: must be >= 0, got {dead_zone!r}")
+        self.dead_zone = float(dead_zone)
+        w0 = r.w0 if w0 is None else w0
+        w = np.asarray(w0, dtype=float)
+        try:
+            w = np.broadcast_to(w, (n, nu)).copy()
+        except ValueError:
+            raise ValueError(f"controller.rbf.w0: need shape ({n}, {nu}), got {w.shape}") from None
+        if not np.all(np.isfinite(w)):
+            raise ValueError(f"controller.rbf.w0: must be finite, got {w0!r}")
+        self.w0 = w
+        if form == "structured":
+            a1, a2, a3, _, _ = self.model.coefficients
+            nominal = np.array([a1, a2, a3])
+            self.prior_values = nominal if prior == "nominal" else np.zeros(3)
+        else:
+            self.prior_values = np.zeros(n)
+
+    @classmethod
+    def from_table(cls, cfg: ASMCConfig, model) -> AdaptiveRBFSlidingModeController:
+        rbf = cfg.rbf
+        inputs = rbf.inputs
+        return cls(
+            model,
+            k=cfg.k,
+            eta=cfg.eta,
+            switching=cfg.switching,
+            boundary=cfg.boundary,
+            form=rbf.form,
+            n_units=rbf.n_units,
+            centres=_centres(rbf, inputs, int(model.n)),
+            widths=rbf.width,
+            gamma=rbf.gamma,
+            leakage=rbf.leakage,
+            prior=rbf.prior,
+            w0=rbf.w0,
+            dead_zone=rbf.dead_zone,
+            inputs=inputs,
+        )
+
+    def initial_state(self) -> np.ndarray:
+        return self.w0.ravel().copy()
+
+    def state_labels(self) -> list[str]:
+        return [f"w{i + 1}{j + 1}" for i in range(self.n) for j in range(self.n_units)]
+
+    def law_params(self) -> RBFParams:
+        return RBFParams(
+            self.k, self.eta, self.boundary, self.switch_kind,
+            int(self.form == "structured"), np.ascontiguousarray(self.prior_values, float),
+            int(self.prior == "nominal"),
+            np.array([NET_INPUTS[x] for x in self.inputs], dtype=np.int64),
+            self.centres, self.widths, self.gamma, self.leakage, self.dead_zone,
+        )  # fmt: skip
+
+    def law_work(self) -> RBFWork:
+        n = self.n
+        return RBFWork(np.zeros((n, self.n_units)), np.zeros(self.centres.shape[2]),
+                       np.zeros(n), np.zeros(n), np.zeros(n))  # fmt: skip
+
+    def activations(self, q, qd, qr, qrd, qrdd) -> np.ndarray:
+        """Hidden-layer outputs ``h`` of the nets at a measured state, ``(n, n_units)``."""
+        h = np.empty((self.n, self.n_units))
+        x = np.empty(self.centres.shape[2])
+        codes = [NET_INPUTS[v] for v in self.inputs]
+        for i in range(self.n):
+            n_in = net_input(i, q, qd, qr, qrd, qrdd, codes[i], x)
+            gaussian_units(x, n_in, self.centres, self.widths, i, h)
+        return h
+
+    def describe(self) -> dict:
+        return {
+            "type": self.name,
+            **self._gains(),
+            "rbf": {
+                "form": self.form,
+                "inputs": list(self.inputs),
+                "n_units": self.n_units,
+                "centres": self.centres.tolist(),
+                "widths": self.widths.tolist(),
+                "gamma": self.gamma.tolist(),
+                "leakage": self.leakage,
+                "prior": self.prior,
+                "w0": self.w0.tolist(),
+                "dead_zone": self.dead_zone,
+            },
+            "nominal": self._nominal_describe(),
+        }
+
+
+def _centres(rbf: RBFConfig, inputs, n: int) -> np.ndarray:
+    names = [inputs] * n if isinstance(inputs, str) else list(inputs)
+    n_in = [5 if x == "tracking" else 2 * n for x in names]
+    c = np.zeros((len(names), rbf.n_units, max(n_in)))
+    for i, width in enumerate(n_in):
+        c[i, :, :width] = default_centres(rbf.n_units, width, rbf.centre_span)
+    return c
+
+
+AdaptiveRBFSlidingModeController.spec = SPEC = register(
+    ControllerSpec(
+        name="asmc-rbf",
+        cls=AdaptiveRBFSlidingModeController,
+        config=ASMCConfig,
+        law=law,
+        label="GD-ASMC-RBF",
+        description="RBF-neural-network adaptive SMC, section III.B",
+    )
+)

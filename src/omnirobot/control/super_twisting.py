@@ -1,0 +1,128 @@
+"""Super-twisting sliding mode control (second-order sliding mode), registered as
+``"super-twisting"``.
+
+On the surface of eq. (5), ``S = edot + k e``, with the equivalent command of eq. (14)
+from the nominal model, ``a_eq = beta_d'' - f_hat - k edot``::
+
+    a  = a_eq - k1 |S|^(1/2) sign(S) + v,      u = G_hat(q)^-1 a,
+    v' = -k2 sign(S),                           v(0) = 0.
+
+On the true plant ``Sdot = delta - k1 |S|^(1/2) sign(S) + v`` per axis, with the
+perturbation ``delta = f - f_hat + d``.  If ``|d delta / dt| <= C``, Levant's
+sufficient condition for ``S = Sdot = 0`` in finite time is
+
+    k2 > C,      k1^2 >= 4 C (k2 + C) / (k2 - C),
+
+and a common practical choice is ``k1 = 1.5 sqrt(C)``, ``k2 = 1.1 C`` (Levant 2003).
+The control is continuous in ``S`` (the discontinuity is integrated in ``v``), so it
+chatters far less than ``eta sign(S)``.  The defaults take ``C = 20`` per axis
+(``k1 = 6.7``, ``k2 = 22``); docs/controllers.md gives the derivation and what we
+measured.  ``v`` (the integral term) is the adaptive state, recorded as ``v_x``,
+``v_y``, ``v_phi`` in results.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Literal, NamedTuple
+
+import numpy as np
+
+from omnirobot.control.base import Controller, gains_of, per_axis
+from omnirobot.control.sliding import AXIS_ACCEL_UNITS, SurfaceConfig, surface
+from omnirobot.registry import ControllerSpec, register
+from omnirobot.schema import NonNegativeVec3, setting
+
+__all__ = ["SuperTwistingConfig", "SuperTwistingController"]
+
+
+class SuperTwistingConfig(SurfaceConfig):
+    """``[controller]`` table of ``type = "super-twisting"``."""
+
+    type: Literal["super-twisting"] = setting(
+        "super-twisting", doc="Controller type.", allowed="'super-twisting'"
+    )
+    k1: NonNegativeVec3 = setting(
+        factory=lambda: [6.7, 6.7, 6.7],
+        doc="Gain of the |S|^(1/2) sign(S) term (super-twisting; 1.5 sqrt(C) for a "
+        "perturbation rate bound C = 20).",
+        unit=("m^0.5/s^1.5", "m^0.5/s^1.5", "rad^0.5/s^1.5"),
+        allowed="three numbers >= 0 (or one, used for all axes)",
+    )
+    k2: NonNegativeVec3 = setting(
+        factory=lambda: [22.0, 22.0, 22.0],
+        doc="Gain of the integral v' = -k2 sign(S) (super-twisting; 1.1 C for C = 20).",
+        unit=tuple(u.replace("^2", "^3") for u in AXIS_ACCEL_UNITS),
+        allowed="three numbers >= 0 (or one, used for all axes)",
+    )
+
+
+class SuperTwistingParams(NamedTuple):
+    k: np.ndarray
+    k1: np.ndarray
+    k2: np.ndarray
+
+
+def law(t, q, qd, r, rd, rdd, f_nom, z, p, w, a, s, zdot):
+    """``a = beta_d'' - f_hat - k edot - k1 |S|^(1/2) sign(S) + v``, ``v' = -k2 sign(S)``."""
+    surface(q, qd, r, rd, p.k, s)
+    for i in range(a.shape[0]):
+        sg = np.sign(s[i])
+        a_eq = rdd[i] - f_nom[i] - p.k[i] * (qd[i] - rd[i])
+        a[i] = a_eq - p.k1[i] * math.sqrt(abs(s[i])) * sg + z[i]
+        zdot[i] = -p.k2[i] * sg
+
+
+class SuperTwistingController(Controller):
+    """Super-twisting SMC (module docstring).
+
+    Parameters
+    ----------
+    model : plant, optional
+        Nominal model (default: the paper's robot).
+    k : float or (n,) array
+        Surface slopes (1/s); default the paper's ``(25, 25, 58)``.
+    k1, k2 : float or (n,) array
+        Super-twisting gains (defaults of :class:`SuperTwistingConfig`).
+    """
+
+    name = "super-twisting"
+
+    def __init__(
+        self,
+        model=None,
+        k: float | Sequence[float] | None = None,
+        k1: float | Sequence[float] | None = None,
+        k2: float | Sequence[float] | None = None,
+    ) -> None:
+        d = SuperTwistingConfig()
+        super().__init__(model)
+        self.k = per_axis("controller.k", d.k if k is None else k, self.n)
+        self.k1 = per_axis("controller.k1", d.k1 if k1 is None else k1, self.n, strict=False)
+        self.k2 = per_axis("controller.k2", d.k2 if k2 is None else k2, self.n, strict=False)
+
+    def initial_state(self) -> np.ndarray:
+        return np.zeros(self.n)
+
+    def state_labels(self) -> list[str]:
+        return [f"v_{name}" for name in self.model.coordinate_names]
+
+    def law_params(self) -> SuperTwistingParams:
+        return SuperTwistingParams(self.k, self.k1, self.k2)
+
+    def describe(self) -> dict:
+        return {"type": self.name, **gains_of(("k", "k1", "k2"), self),
+                "nominal": self._nominal_describe()}  # fmt: skip
+
+
+SuperTwistingController.spec = SPEC = register(
+    ControllerSpec(
+        name="super-twisting",
+        cls=SuperTwistingController,
+        config=SuperTwistingConfig,
+        law=law,
+        label="STA-SMC",
+        description="super-twisting (second-order) sliding mode control",
+    )
+)

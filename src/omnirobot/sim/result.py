@@ -1,0 +1,218 @@
+"""What a run produces: :class:`SimulationResult` (arrays, ``metrics()``, ``columns()``,
+``to_pandas()``, ``plot()``), the measurement noise model, the divergence error, the
+record of what produced a run, and the checks of the simulation arguments shared by
+every engine.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from omnirobot._version import __version__
+
+__all__ = [
+    "MeasurementNoise",
+    "SimulationDiverged",
+    "SimulationResult",
+    "check_timing",
+    "check_vector",
+    "divergence_message",
+    "run_record",
+]
+
+
+class SimulationDiverged(RuntimeError):
+    """The closed loop left the finite / bounded region; the message names time and cause."""
+
+
+@dataclass(frozen=True)
+class MeasurementNoise:
+    """Additive Gaussian measurement noise (standard deviations).
+
+    ``position_std`` applies to ``x, y`` (m) and ``phi`` (rad); ``velocity_std`` to
+    ``xdot, ydot`` (m/s) and ``phidot`` (rad/s).
+    """
+
+    position_std: float = 0.0
+    velocity_std: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("position_std", "velocity_std"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"noise.{name}: must be finite and >= 0, got {v!r}")
+
+    def scales(self, n: int = 3) -> np.ndarray:
+        """Standard deviations of the ``2 n`` measured channels (poses, then velocities)."""
+        return np.array([self.position_std] * n + [self.velocity_std] * n)
+
+
+@dataclass
+class SimulationResult:
+    """Arrays of one closed-loop run (rows ``k = 0..N``) and what produced them.
+
+    Attributes
+    ----------
+    t : (N+1,) time (s)
+    q, qd : (N+1, n) true pose and velocity
+    q_meas, qd_meas : (N+1, n) measured pose and velocity (what the controller saw)
+    q_ref, qd_ref, qdd_ref : (N+1, n) reference and its derivatives
+    u : (N+1, m) applied (saturated) inputs (the omni robot: wheel voltages, V)
+    u_cmd : (N+1, m) commanded inputs before saturation
+    s : (N+1, n) sliding variables (zeros for controllers without a surface)
+    z : (N+1, nz) controller states (RBF weights, super-twisting integrals),
+        ``state_labels`` names them
+    config : dict, the fully resolved description of the run
+    coordinate_names, input_names : names of the coordinates and inputs
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    q_meas: np.ndarray
+    qd_meas: np.ndarray
+    q_ref: np.ndarray
+    qd_ref: np.ndarray
+    qdd_ref: np.ndarray
+    u: np.ndarray
+    u_cmd: np.ndarray
+    s: np.ndarray
+    z: np.ndarray
+    state_labels: list[str] = field(default_factory=list)
+    has_surface: bool = True
+    config: dict[str, Any] = field(default_factory=dict)
+    coordinate_names: tuple[str, ...] = ("x", "y", "phi")
+    input_names: tuple[str, ...] = ("u1", "u2", "u3")
+
+    @property
+    def e(self) -> np.ndarray:
+        """Tracking error ``beta - beta_d`` on the true state, (N+1, 3)."""
+        return self.q - self.q_ref
+
+    def metrics(self, band: float | None = None, ss_fraction: float | None = None) -> dict:
+        """Quality indicators of docs/conventions.md §5 per axis, plus the extra figures.
+
+        ``band`` (settling band, fraction of the amplitude) and ``ss_fraction`` (window
+        of e_ss, fraction of the run) default to the run's configuration
+        (``config["config"]["metrics"]``, present for runs made from a
+        :class:`~omnirobot.experiments.config.RunConfig`), else 0.02 and 0.1.
+        """
+        from omnirobot.analysis.metrics import compute_metrics
+
+        configured = (self.config.get("config") or {}).get("metrics") or {}
+        if band is None:
+            band = float(configured.get("band", 0.02))
+        if ss_fraction is None:
+            ss_fraction = float(configured.get("ss_fraction", 0.1))
+
+        return compute_metrics(
+            self.t,
+            self.q,
+            self.q_ref,
+            u=self.u,
+            s=self.s if self.has_surface else None,
+            axes=tuple(self.coordinate_names),
+            band=band,
+            ss_fraction=ss_fraction,
+        )
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Flat named columns (the layout of ``timeseries.csv``)."""
+        cols: dict[str, np.ndarray] = {"t": self.t}
+        names = self.coordinate_names
+        for j, n in enumerate(names):
+            cols[n] = self.q[:, j]
+        for j, n in enumerate(names):
+            cols[f"{n}_ref"] = self.q_ref[:, j]
+        for j, n in enumerate(self.input_names):
+            cols[n] = self.u[:, j]
+        for j, n in enumerate(names):
+            cols[f"{n}dot"] = self.qd[:, j]
+        for j, n in enumerate(names):
+            cols[f"{n}dot_ref"] = self.qd_ref[:, j]
+        for j, n in enumerate(names):
+            cols[f"{n}_meas"] = self.q_meas[:, j]
+        for j, n in enumerate(names):
+            cols[f"{n}dot_meas"] = self.qd_meas[:, j]
+        for j, n in enumerate(names):
+            cols[f"e_{n}"] = self.q[:, j] - self.q_ref[:, j]
+        for j, n in enumerate(self.input_names):
+            cols[f"{n}_cmd"] = self.u_cmd[:, j]
+        for j, n in enumerate(names):
+            cols[f"s_{n}"] = self.s[:, j]
+        for j, label in enumerate(self.state_labels):
+            cols[label] = self.z[:, j]
+        return cols
+
+    def to_pandas(self):
+        """The time series as a :class:`pandas.DataFrame` (one row per sample)."""
+        import pandas as pd
+
+        return pd.DataFrame(self.columns())
+
+    def plot(self, **kwargs):
+        """Quick look: path, errors, control and sliding variables (matplotlib figure)."""
+        from omnirobot.figures.plotting import plot_result
+
+        return plot_result(self, **kwargs)
+
+
+def check_vector(name: str, value, n: int = 3) -> np.ndarray:
+    """``value`` (None: zeros) as ``n`` finite numbers, else ``ValueError`` naming it."""
+    arr = np.zeros(n) if value is None else np.asarray(value, dtype=float)
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        words = "three" if n == 3 else str(n)
+        raise ValueError(f"{name}: must be {words} finite numbers, got {value!r}")
+    return arr
+
+
+def check_timing(duration: float, dt: float, substeps: int) -> int:
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"simulation.duration: must be > 0 (s), got {duration!r}")
+    if not (math.isfinite(dt) and 0 < dt <= duration):
+        raise ValueError(f"simulation.dt: must be > 0 and <= duration (s), got {dt!r}")
+    if int(substeps) != substeps or substeps < 1:
+        raise ValueError(f"simulation.substeps: must be an integer >= 1, got {substeps!r}")
+    return int(round(duration / dt))
+
+
+def run_record(
+    plant, controller, reference, seed, duration, dt, substeps, n_periods, q0, qd0, noise, config
+) -> dict:
+    """What produced a run (``SimulationResult.config``): package version, seed, timing,
+    initial state, noise, and the descriptions of plant, controller and reference;
+    ``config`` (e.g. the resolved configuration file) under the key ``"config"``."""
+    record = {
+        "omnirobot_version": __version__,
+        "seed": seed,
+        "duration": float(duration),
+        "dt": float(dt),
+        "substeps": int(substeps),
+        "n_periods": n_periods,
+        "q0": np.asarray(q0, dtype=float).tolist(),
+        "qd0": np.asarray(qd0, dtype=float).tolist(),
+        "noise": {"position_std": noise.position_std, "velocity_std": noise.velocity_std},
+        "plant": plant.describe() if hasattr(plant, "describe") else type(plant).__name__,
+        "controller": controller.describe(),
+        "reference": reference.describe(),
+    }
+    if config:
+        record["config"] = config
+    return record
+
+
+def divergence_message(t_next: float, x: np.ndarray, u: np.ndarray, limit: float,
+                       labels: list[str]) -> str:  # fmt: skip
+    """The message of :class:`SimulationDiverged`: the time and the first cause
+    (an input not finite, else the first state entry out of bounds)."""
+    bad = ~np.isfinite(x) | (np.abs(x) > limit)
+    if not np.all(np.isfinite(u)):
+        cause = f"control u={np.array2string(u, precision=3)} is not finite"
+    else:
+        j = int(np.argmax(bad))
+        cause = f"{labels[j]}={x[j]:.3g} exceeds the divergence limit {limit:g}"
+    return f"simulation diverged at t={t_next:.4f} s: {cause}"
