@@ -42,6 +42,7 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import metadata
+from types import ModuleType
 from typing import Any
 
 __all__ = [
@@ -200,12 +201,10 @@ def _load_plugins(group: str) -> None:
     for ep in points:
         try:
             obj = ep.load()
-            if isinstance(obj, (PlantSpec, ControllerSpec)):
-                if obj.name not in (_PLANTS if isinstance(obj, PlantSpec) else _CONTROLLERS):
-                    register(_with_source(obj, ep))
-            elif isinstance(obj, (list, tuple)):
-                for item in obj:
-                    register(_with_source(item, ep))
+            if isinstance(obj, ModuleType):
+                continue  # a module that registers its entries on import
+            for item in obj if isinstance(obj, (list, tuple)) else [obj]:
+                register(_with_source(item, ep))
         except Exception as exc:  # noqa: BLE001 - named in messages, the rest keeps working
             _ERRORS[ep.name] = f"{ep.value}: {type(exc).__name__}: {' '.join(str(exc).split())}"
 

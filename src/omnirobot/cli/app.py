@@ -27,10 +27,13 @@ import typer
 
 from omnirobot._version import __version__
 
+from omnirobot import registry
+
 app = typer.Typer(
     name="omnirobot",
-    help="Simulate trajectory-tracking controllers (SMC, RBF-adaptive SMC, computed "
-    "torque) of a three-wheeled omnidirectional mobile robot.",
+    help="Simulate, compare and tune trajectory-tracking controllers (SMC, RBF-adaptive "
+    "SMC, super-twisting SMC, computed torque, and plug-ins) of omnidirectional mobile "
+    "robots.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -40,6 +43,12 @@ AXES = ("x", "y", "phi")
 AXIS_UNITS = {"x": "m", "y": "m", "phi": "rad"}
 DEMO_REFERENCES = ("circle", "rose", "astroid", "eight")
 DEMO_CONTROLLERS = ("smc", "asmc-rbf")
+
+
+def _names_help(kind: str) -> str:
+    """``'smc' (classical SMC), ...``: the registered entries (plug-ins included)."""
+    table = registry.controllers() if kind == "controller" else registry.plants()
+    return ", ".join(f"{name} ({spec.description})" for name, spec in table.items())
 
 
 def _fail(message: str, code: int = 2) -> typer.Exit:
@@ -186,8 +195,16 @@ def run(
         typer.Option(
             "--controller",
             metavar="NAME",
-            help="Controller: smc (classical SMC), asmc-rbf (RBF-adaptive SMC) or ctc "
-            "(computed torque) (controller.type; default smc).",
+            help=f"Controller: {_names_help('controller')} (controller.type; default smc; "
+            "`omnirobot list` shows them all).",
+        ),
+    ] = None,
+    plant: Annotated[
+        str | None,
+        typer.Option(
+            "--plant",
+            metavar="NAME",
+            help=f"Plant model: {_names_help('plant')} (plant.type; default omni).",
         ),
     ] = None,
     form: Annotated[
@@ -301,6 +318,7 @@ def run(
             file_data,
             reference=reference,
             controller=controller,
+            plant=plant,
             form=form,
             duration=duration,
             dt=dt,
@@ -355,6 +373,7 @@ def _merge_options(
     *,
     reference,
     controller,
+    plant,
     form,
     duration,
     dt,
@@ -370,6 +389,7 @@ def _merge_options(
 
     data = copy.deepcopy(data)
     named = {
+        "plant.type": plant,
         "reference.type": reference,
         "controller.type": controller,
         "controller.rbf.form": form,
@@ -528,6 +548,52 @@ def _check_out_writable(out: str | None) -> Path:
         raise _fail(f"--out: cannot write in {probe} (permission denied)")
     return path
 
+
+
+@app.command("list")
+def list_entries(
+    json_output: Annotated[
+        bool, typer.Option("--json", help="Print the entries as JSON instead of a table.")
+    ] = False,
+) -> None:
+    """List the registered plants and controllers (built-in and plug-ins), and any
+    plug-in that failed to load with its error."""
+    plants = registry.plants()
+    controllers = registry.controllers()
+    broken = registry.plugin_errors()
+    if json_output:
+        rows = {
+            "plants": [
+                {"name": s.name, "n": s.n, "m": s.m, "description": s.description,
+                 "source": s.source}
+                for s in plants.values()
+            ],
+            "controllers": [
+                {"name": s.name, "label": s.label, "description": s.description,
+                 "source": s.source}
+                for s in controllers.values()
+            ],
+            "failed_plugins": broken,
+        }  # fmt: skip
+        sys.stdout.write(json.dumps(rows, indent=2) + "\n")
+        return
+    from rich.table import Table
+
+    console = _console()
+    table = Table(title="plants (plant.type)")
+    for column in ("name", "n", "m", "description", "source"):
+        table.add_column(column)
+    for s in plants.values():
+        table.add_row(s.name, str(s.n), str(s.m), s.description, s.source)
+    console.print(table)
+    table = Table(title="controllers (controller.type)")
+    for column in ("name", "label", "description", "source"):
+        table.add_column(column)
+    for s in controllers.values():
+        table.add_row(s.name, s.label, s.description, s.source)
+    console.print(table)
+    for name, error in broken.items():
+        console.print(f"plug-in {name} failed to load: {error}")
 
 @app.command()
 def reproduce(

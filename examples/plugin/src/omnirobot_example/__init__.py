@@ -1,0 +1,2 @@
+"""An example omnirobot plug-in: ``smc-exponential`` (controller), ``hovercraft`` and
+``pendulum`` (plants), registered through entry points (see pyproject.toml)."""
