@@ -32,6 +32,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import ScalarFormatter
 
+from omnirobot.analysis.metrics import reaching_time
 from omnirobot.io import atomic_write
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -295,16 +296,6 @@ def _draw_switching(
     mm = _moving_mean(t, y, _MEAN_WIDTH)
     if mm is not None:
         _plot_t(ax, mm[0], mm[1], {**mean_style, "zorder": 3}, window=window, stagger=stagger)
-
-
-def _reaching_time(t: np.ndarray, s: np.ndarray) -> float | None:
-    """First sample time at which ``s`` reaches zero (changes sign); ``None`` if never."""
-    if s.size == 0:
-        return None
-    if s[0] == 0:
-        return float(t[0])
-    hit = np.nonzero(np.sign(s) != np.sign(s[0]))[0]
-    return float(t[hit[0]]) if hit.size else None
 
 
 # --------------------------------------------------------------------------
@@ -801,7 +792,7 @@ def _fig_sliding(items, title, transient) -> Figure:
             s = np.asarray(res.s)[:, c]
             st = _style(i)
             _draw_switching(ax_l, t, s, st, st, window=(t_start, t_end), stagger=_stagger(i))
-            tr = _reaching_time(t, s)
+            tr = reaching_time(t, s)
             reach[lab].append(f"{tr:.3g}" if tr is not None else "-")
             if tr is not None and t_start < tr <= t_end:
                 ax_l.axvline(tr, color=st["color"], linestyle=":", linewidth=0.9, zorder=1)
