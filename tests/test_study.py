@@ -20,6 +20,7 @@ from cli_process import cli
 from scipy import stats
 
 from omnirobot.analysis.stats import compare, write_comparison
+from omnirobot.experiments.claims import VERDICTS, paper_claim
 from omnirobot.experiments.config import ConfigError
 from omnirobot.experiments.study import (
     CRASH_HOOK,
@@ -607,6 +608,9 @@ def test_compare_matches_scipy_on_the_study_table(reference):
     assert cmp.heat_axes == ["model_error.M", "simulation.divergence_limit"]
     assert cmp.cells is not None and set(cmp.cells["model_error.M"]) == {0.0, 0.3}
     assert [c["id"] for c in cmp.claims][:2] == ["3-circle", "3-rose"]
+    # the claims are worded, and judged in the words, of experiments.claims (as in a report)
+    assert {c["verdict"] for c in cmp.claims} <= set(VERDICTS)
+    assert cmp.claims[0]["claim"] == paper_claim("3", "circle").text
 
 
 def test_compare_writes_markdown_csv_and_figures(reference, tmp_path):

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from omnirobot.experiments.claims import NOT_EVALUATED, grade, paper_claim
 from omnirobot.experiments.config import ConfigError
 
 __all__ = [
@@ -502,8 +503,10 @@ def paper_claims(cmp: Comparison) -> list[dict[str, Any]]:
     """The paper's comparative claims (SMC vs GD-ASMC-RBF) judged by the statistics.
 
     Needs a reference axis grouped on its own (``by = [reference]``); otherwise empty.
-    Each claim: ``{"id", "claim", "verdict": "survives" | "partly" | "does not
-    survive" | "not evaluated", "evidence"}``.
+    Each claim: ``{"id", "claim", "rule", "verdict", "evidence"}``; the id and the
+    claim's wording are those of :mod:`omnirobot.experiments.claims` (as in the
+    report of an experiment), the verdict one of its words: "reproduced" | "partly" |
+    "not reproduced" | "not evaluated".
     """
     ref_col = cmp.meta.get("reference_column")
     if not ref_col or cmp.by != [ref_col]:
@@ -518,39 +521,42 @@ def paper_claims(cmp: Comparison) -> list[dict[str, Any]]:
         yes = [m for m in _PAPER_INDICATORS if m in v and v[m]["verdict"] == YES]
         higher = [m for m in _PAPER_INDICATORS if m in v and v[m]["verdict"] == HIGHER]
         n = len([m for m in _PAPER_INDICATORS if m in v])
-        verdict = "survives" if len(yes) >= 5 else ("partly" if len(yes) >= 3 else
-                                                     "does not survive")  # fmt: skip
+        verdict = grade(len(yes), 5, 3)
         evidence = f"{lb} significantly lower on {len(yes)} of {n} indicators"
         if yes:
             evidence += f" ({', '.join(_label(m) for m in yes)})"
         if higher:
             evidence += f"; significantly higher on {', '.join(_label(m) for m in higher)}"
+        claim = paper_claim("3", ref, smc=la, asmc=lb)
         out.append(
             {
-                "id": f"3-{ref}",
-                "claim": f"{ref}: the responses with {lb} are better than with {la} "
-                f"(POT, e_ss, t_ss of x and y; >= 5 of 6 significantly lower to survive)",
+                "id": claim.id,
+                "claim": claim.text,
+                "rule": f"POT, e_ss, t_ss of x and y: {lb} significantly lower on >= 5 of 6: "
+                "reproduced; on 3-4: partly",
                 "verdict": verdict,
                 "evidence": evidence + ".",
             }
         )
-    for cid, ref, text in (
-        ("4", "rose", f"With noise, {lb} tracks the rose with a lower steady-state error"),
-        ("5", "astroid", f"On the astroid, {la} has the larger steady-state error"),
+    for cid, ref, rule in (
+        ("4", "rose", f"rose: {lb}'s e_ss significantly lower than {la}'s"),
+        ("5", "astroid", f"astroid: {la}'s e_ss significantly higher than {lb}'s"),
     ):
+        text = paper_claim(cid).text
+        rule += " on both x and y: reproduced; on one: partly"
         v = _verdicts(cmp, ref, ["e_ss_x", "e_ss_y"])
         if len(v) < 2:
-            out.append({"id": cid, "claim": text, "verdict": "not evaluated",
+            out.append({"id": cid, "claim": text, "rule": rule, "verdict": NOT_EVALUATED,
                         "evidence": f"no {ref} runs with e_ss_x and e_ss_y"})  # fmt: skip
             continue
         yes = [m for m in ("e_ss_x", "e_ss_y") if v[m]["verdict"] == YES]
-        verdict = "survives" if len(yes) == 2 else ("partly" if yes else "does not survive")
+        verdict = grade(len(yes), 2, 1)
         ev = "; ".join(
             f"{_label(m)}: {v[m]['verdict']}, mean {la} - {lb} = {_num(v[m]['mean_diff'])} m "
             f"(CI {_num(v[m]['ci_low'])} to {_num(v[m]['ci_high'])}, p = {_p(v[m]['p_value'])})"
             for m in ("e_ss_x", "e_ss_y")
         )
-        out.append({"id": cid, "claim": text, "verdict": verdict, "evidence": ev})
+        out.append({"id": cid, "claim": text, "rule": rule, "verdict": verdict, "evidence": ev})
     if cmp.cells is not None and {"e_ss_x", "e_ss_y"} <= set(cmp.metrics):
         c = cmp.cells
         keys = [k for k in c.columns if k not in _CELL_STAT_COLUMNS]
@@ -563,15 +569,15 @@ def paper_claims(cmp: Comparison) -> list[dict[str, Any]]:
             better += v["e_ss_x"] == YES and v["e_ss_y"] == YES
             worse += HIGHER in (v["e_ss_x"], v["e_ss_y"])
         frac = better / n_cells if n_cells else 0.0
-        verdict = "survives" if frac >= 0.75 else ("partly" if frac >= 0.25 else
-                                                   "does not survive")  # fmt: skip
+        verdict = grade(frac, 0.75, 0.25)
         axes = " x ".join(cmp.heat_axes)
         out.append(
             {
                 "id": "6",
-                "claim": f"{lb} adapts to a wrong model ({axes}): lower e_ss than {la} "
-                "across the mismatch grid (>= 75 % of the cells, e_ss,x and e_ss,y both "
-                "significantly lower, to survive)",
+                "claim": paper_claim("6").text,
+                "rule": f"{lb}'s e_ss,x and e_ss,y both significantly lower than {la}'s "
+                f"in >= 75 % of the (reference, {axes}) cells of the model mismatch: "
+                "reproduced; in >= 25 %: partly",
                 "verdict": verdict,
                 "evidence": f"{better} of {n_cells} (reference, {axes}) cells significantly "
                 f"lower on both axes ({100 * frac:.0f} %); significantly higher on at least one "
@@ -628,8 +634,11 @@ def _markdown(cmp: Comparison, figures: Sequence[str]) -> str:
     if cmp.claims:
         lines += ["## The paper's claims", ""]
         lines += _md_table(
-            ["#", "claim", "verdict", "evidence"],
-            [[c["id"], c["claim"], f"**{c['verdict']}**", c["evidence"]] for c in cmp.claims],
+            ["#", "claim", "rule", "verdict", "evidence"],
+            [
+                [c["id"], c["claim"], c["rule"], f"**{c['verdict']}**", c["evidence"]]
+                for c in cmp.claims
+            ],
         )
         lines.append("")
     lines += ["## Sentences", ""] + [f"- {s}" for s in cmp.sentences] + [""]

@@ -32,6 +32,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from omnirobot.experiments.claims import (
+    NOT_EVALUATED,
+    NOT_REPRODUCED,
+    PARTLY,
+    REPRODUCED,
+    grade,
+    paper_claim,
+)
 from omnirobot.experiments.paper import PAPER_TABLES, TABLE_NUMBERS, paper_value
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -408,13 +416,6 @@ def summary_csv(records: Iterable[RunRecord]) -> str:
 # claims
 # ---------------------------------------------------------------------------
 
-REPRODUCED, PARTLY, NOT_REPRODUCED, NOT_EVALUATED = (
-    "reproduced",
-    "partly",
-    "not reproduced",
-    "not evaluated",
-)
-
 
 @dataclass
 class Claim:
@@ -469,8 +470,9 @@ def _paper_better_count(reference: str) -> int | None:
     return n
 
 
-def _not_evaluated(cid: str, claim: str, source: str, why: str) -> Claim:
-    return Claim(cid, claim, source, "-", NOT_EVALUATED, why)
+def _not_evaluated(cid: str, why: str) -> Claim:
+    c = paper_claim(cid)
+    return Claim(c.id, c.text, c.source, "-", NOT_EVALUATED, why)
 
 
 def evaluate_claims(result: ExperimentResult) -> list[Claim]:
@@ -488,7 +490,7 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
         need.append("a condition with paper = 'nominal'")
     if need:
         why = "the experiment has no " + " and no ".join(need)
-        return [_not_evaluated("all", "every claim", "-", why)]
+        return [Claim("all", "every claim", "-", "-", NOT_EVALUATED, why)]
     S, A = r.smc.name, r.asmc.name
     SL, AL = r.smc.label, r.asmc.label
     paper_conds = [c for c in (r.nominal, r.noise) if c is not None]
@@ -522,11 +524,12 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
                     ]
                 )
     verdict = NOT_REPRODUCED if n_fail else (REPRODUCED if n_bad == 0 else PARTLY)
+    c1 = paper_claim("1")
     claims.append(
         Claim(
-            "1",
-            "The system responses are stable without steady-state error.",
-            "Abstract; Section V",
+            c1.id,
+            c1.text,
+            c1.source,
             f"Over the paper's conditions ({', '.join(c.name for c in paper_conds)}), both "
             f"controllers, every reference: **reproduced** if every run finishes (no "
             f"divergence) and e_ss <= {100 * band:g} % of the reference amplitude A on x_w "
@@ -573,12 +576,13 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
                 "yes" if top <= 0.4 else "no",
             ]
         )
-    verdict = REPRODUCED if ok_refs == len(refs) else (PARTLY if ok_refs else NOT_REPRODUCED)
+    verdict = grade(ok_refs, len(refs), 1)
+    c2 = paper_claim("2")
     claims.append(
         Claim(
-            "2",
-            "The overshoots achieve 0.4 %.",
-            "Abstract ('archive 0.4 (%)')",
+            c2.id,
+            c2.text,
+            c2.source,
             f"{AL}, condition {r.nominal.name!r}, per reference the larger POT of x_w and "
             f"y_w: **reproduced** if <= 0.4 % on every reference, **partly** if on some, "
             f"**not reproduced** if on none. (The paper's own Table III prints POT = 3.30 % "
@@ -599,9 +603,7 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
         cs, ca = agg[(r.nominal.name, ref, S)], agg[(r.nominal.name, ref, A)]
         paper_n = _paper_better_count(ref)
         paper_text = f"{paper_n} of 6" if paper_n is not None else "no table"
-        number = TABLE_NUMBERS.get(ref)
-        where = f"Table {number} and its text" if number else "Section IV"
-        claim_text = f"{ref}: the system responses with {AL} are better than with {SL}."
+        c3 = paper_claim("3", ref, smc=SL, asmc=AL)
         rule = (
             f"Condition {r.nominal.name!r}; count the 6 indicators (POT, e_ss, t_ss of x_w "
             f"and y_w) on which {AL} is strictly lower than {SL} (t_ss 'not settled' counts "
@@ -612,9 +614,9 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
             bad = SL if not cs.ok else AL
             claims.append(
                 Claim(
-                    f"3-{ref}",
-                    claim_text,
-                    where,
+                    c3.id,
+                    c3.text,
+                    c3.source,
                     rule,
                     NOT_REPRODUCED if not ca.ok else PARTLY,
                     f"the {bad} run failed.",
@@ -635,12 +637,12 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
                     _paper_cmp(ref, ax, ind),
                 ]
             )
-        verdict = REPRODUCED if n >= 5 else (PARTLY if n >= 3 else NOT_REPRODUCED)
+        verdict = grade(n, 5, 3)
         claims.append(
             Claim(
-                f"3-{ref}",
-                claim_text,
-                where,
+                c3.id,
+                c3.text,
+                c3.source,
                 rule,
                 verdict,
                 f"{AL} lower on {n} of 6 indicators (paper's table: {paper_text}).",
@@ -649,11 +651,8 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
         )
 
     # (4) rose with noise: better steady-state error ----------------------------------------
-    c4 = "With noise, GD-ASMC-RBF drives the system to the (rose) reference with a better steady-state error."  # noqa: E501
     if r.noise is None or "rose" not in refs:
-        claims.append(
-            _not_evaluated("4", c4, "Section IV, Table II text", "no noise condition or no rose")
-        )
+        claims.append(_not_evaluated("4", "no noise condition or no rose"))
     else:
         rows = []
         for ref in refs:
@@ -665,12 +664,13 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
             rows.append([ref, *cells])
         cs, ca = agg[(r.noise.name, "rose", S)], agg[(r.noise.name, "rose", A)]
         n = sum(_lower(ca.get(ax, "e_ss"), cs.get(ax, "e_ss")) for ax in ("x", "y"))
-        verdict = REPRODUCED if n == 2 else (PARTLY if n == 1 else NOT_REPRODUCED)
+        verdict = grade(n, 2, 1)
+        c4 = paper_claim("4")
         claims.append(
             Claim(
-                "4",
-                c4,
-                "Section IV, text of Table II / Fig. 5",
+                c4.id,
+                c4.text,
+                c4.source,
                 f"Condition {r.noise.name!r}, rose: {AL}'s e_ss lower than {SL}'s on both "
                 f"x_w and y_w: **reproduced**; on one: **partly**; on none: **not "
                 f"reproduced**. (Other references shown for context; not part of the rule.)",
@@ -693,12 +693,8 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
         )
 
     # (5) astroid: SMC worse at direction changes, larger e_ss -------------------------------
-    c5 = (
-        "Astroid: when the trajectory changes direction, the classical SMC can't track the "
-        "reference as well as GD-ASMC-RBF, resulting in larger steady-state error."
-    )
     if "astroid" not in refs:
-        claims.append(_not_evaluated("5", c5, "Section IV, Fig. 6", "no astroid reference"))
+        claims.append(_not_evaluated("5", "no astroid reference"))
     else:
         rows = []
         checks = 0
@@ -719,12 +715,13 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
                 if cond is r.nominal:
                     checks += larger
                 rows.append([cond.name, label, _g(vs), _g(va), "yes" if larger else "no"])
-        verdict = REPRODUCED if checks == 3 else (PARTLY if checks else NOT_REPRODUCED)
+        verdict = grade(checks, 3, 1)
+        c5 = paper_claim("5")
         claims.append(
             Claim(
-                "5",
-                c5,
-                "Section IV, text of Table III / Fig. 6",
+                c5.id,
+                c5.text,
+                c5.source,
                 f"Condition {r.nominal.name!r}, astroid, three checks: {SL}'s e_ss larger "
                 f"than {AL}'s on x_w, on y_w, and {SL}'s direction-change error larger "
                 f"(mean over the cusps at t >= 2 s of the peak position error |(e_x, e_y)| "
@@ -737,14 +734,8 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
         )
 
     # (6) adapts to changes of the control conditions -----------------------------------------
-    c6 = (
-        "By the online training of the RBF networks, the SMC law can adapt to the changes "
-        "of control conditions (road friction, moment of inertia, ...)."
-    )
     if not r.beyond:
-        claims.append(
-            _not_evaluated("6", c6, "Abstract; Sections III.B, V", "no beyond-paper condition")
-        )
+        claims.append(_not_evaluated("6", "no beyond-paper condition"))
     else:
         rows = []
         better = worse = total = 0
@@ -777,13 +768,14 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
                 worse += outcome == "worse"
                 rows.append([cond.name, ref, _g(es), _g(ea), _g(rs), _g(ra), outcome])
         frac = better / total if total else 0.0
-        verdict = REPRODUCED if frac >= 0.75 else (PARTLY if frac >= 0.25 else NOT_REPRODUCED)
+        verdict = grade(frac, 0.75, 0.25)
         late = f"t >= {LATE_FRACTION:g} T"
+        c6 = paper_claim("6")
         claims.append(
             Claim(
-                "6",
-                c6,
-                "Abstract; Sections III.B and V (no simulation in the paper)",
+                c6.id,
+                c6.text,
+                c6.source,
                 f"Conditions beyond the paper ({', '.join(c.name for c in r.beyond)}) x "
                 f"references: a pair counts as *better* if {AL} has both the lower "
                 f"e_ss,x + e_ss,y and the lower RMSE of the position error |(e_x, e_y)| over "
@@ -823,11 +815,12 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
             rows.append([cond.name, ref, *cells])
     frac = finite / count if count else 0.0
     verdict = REPRODUCED if finite == count else (PARTLY if frac >= 0.5 else NOT_REPRODUCED)
+    c7 = paper_claim("7")
     claims.append(
         Claim(
-            "7",
-            "The trajectory tracking errors converge to small regions in finite time.",
-            "Section I; Section V",
+            c7.id,
+            c7.text,
+            c7.source,
             f"{AL}, the paper's conditions ({', '.join(c.name for c in paper_conds)}), x_w "
             f"and y_w: t_ss (the time after which |e| stays within {100 * band:g} % of A) "
             f"is finite for **every** axis and run: **reproduced**; for at least half: "
@@ -1082,7 +1075,8 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
     out += ["", "## Claims", ""]
     out.append(
         "Each verdict follows from the rule written next to it, applied to this "
-        "invocation's runs. Verdict words: reproduced, partly, not reproduced."
+        "invocation's runs. "
+        f"Verdict words: {REPRODUCED}, {PARTLY}, {NOT_REPRODUCED}."
     )
     for c in claims:
         out += ["", f"### Claim {c.id}: {c.claim}", ""]
