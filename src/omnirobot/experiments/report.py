@@ -1154,7 +1154,7 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
 
 
 # ---------------------------------------------------------------------------
-# Markdown -> HTML (the subset render_markdown writes)
+# Markdown -> HTML (markdown-it-py, CommonMark with tables)
 # ---------------------------------------------------------------------------
 
 _CSS = """
@@ -1170,147 +1170,74 @@ figure { margin: 1em 0; } img { max-width: 100%; height: auto; border: 1px solid
 .scroll { overflow-x: auto; }
 """
 
-
-def _inline(text: str, images: dict[str, str]) -> str:
-    """Inline Markdown (code, images, links, bold, italics) on raw text -> HTML."""
-    out = []
-    for part in re.split(r"(`[^`]*`)", text):
-        if part.startswith("`") and part.endswith("`") and len(part) >= 2:
-            code = part[1:-1].replace("\\|", "|")
-            out.append(f"<code>{html.escape(code)}</code>")
-        else:
-            out.append(_inline_text(part.replace("\\|", "|"), images))
-    return "".join(out)
+_ALIGN_CLASSES = {"text-align:right": "r", "text-align:center": "c"}
+_COMPACT = {"bullet_list_open", "bullet_list_close", "list_item_open", "list_item_close"}
 
 
-def _inline_text(s: str, images: dict[str, str]) -> str:
-    tokens: list[str] = []
-
-    def keep(value: str) -> str:
-        tokens.append(value)
-        return f"\x00{len(tokens) - 1}\x00"
-
-    def image(m: re.Match) -> str:
-        alt, src = m.group(1), m.group(2)
-        data = images.get(src, src)
-        return keep(f'<img alt="{html.escape(alt)}" src="{html.escape(data)}">')
-
-    def link(m: re.Match) -> str:
-        label, href = m.group(1), m.group(2)
-        return keep(f'<a href="{html.escape(href)}">{html.escape(label)}</a>')
-
-    s = re.sub(r"!\[([^\]]*)\]\(([^)\s]+)\)", image, s)
-    s = re.sub(r"\[([^\]]+)\]\(([^)\s]+)\)", link, s)
-    s = html.escape(s, quote=False)
-    s = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", s)
-    s = re.sub(r"(?<![\w*])\*([^*\s][^*]*?)\*(?![\w*])", r"<em>\1</em>", s)
-    return re.sub(r"\x00(\d+)\x00", lambda m: tokens[int(m.group(1))], s)
+def _report_tokens(state) -> None:
+    """markdown-it core rule: heading ids (for ``[Claims](#claims)``), table alignment as
+    the classes of :data:`_CSS`, a paragraph holding only an image as a ``<figure>``, and
+    lists on one line each."""
+    tokens = state.tokens
+    for i, tok in enumerate(tokens):
+        if tok.type == "heading_open":
+            tok.attrSet("id", _anchor(tokens[i + 1].content))
+        elif tok.type in ("th_open", "td_open"):
+            style = tok.attrs.pop("style", None)
+            if style in _ALIGN_CLASSES:
+                tok.attrSet("class", _ALIGN_CLASSES[style])
+        elif tok.type == "paragraph_open" and not tok.hidden:
+            children = tokens[i + 1].children or []
+            if len(children) == 1 and children[0].type == "image":
+                tok.tag = tokens[i + 2].tag = "figure"
+        elif tok.type in _COMPACT and not (tok.type == "bullet_list_close" and tok.level == 0):
+            tok.block = False  # no line breaks inside a list; one after it
 
 
-def _html_row(tag: str, cells: Sequence[str], aligns: Sequence[str], images) -> str:
-    parts = []
-    for j, cell in enumerate(cells):
-        a = aligns[j] if j < len(aligns) else ""
-        cls = f' class="{a}"' if a else ""
-        parts.append(f"<{tag}{cls}>{_inline(cell, images)}</{tag}>")
-    return "<tr>" + "".join(parts) + "</tr>"
+def _render_image(self, tokens, idx, options, env) -> str:
+    """``<img>`` whose ``src`` is replaced by ``env["images"][src]`` (e.g. a data URI)."""
+    tok = tokens[idx]
+    src = str(tok.attrGet("src") or "")
+    data = env.get("images", {}).get(src, src)
+    alt = self.renderInlineAsText(tok.children or [], options, env)
+    return f'<img alt="{html.escape(alt)}" src="{html.escape(data)}">'
 
 
-def _split_row(line: str) -> list[str]:
-    body = line.strip()[1:-1] if line.strip().endswith("|") else line.strip()[1:]
-    cells = re.split(r"(?<!\\)\|", body)
-    return [c.strip() for c in cells]
+def _render_table_open(self, tokens, idx, options, env) -> str:
+    return '<div class="scroll"><table>\n'
+
+
+def _render_table_close(self, tokens, idx, options, env) -> str:
+    return "</table></div>\n"
+
+
+def _markdown_parser():
+    from markdown_it import MarkdownIt
+
+    md = MarkdownIt("commonmark", {"html": False}).enable("table")
+    md.core.ruler.push("omnirobot_report", _report_tokens)
+    md.add_render_rule("image", _render_image)
+    md.add_render_rule("table_open", _render_table_open)
+    md.add_render_rule("table_close", _render_table_close)
+    return md
 
 
 def markdown_to_html(markdown: str, images: dict[str, str] | None = None, title: str = "") -> str:
-    """Convert the Markdown of :func:`render_markdown` to a self-contained HTML page.
+    """Convert Markdown (CommonMark with pipe tables, raw HTML escaped) to a self-contained
+    HTML page, with markdown-it-py.
 
-    Handles headings, paragraphs, ``-`` lists (one nested level), pipe tables with
-    alignment, images (``src`` replaced by ``images[src]``, e.g. a data URI), links,
-    inline code, bold and italics.
+    Images get ``src`` replaced by ``images[src]`` (e.g. a data URI), and an image alone
+    in its paragraph becomes a ``<figure>``; headings get ids (:func:`_anchor`), so that
+    ``[text](#id)`` links work; table cells aligned right or centre get the class ``r``
+    or ``c``.
     """
-    images = images or {}
-    lines = markdown.splitlines()
-    out: list[str] = []
-    i = 0
-    para: list[str] = []
-
-    def flush() -> None:
-        if para:
-            text = " ".join(p.strip() for p in para)
-            if re.fullmatch(r"!\[[^\]]*\]\([^)\s]+\)", text):
-                m = re.match(r"!\[([^\]]*)\]", text)
-                out.append(f"<figure>{_inline(text, images)}</figure>")
-                _ = m
-            else:
-                out.append(f"<p>{_inline(text, images)}</p>")
-            para.clear()
-
-    while i < len(lines):
-        line = lines[i]
-        stripped = line.strip()
-        if not stripped:
-            flush()
-            i += 1
-            continue
-        m = re.match(r"^(#{1,6})\s+(.*)$", line)
-        if m:
-            flush()
-            level, text = len(m.group(1)), m.group(2)
-            out.append(f'<h{level} id="{_anchor(text)}">{_inline(text, images)}</h{level}>')
-            i += 1
-            continue
-        if (
-            stripped.startswith("|")
-            and i + 1 < len(lines)
-            and re.match(r"^\|\s*:?-{3,}", lines[i + 1].strip())
-        ):
-            flush()
-            header = _split_row(line)
-            aligns = []
-            for spec in _split_row(lines[i + 1]):
-                if spec.startswith(":") and spec.endswith(":"):
-                    aligns.append("c")
-                elif spec.endswith(":"):
-                    aligns.append("r")
-                else:
-                    aligns.append("")
-            i += 2
-            rows = []
-            while i < len(lines) and lines[i].strip().startswith("|"):
-                rows.append(_split_row(lines[i]))
-                i += 1
-
-            html_rows = [_html_row("th", header, aligns, images)]
-            html_rows += [_html_row("td", row, aligns, images) for row in rows]
-            out.append('<div class="scroll"><table>' + "".join(html_rows) + "</table></div>")
-            continue
-        if re.match(r"^- ", line):
-            flush()
-            items: list[tuple[str, list[str]]] = []
-            while i < len(lines) and (re.match(r"^- ", lines[i]) or re.match(r"^  +- ", lines[i])):
-                if lines[i].startswith("- "):
-                    items.append((lines[i][2:], []))
-                elif items:
-                    items[-1][1].append(lines[i].strip()[2:])
-                i += 1
-            html_items = []
-            for text, subs in items:
-                sub = ""
-                if subs:
-                    sub = "<ul>" + "".join(f"<li>{_inline(s, images)}</li>" for s in subs) + "</ul>"
-                html_items.append(f"<li>{_inline(text, images)}{sub}</li>")
-            out.append("<ul>" + "".join(html_items) + "</ul>")
-            continue
-        para.append(line)
-        i += 1
-    flush()
+    body = _markdown_parser().render(markdown, {"images": images or {}})
     head = (
         '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
         '<meta name="viewport" content="width=device-width, initial-scale=1">\n'
         f"<title>{html.escape(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n"
     )
-    return head + "\n".join(out) + "\n</body>\n</html>\n"
+    return head + body + "</body>\n</html>\n"
 
 
 def embeddable_png(path: str | Path, width: int = EMBED_WIDTH) -> str:
