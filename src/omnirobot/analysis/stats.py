@@ -34,8 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from omnirobot.errors import ConfigError
 from omnirobot.experiments.claims import NOT_EVALUATED, grade, paper_claim
-from omnirobot.experiments.config import ConfigError
 
 __all__ = [
     "Comparison",
@@ -195,10 +195,11 @@ def _label(metric: str) -> str:
     return f"{m.group(1)},{m.group(2)}" if m else metric
 
 
-def _num(v: float | None, spec: str = ".3g") -> str:
+def _sig3(v: float | None) -> str:
+    """A statistic to 3 significant digits; ``-`` if missing or not finite."""
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
-    return format(v, spec)
+    return format(v, ".3g")
 
 
 def _p(p: float | None) -> str:
@@ -257,7 +258,7 @@ def _sentence(lb: str, la: str, metric: str, where: str, r: dict[str, Any]) -> s
     if r["n"] == 0:
         return f"{what}: not evaluated (no pair of finished runs)."
     diff = r["mean_diff"]
-    ci = f"{conf} CI {_num(r['ci_low'])} to {_num(r['ci_high'])}{u}"
+    ci = f"{conf} CI {_sig3(r['ci_low'])} to {_sig3(r['ci_high'])}{u}"
     tail = f"Wilcoxon p = {_p(r['p_value'])}, {r['n']} pairs"
     fails = []
     if r["failed_a"]:
@@ -267,12 +268,13 @@ def _sentence(lb: str, la: str, metric: str, where: str, r: dict[str, Any]) -> s
     if fails:
         tail += "; " + ", ".join(fails)
     if r["verdict"] == YES:
-        return f"{what}: yes, by {_num(diff)}{u} ({ci}; {tail})."
+        return f"{what}: yes, by {_sig3(diff)}{u} ({ci}; {tail})."
     if r["verdict"] == HIGHER:
         # the same interval, for the excess of B over A (so its sign matches "higher by")
-        ci_up = f"{conf} CI {_num(-r['ci_high'])} to {_num(-r['ci_low'])}{u}"
-        return f"{what}: no, it is higher by {_num(-diff)}{u} ({ci_up}; {tail})."
-    return f"{what}: no, no significant difference (mean difference {_num(diff)}{u}, {ci}; {tail})."
+        ci_up = f"{conf} CI {_sig3(-r['ci_high'])} to {_sig3(-r['ci_low'])}{u}"
+        return f"{what}: no, it is higher by {_sig3(-diff)}{u} ({ci_up}; {tail})."
+    mean = f"mean difference {_sig3(diff)}{u}"
+    return f"{what}: no, no significant difference ({mean}, {ci}; {tail})."
 
 
 def _resolve_metrics(metrics: Sequence[str] | None, df, keep: list[str]) -> list[str]:
@@ -552,8 +554,8 @@ def paper_claims(cmp: Comparison) -> list[dict[str, Any]]:
         yes = [m for m in ("e_ss_x", "e_ss_y") if v[m]["verdict"] == YES]
         verdict = grade(len(yes), 2, 1)
         ev = "; ".join(
-            f"{_label(m)}: {v[m]['verdict']}, mean {la} - {lb} = {_num(v[m]['mean_diff'])} m "
-            f"(CI {_num(v[m]['ci_low'])} to {_num(v[m]['ci_high'])}, p = {_p(v[m]['p_value'])})"
+            f"{_label(m)}: {v[m]['verdict']}, mean {la} - {lb} = {_sig3(v[m]['mean_diff'])} m "
+            f"(CI {_sig3(v[m]['ci_low'])} to {_sig3(v[m]['ci_high'])}, p = {_p(v[m]['p_value'])})"
             for m in ("e_ss_x", "e_ss_y")
         )
         out.append({"id": cid, "claim": text, "rule": rule, "verdict": verdict, "evidence": ev})
@@ -651,8 +653,8 @@ def _markdown(cmp: Comparison, figures: Sequence[str]) -> str:
         unit = f" {r['unit']}" if r["unit"] else ""
         rows.append(
             [*(_fmt_value(r[k]) for k in cmp.by), _label(r["metric"]) + unit, r["n"],
-             _num(r["mean_a"]), _num(r["mean_b"]), _num(r["mean_diff"]),
-             _num(r["median_diff"]), f"{_num(r['ci_low'])} to {_num(r['ci_high'])}",
+             _sig3(r["mean_a"]), _sig3(r["mean_b"]), _sig3(r["mean_diff"]),
+             _sig3(r["median_diff"]), f"{_sig3(r['ci_low'])} to {_sig3(r['ci_high'])}",
              _p(r["p_value"]), r["verdict"], r["failed_a"], r["failed_b"]]
         )  # fmt: skip
     lines += _md_table(head, rows) + [""]

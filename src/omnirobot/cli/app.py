@@ -26,6 +26,7 @@ from typing import Annotated, Any
 import typer
 
 from omnirobot._version import __version__
+from omnirobot.errors import one_line
 
 app = typer.Typer(
     name="omnirobot",
@@ -44,7 +45,7 @@ DEMO_CONTROLLERS = ("smc", "asmc-rbf")
 
 def _fail(message: str, code: int = 2) -> typer.Exit:
     """Print ``error: message`` (one line) on stderr; return the Exit to raise."""
-    typer.echo("error: " + " ".join(str(message).split()), err=True)
+    typer.echo("error: " + one_line(message), err=True)
     return typer.Exit(code)
 
 
@@ -287,8 +288,8 @@ def run(
     Exit codes: 0 ok, 1 the run diverged or the results could not be written,
     2 bad input.
     """
+    from omnirobot.errors import ConfigError
     from omnirobot.experiments.config import (
-        ConfigError,
         config_to_toml,
         load_config_data,
         run_config,
@@ -341,7 +342,8 @@ def run(
 
 
 def _is_valid(data: dict[str, Any]) -> bool:
-    from omnirobot.experiments.config import ConfigError, validate_config
+    from omnirobot.errors import ConfigError
+    from omnirobot.experiments.config import validate_config
 
     try:
         validate_config(data)
@@ -443,7 +445,8 @@ def demo(
     this project's defaults (the paper does not give them), so the numbers are ours,
     not the paper's.
     """
-    from omnirobot.experiments.config import ConfigError, run_config, validate_config
+    from omnirobot.errors import ConfigError
+    from omnirobot.experiments.config import run_config, validate_config
 
     try:
         configs = [
@@ -613,7 +616,7 @@ def reproduce(
     diverge are reported as failed in the report), 1 files could not be written, 2 bad
     input (one line naming the key).
     """
-    from omnirobot.experiments.config import ConfigError
+    from omnirobot.errors import ConfigError
     from omnirobot.experiments.experiment import load_experiment, run_experiment
 
     fmts = formats or ["csv"]
@@ -797,7 +800,7 @@ def study(
     Exit codes: 0 done, 1 some runs could not be done (e.g. workers lost; run the
     command again) or files could not be written, 2 bad input (one line).
     """
-    from omnirobot.experiments.config import ConfigError
+    from omnirobot.errors import ConfigError
     from omnirobot.experiments.study import load_study, open_backend, run_study
 
     n_workers = _positive_int("--workers", workers)
@@ -977,7 +980,7 @@ def compare(
     """
     from omnirobot.analysis.stats import compare as compare_study
     from omnirobot.analysis.stats import write_comparison
-    from omnirobot.experiments.config import ConfigError
+    from omnirobot.errors import ConfigError
 
     boots = _positive_int("--n-boot", n_boot)
     try:

@@ -48,6 +48,9 @@ from pydantic import (
     model_validator,
 )
 
+from omnirobot.errors import ConfigError
+from omnirobot.errors import format_number as _num
+from omnirobot.errors import one_line as _one_line
 from omnirobot.plant.omni import RobotParams
 
 if sys.version_info >= (3, 11):
@@ -88,10 +91,6 @@ AXIS_ACCEL_UNITS = ("m/s^2", "m/s^2", "rad/s^2")
 POSE_UNITS = ("m", "m", "rad")
 VELOCITY_UNITS = ("m/s", "m/s", "rad/s")
 _DEFAULT_ROBOT = RobotParams()
-
-
-class ConfigError(ValueError):
-    """An invalid configuration; the message is one line naming the dotted field."""
 
 
 # ---------------------------------------------------------------------------
@@ -977,25 +976,6 @@ def run_config(cfg: RunConfig):
 # ---------------------------------------------------------------------------
 # validation errors -> one line
 # ---------------------------------------------------------------------------
-
-
-def _num(value: Any) -> str:
-    """Short text of a value for messages (``-5.0`` -> ``-5``)."""
-    if isinstance(value, bool):
-        return str(value).lower()
-    if isinstance(value, float):
-        if math.isfinite(value) and value.is_integer() and abs(value) < 1e15:
-            return str(int(value))
-        return repr(value)
-    if isinstance(value, int):
-        return str(value)
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
-def _one_line(text: Any) -> str:
-    """``text`` on one line (runs of white space, newlines included, become one space)."""
-    return " ".join(str(text).split())
 
 
 def _unwrap(tp: Any) -> Any:

@@ -87,11 +87,9 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from omnirobot._version import __version__
+from omnirobot.errors import ConfigError, format_number, one_line
 from omnirobot.experiments.config import (
-    ConfigError,
     RunConfig,
-    _num,
-    _one_line,
     apply_overrides,
     config_to_toml,
     load_config_data,
@@ -327,7 +325,7 @@ def _describe_spec_error(err: dict[str, Any]) -> str:
     kind = err.get("type", "")
     ctx = err.get("ctx") or {}
     name = _key(loc) or "experiment"
-    got = f" (got {_num(err.get('input'))})"
+    got = f" (got {format_number(err.get('input'))})"
     if kind == "extra_forbidden":
         model = _spec_model_at(loc[:-1])
         where = f"in [{_key(loc[:-1])}]" if loc[:-1] else "at the top level"
@@ -342,7 +340,7 @@ def _describe_spec_error(err: dict[str, Any]) -> str:
     bounds = {"greater_than_equal": ">=", "greater_than": ">", "less_than": "<"}
     if kind in bounds:
         limit = next(iter(ctx.values()), "?")
-        return f"{name}: must be {bounds[kind]} {_num(limit)}{got}"
+        return f"{name}: must be {bounds[kind]} {format_number(limit)}{got}"
     if kind == "too_short":
         return f"{name}: must have at least {ctx.get('min_length')} entries (got none)"
     if kind in ("int_type", "int_parsing", "int_from_float"):
@@ -374,7 +372,7 @@ def _run_config_error(exc: ValidationError, prefix: str) -> ConfigError:
     """A RunConfig validation error with every message prefixed by the experiment key."""
     from omnirobot.experiments import config as _config
 
-    parts = [prefix + _one_line(_config._describe_error(e)) for e in exc.errors(include_url=False)]
+    parts = [prefix + one_line(_config._describe_error(e)) for e in exc.errors(include_url=False)]
     return ConfigError(_join(parts))
 
 
@@ -516,7 +514,7 @@ def parse_experiment(
     try:
         spec = ExperimentConfig.model_validate(data)
     except ValidationError as exc:
-        parts = [_one_line(_describe_spec_error(e)) for e in exc.errors(include_url=False)]
+        parts = [one_line(_describe_spec_error(e)) for e in exc.errors(include_url=False)]
         raise ConfigError(prefix + _join(parts)) from None
 
     base = _validate_run(spec.base, f"{prefix}base.").model_dump(mode="json")
@@ -767,9 +765,9 @@ def _run_one(spec: RunSpec) -> tuple[RunRecord, Any]:
         msg = str(exc)
         if not msg.startswith("simulation diverged"):
             msg = f"simulation diverged: {msg}"
-        return RunRecord(spec, False, _one_line(msg)), None
+        return RunRecord(spec, False, one_line(msg)), None
     except (ConfigError, ValueError, FloatingPointError, ArithmeticError) as exc:
-        return RunRecord(spec, False, _one_line(f"{type(exc).__name__}: {exc}")), None
+        return RunRecord(spec, False, one_line(f"{type(exc).__name__}: {exc}")), None
     mcfg = spec.config.metrics
     metrics = result.metrics(band=mcfg.band, ss_fraction=mcfg.ss_fraction)
     extra = _run_extras(result, spec.config)

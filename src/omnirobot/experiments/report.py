@@ -179,7 +179,7 @@ def _csv_ours(indicator: str, value: float | None, note: str | None) -> str:
     return repr(float(value))
 
 
-def _num(value: Any) -> str:
+def _csv_value(value: Any) -> str:
     """Full-precision CSV text of a value (empty for None)."""
     if value is None:
         return ""
@@ -326,7 +326,7 @@ def table_csv(table: Table) -> str:
             for ind in INDICATORS:
                 ours, note, paper = table.rows[axis][name][ind]
                 text = FAILED if table.status[name] == "failed" else _csv_ours(ind, ours, note)
-                row += [text, _num(paper)]
+                row += [text, _csv_value(paper)]
         writer.writerow(row)
     return buf.getvalue()
 
@@ -386,24 +386,24 @@ def summary_csv(records: Iterable[RunRecord]) -> str:
             e0 = rec.extra.get("e0")
             row = head + [
                 axis,
-                _num(m.get("amplitude")),
-                _num(m.get("POT")),
-                _num(m.get("e_ss")),
-                _num(m.get("t_ss")),
-                _num(m.get("rmse")),
-                _num(m.get("iae")),
-                _num(m.get("ise")),
-                _num(m.get("itae")),
-                _num(m.get("max_abs_error")),
-                _num(m.get("transient_overshoot_pct")),
-                _num(m.get("transient_settling_time")),
-                _num(m.get("reaching_time")),
-                _num(e0[j] if e0 else None),
-                _num(rec.extra.get("rmse_xy_late")),
-                _num(rec.extra.get("direction_change_error")),
-                _num(control.get("energy")),
-                _num((control.get("chattering_index") or [None] * 3)[j]),
-                _num((control.get("max_abs") or [None] * 3)[j]),
+                _csv_value(m.get("amplitude")),
+                _csv_value(m.get("POT")),
+                _csv_value(m.get("e_ss")),
+                _csv_value(m.get("t_ss")),
+                _csv_value(m.get("rmse")),
+                _csv_value(m.get("iae")),
+                _csv_value(m.get("ise")),
+                _csv_value(m.get("itae")),
+                _csv_value(m.get("max_abs_error")),
+                _csv_value(m.get("transient_overshoot_pct")),
+                _csv_value(m.get("transient_settling_time")),
+                _csv_value(m.get("reaching_time")),
+                _csv_value(e0[j] if e0 else None),
+                _csv_value(rec.extra.get("rmse_xy_late")),
+                _csv_value(rec.extra.get("direction_change_error")),
+                _csv_value(control.get("energy")),
+                _csv_value((control.get("chattering_index") or [None] * 3)[j]),
+                _csv_value((control.get("max_abs") or [None] * 3)[j]),
                 m.get("note") or "",
                 rec.error or "",
                 spec.folder,

@@ -91,11 +91,9 @@ from pathlib import Path
 from typing import Any
 
 from omnirobot._version import __version__
+from omnirobot.errors import ConfigError, format_number, one_line
 from omnirobot.experiments.config import (
-    ConfigError,
     RunConfig,
-    _num,
-    _one_line,
     load_config_data,
     set_field,
 )
@@ -440,7 +438,7 @@ def _apply_axis(data: dict[str, Any], key: str, value: Any, ctx: _Ctx) -> None:
                 names = f"a controller of the base experiment ({exp_names}) or "
             raise ConfigError(
                 f"controller: must be {names}a controller type "
-                f"({', '.join(CONTROLLER_TYPES)}) (got {_num(value)})"
+                f"({', '.join(CONTROLLER_TYPES)}) (got {format_number(value)})"
             )
     elif key == "condition":
         items = ctx.condition_set(value)
@@ -448,7 +446,7 @@ def _apply_axis(data: dict[str, Any], key: str, value: Any, ctx: _Ctx) -> None:
             names = ", ".join(c.name for c in ctx.experiment.config.conditions)
             raise ConfigError(
                 f"condition: must be a condition of the base experiment ({names}) "
-                f"(got {_num(value)})"
+                f"(got {format_number(value)})"
             )
         _apply_items(data, items)
     elif key == "noise":
@@ -468,7 +466,7 @@ def _validate(data: dict[str, Any], prefix: str) -> dict[str, Any]:
         cfg = RunConfig.model_validate(data)
     except ValidationError as exc:
         errors = exc.errors(include_url=False)
-        parts = [_one_line(_config._describe_error(e)) for e in errors[:3]]
+        parts = [one_line(_config._describe_error(e)) for e in errors[:3]]
         if len(errors) > 3:
             parts.append(f"... and {len(errors) - 3} more")
         raise ConfigError(prefix + "; ".join(parts)) from None
@@ -503,7 +501,7 @@ def _check_type(value: Any, kind: type | tuple, key: str, what: str) -> None:
     if kind == (int, float):
         ok = _is_number(value)
     if not ok:
-        raise ConfigError(f"{key}: must be {what} (got {_num(value)})")
+        raise ConfigError(f"{key}: must be {what} (got {format_number(value)})")
 
 
 def _load_base(data: dict[str, Any], folder: Path | None):
@@ -517,7 +515,8 @@ def _load_base(data: dict[str, Any], folder: Path | None):
         return copy.deepcopy(base), "inline", None
     if not isinstance(base, str):
         raise ConfigError(
-            f"base: must be the name or file of an experiment, or a table (got {_num(base)})"
+            "base: must be the name or file of an experiment, or a table "
+            f"(got {format_number(base)})"
         )
     name = base
     if folder is not None and not Path(base).exists() and (folder / base).is_file():
@@ -534,7 +533,7 @@ def _load_base(data: dict[str, Any], folder: Path | None):
         names = [c.name for c in experiment.config.conditions]
         if condition not in names:
             raise ConfigError(
-                f"condition: no condition {_num(condition)} in experiment "
+                f"condition: no condition {format_number(condition)} in experiment "
                 f"{experiment.name!r}; conditions: {', '.join(names)}"
             )
         _apply_items(out, dict(experiment.config.condition(condition).set))
@@ -546,14 +545,14 @@ def _parse_keep(keep: Any) -> tuple[list[str], list[str]]:
     if keep is None:
         keep = list(DEFAULT_KEEP)
     if not isinstance(keep, list):
-        raise ConfigError(f"keep: must be a list of metric names (got {_num(keep)})")
+        raise ConfigError(f"keep: must be a list of metric names (got {format_number(keep)})")
     if not keep:
         raise ConfigError('keep: give at least one metric, e.g. keep = ["e_ss", "rmse"]')
     allowed = [*AXIS_METRICS, *CONTROL_METRICS]
     columns: list[str] = []
     for i, name in enumerate(keep):
         if not isinstance(name, str):
-            raise ConfigError(f"keep[{i}]: must be a metric name (got {_num(name)})")
+            raise ConfigError(f"keep[{i}]: must be a metric name (got {format_number(name)})")
         cols = _metric_columns(name)
         if cols is None:
             raise ConfigError(
@@ -603,7 +602,9 @@ def _draw(spec: dict[str, Any], key: str, design_seed: int) -> list[Any]:
 def _parse_axis(i: int, item: Any, design_seed: int) -> Axis:
     where = f"axes[{i}]"
     if not isinstance(item, dict):
-        raise ConfigError(f"{where}: must be a table with key and values (got {_num(item)})")
+        raise ConfigError(
+            f"{where}: must be a table with key and values (got {format_number(item)})"
+        )
     for k in item:
         if k not in _AXIS_KEYS:
             raise ConfigError(
@@ -614,10 +615,10 @@ def _parse_axis(i: int, item: Any, design_seed: int) -> Axis:
     key = item["key"]
     if not isinstance(key, str) or not key or any(not p for p in key.split(".")):
         raise ConfigError(f"{where}.key: must be a dotted key such as model_error.M (got "
-                          f"{_num(key)})")  # fmt: skip
+                          f"{format_number(key)})")  # fmt: skip
     group = item.get("group")
     if group is not None and not isinstance(group, str):
-        raise ConfigError(f"{where}.group: must be a string (got {_num(group)})")
+        raise ConfigError(f"{where}.group: must be a string (got {format_number(group)})")
     has_values, dist = "values" in item, item.get("distribution")
     params = [k for k in ("low", "high", "mean", "std", "choices", "draws") if k in item]
     if has_values and dist is not None:
@@ -627,13 +628,13 @@ def _parse_axis(i: int, item: Any, design_seed: int) -> Axis:
             raise ConfigError(f"{where}.{params[0]}: only with distribution (this axis is a grid)")
         values = item["values"]
         if not isinstance(values, list):
-            raise ConfigError(f"{where}.values: must be a list (got {_num(values)})")
+            raise ConfigError(f"{where}.values: must be a list (got {format_number(values)})")
         if not values:
             raise ConfigError(f"{where}.values: empty grid; give at least one value")
         for j, v in enumerate(values):
             if v in values[:j]:
                 raise ConfigError(
-                    f"{where}.values[{j}]: duplicate value {_num(v)} "
+                    f"{where}.values[{j}]: duplicate value {format_number(v)} "
                     f"(also values[{values.index(v)}])"
                 )
         return Axis(key, list(values), "grid", group=group, dtype=_dtype(values))
@@ -641,7 +642,8 @@ def _parse_axis(i: int, item: Any, design_seed: int) -> Axis:
         raise ConfigError(f"{where}: give values = [...] (a grid) or distribution = ... (random)")
     if dist not in DISTRIBUTIONS:
         raise ConfigError(
-            f"{where}.distribution: must be one of {', '.join(DISTRIBUTIONS)} (got {_num(dist)})"
+            f"{where}.distribution: must be one of {', '.join(DISTRIBUTIONS)} "
+            f"(got {format_number(dist)})"
         )
     need = DISTRIBUTIONS[dist]
     for k in params:
@@ -654,28 +656,34 @@ def _parse_axis(i: int, item: Any, design_seed: int) -> Axis:
             raise ConfigError(f"{where}.{k}: required for distribution {dist!r}")
     draws = item["draws"]
     if not isinstance(draws, int) or isinstance(draws, bool) or draws < 1:
-        raise ConfigError(f"{where}.draws: must be an integer >= 1 (got {_num(draws)})")
+        raise ConfigError(f"{where}.draws: must be an integer >= 1 (got {format_number(draws)})")
     spec: dict[str, Any] = {"distribution": dist, "draws": draws}
     if dist == "choice":
         choices = item["choices"]
         if not isinstance(choices, list) or not choices:
-            raise ConfigError(f"{where}.choices: must be a non-empty list (got {_num(choices)})")
+            raise ConfigError(
+                f"{where}.choices: must be a non-empty list (got {format_number(choices)})"
+            )
         spec["choices"] = list(choices)
     else:
         for k in need:
             v = item[k]
             if not _is_number(v) or not math.isfinite(v):
-                raise ConfigError(f"{where}.{k}: must be a finite number (got {_num(v)})")
+                raise ConfigError(f"{where}.{k}: must be a finite number (got {format_number(v)})")
             spec[k] = float(v)
         if dist in ("uniform", "loguniform") and not spec["low"] < spec["high"]:
             raise ConfigError(
-                f"{where}: {dist} needs low < high (got low = {_num(spec['low'])}, "
-                f"high = {_num(spec['high'])})"
+                f"{where}: {dist} needs low < high (got low = {format_number(spec['low'])}, "
+                f"high = {format_number(spec['high'])})"
             )
         if dist == "loguniform" and not spec["low"] > 0:
-            raise ConfigError(f"{where}.low: loguniform needs low > 0 (got {_num(spec['low'])})")
+            raise ConfigError(
+                f"{where}.low: loguniform needs low > 0 (got {format_number(spec['low'])})"
+            )
         if dist == "normal" and not spec["std"] > 0:
-            raise ConfigError(f"{where}.std: normal needs std > 0 (got {_num(spec['std'])})")
+            raise ConfigError(
+                f"{where}.std: normal needs std > 0 (got {format_number(spec['std'])})"
+            )
     values = _draw(spec, key, design_seed)
     return Axis(key, values, "random", distribution=spec, group=group, dtype=_dtype(values))
 
@@ -687,16 +695,16 @@ def _parse_seeds(data: dict[str, Any]) -> list[int]:
         seeds = data["seeds"]
         if not isinstance(seeds, list) or not seeds:
             raise ConfigError(f"seeds: must be a non-empty list of integers >= 0 (got "
-                              f"{_num(seeds)})")  # fmt: skip
+                              f"{format_number(seeds)})")  # fmt: skip
         for i, s in enumerate(seeds):
             if not isinstance(s, int) or isinstance(s, bool) or s < 0:
-                raise ConfigError(f"seeds[{i}]: must be an integer >= 0 (got {_num(s)})")
+                raise ConfigError(f"seeds[{i}]: must be an integer >= 0 (got {format_number(s)})")
             if s in seeds[:i]:
                 raise ConfigError(f"seeds[{i}]: duplicate seed {s}")
         return list(seeds)
     n = data.get("repetitions", 1)
     if not isinstance(n, int) or isinstance(n, bool) or n < 1:
-        raise ConfigError(f"repetitions: must be an integer >= 1 (got {_num(n)})")
+        raise ConfigError(f"repetitions: must be an integer >= 1 (got {format_number(n)})")
     return list(range(n))
 
 
@@ -740,20 +748,21 @@ def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Study:
         raise ConfigError("name: required key is missing")
     if not isinstance(name, str) or not re.fullmatch(_NAME_PATTERN, name):
         raise ConfigError(
-            f"name: must be a folder-safe name: letters, digits and _ . + - (got {_num(name)})"
+            "name: must be a folder-safe name: letters, digits and _ . + - "
+            f"(got {format_number(name)})"
         )
     description = data.get("description", "")
     _check_type(description, str, "description", "a string")
     design_seed = data.get("seed", 0)
     if not isinstance(design_seed, int) or isinstance(design_seed, bool) or design_seed < 0:
-        raise ConfigError(f"seed: must be an integer >= 0 (got {_num(design_seed)})")
+        raise ConfigError(f"seed: must be an integer >= 0 (got {format_number(design_seed)})")
 
     base, base_source, experiment = _load_base(data, folder)
     ctx = _Ctx(experiment)
     base = _validate(base, "base: ")
     sets = data.get("set", {})
     if not isinstance(sets, dict):
-        raise ConfigError(f"set: must be a table of dotted keys (got {_num(sets)})")
+        raise ConfigError(f"set: must be a table of dotted keys (got {format_number(sets)})")
     for key, value in _flatten(sets):
         try:
             set_field(base, key, copy.deepcopy(value))
@@ -797,8 +806,8 @@ def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Study:
                 msg = str(exc)
                 if any(t in msg for t in ("unknown key", "not a table", "out of range")):
                     raise ConfigError(f"axes[{i}].key: {_unknown_field(msg)}") from None
-                raise ConfigError(f"{where} = {_num(value)}: {msg}") from None
-            _validate(trial, f"{where} = {_num(value)}: ")
+                raise ConfigError(f"{where} = {format_number(value)}: {msg}") from None
+            _validate(trial, f"{where} = {format_number(value)}: ")
 
     timeseries = _parse_timeseries(data.get("timeseries"), axes)
     runs = _expand(base, axes, seeds, ctx, timeseries)
@@ -844,7 +853,7 @@ def _parse_timeseries(spec: Any, axes: list[Axis]) -> dict[str, Any]:
             raise ConfigError(f"timeseries.{k}: unknown key; allowed: select, every")
     every = spec.get("every", 1)
     if not isinstance(every, int) or isinstance(every, bool) or every < 1:
-        raise ConfigError(f"timeseries.every: must be an integer >= 1 (got {_num(every)})")
+        raise ConfigError(f"timeseries.every: must be an integer >= 1 (got {format_number(every)})")
     select = spec.get("select", [])
     if not isinstance(select, list):
         raise ConfigError("timeseries.select: must be a list of tables")
@@ -919,7 +928,7 @@ def _expand(
             _apply_axis(data, axis.key, value, ctx)
             values[axis.column] = _cell_value(value, axis.dtype)
             raw[axis.column] = value
-        text = ", ".join(f"{k} = {_num(v)}" for k, v in raw.items())
+        text = ", ".join(f"{k} = {format_number(v)}" for k, v in raw.items())
         cell = _validate(data, f"run ({text}): " if text else "run: ")
         for seed in seeds:
             cfg = copy.deepcopy(cell)
@@ -1016,7 +1025,7 @@ def run_chunk(
             )
             items.append((run, cfg, scn, None))
         except Exception as exc:  # noqa: BLE001 - e.g. another omnirobot version
-            items.append((run, None, None, _one_line(f"cannot build the run: {exc}")))
+            items.append((run, None, None, one_line(f"cannot build the run: {exc}")))
     rows: dict[str, dict[str, Any]] = {}
     lost: list[str] = []
     series: dict[str, dict[str, Any]] = {}
@@ -1050,7 +1059,7 @@ def run_chunk(
             rows[run["run_id"]] = {
                 "run_id": run["run_id"],
                 "status": "ok" if br.ok else "failed",
-                "reason": None if br.ok else _one_line(br.error or "failed"),
+                "reason": None if br.ok else one_line(br.error or "failed"),
                 **_row_metrics(metrics, keep),
             }
         done_before += len(idx)
@@ -1229,7 +1238,7 @@ class _DaskBackend(_Backend):
             what = "start a local Dask cluster" if address == "local" else (
                 f"use the Dask scheduler at {address}"
             )  # fmt: skip
-            text = _one_line(f"{type(exc).__name__}: {exc}") if str(exc) else type(exc).__name__
+            text = one_line(f"{type(exc).__name__}: {exc}") if str(exc) else type(exc).__name__
             if "wait_for_workers" in text or "workers" in text.lower():
                 text = f"no worker connected within {timeout:g} s ({text})"
             raise ConfigError(f"--dask: cannot {what}: {text}") from None
@@ -1291,7 +1300,7 @@ def open_backend(
     """
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                 or workers < 1):  # fmt: skip
-        raise ConfigError(f"--workers: must be an integer >= 1 (got {_num(workers)})")
+        raise ConfigError(f"--workers: must be an integer >= 1 (got {format_number(workers)})")
     if kind == "local":
         return _LocalBackend(workers)
     if kind == "processes":
@@ -1337,7 +1346,7 @@ def _diff(old: Any, new: Any, path: str = "") -> list[str]:
             return []
         if len(old) != len(new):
             return [f"{path} changed ({len(old)} -> {len(new)} entries)"]
-        return [f"{path} changed ({_num(old)} -> {_num(new)})"]
+        return [f"{path} changed ({format_number(old)} -> {format_number(new)})"]
     if isinstance(old, list) and isinstance(new, list) and len(old) == len(new):
         out = []
         for i, (a, b) in enumerate(zip(old, new, strict=True)):
@@ -1345,7 +1354,7 @@ def _diff(old: Any, new: Any, path: str = "") -> list[str]:
         return out
     if isinstance(old, list) and isinstance(new, list):
         return [f"{path} changed ({len(old)} -> {len(new)} entries)"]
-    return [] if old == new else [f"{path}: {_num(old)} -> {_num(new)}"]
+    return [] if old == new else [f"{path}: {format_number(old)} -> {format_number(new)}"]
 
 
 class StudyStore:
@@ -1366,7 +1375,7 @@ class StudyStore:
             return json.loads(self.meta_path.read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
             raise ConfigError(
-                f"{self.meta_path}: unreadable ({_one_line(exc)}); use --fresh or another --out"
+                f"{self.meta_path}: unreadable ({one_line(exc)}); use --fresh or another --out"
             ) from None
 
     def parts(self) -> list[Path]:
@@ -1675,7 +1684,7 @@ def run_study(
                 for chunk, result in results:
                     inflight.pop(chunk.number, None)
                     if isinstance(result, BaseException):
-                        errors.append(_one_line(f"{type(result).__name__}: {result}"))
+                        errors.append(one_line(f"{type(result).__name__}: {result}"))
                         lost += chunk.runs
                         continue
                     by_id = {r.run_id: r for r in chunk.runs}
