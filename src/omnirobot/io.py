@@ -31,14 +31,25 @@ from typing import IO, Any
 
 import numpy as np
 
-__all__ = ["FORMATS", "RunFiles", "atomic_write", "read_run", "write_run"]
+__all__ = [
+    "FORMATS",
+    "RunFiles",
+    "atomic_write",
+    "json_default",
+    "nan_to_none",
+    "read_run",
+    "write_json",
+    "write_run",
+]
 
 #: time-series formats ``write_run`` can write
 FORMATS = ("csv", "npz")
 CSV_FORMAT = "%.10g"
 
 
-def _json_default(obj: Any) -> Any:
+def json_default(obj: Any) -> Any:
+    """``json.dumps(default=...)``: arrays and NumPy scalars as lists and numbers, paths
+    as text."""
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     if isinstance(obj, np.generic):
@@ -48,12 +59,12 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
-def _clean(obj: Any) -> Any:
+def nan_to_none(obj: Any) -> Any:
     """Replace non-finite floats by None (strict JSON has no NaN or Infinity)."""
     if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
+        return {k: nan_to_none(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
+        return [nan_to_none(v) for v in obj]
     if isinstance(obj, (float, np.floating)) and not math.isfinite(float(obj)):
         return None
     return obj
@@ -94,8 +105,9 @@ def atomic_write(path: Path, write: Callable[[IO[Any]], None], binary: bool = Fa
         raise
 
 
-def _write_json(path: Path, data: Any) -> None:
-    text = json.dumps(_clean(data), indent=2, allow_nan=False, default=_json_default) + "\n"
+def write_json(path: Path, data: Any) -> None:
+    """Write ``data`` as strict, indented JSON (non-finite floats as null), atomically."""
+    text = json.dumps(nan_to_none(data), indent=2, allow_nan=False, default=json_default) + "\n"
     atomic_write(path, lambda fh: fh.write(text))
 
 
@@ -168,10 +180,10 @@ def write_run(
         atomic_write(path, lambda fh: np.savez(fh, **arrays), binary=True)
         written[path.name] = path
     path = out / "metrics.json"
-    _write_json(path, metrics)
+    write_json(path, metrics)
     written[path.name] = path
     path = out / "config.json"
-    _write_json(path, getattr(result, "config", {}) or {})
+    write_json(path, getattr(result, "config", {}) or {})
     written[path.name] = path
     return written
 

@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "LATE_FRACTION",
     "chattering_index",
     "compute_metrics",
     "control_energy",
@@ -40,6 +41,11 @@ __all__ = [
 ]
 
 ZERO_AMPLITUDE_NOTE = "reference amplitude is zero: POT and t_ss undefined"
+
+#: Start of the late window, as a fraction of the run: the late RMSE of the position
+#: error (``rmse_xy_late`` in a run's ``metrics.json``, used by the report's claim 6) is
+#: taken over ``t >= t0 + LATE_FRACTION * (t_end - t0)``, after the initial transient.
+LATE_FRACTION = 0.2
 
 # Relative slack used when selecting the samples of the last ``ss_fraction`` of
 # the run: ``t_end - ss_fraction * (t_end - t0)`` is computed in floating point

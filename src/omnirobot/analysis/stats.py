@@ -36,6 +36,7 @@ import numpy as np
 
 from omnirobot.errors import ConfigError
 from omnirobot.experiments.claims import NOT_EVALUATED, grade, paper_claim
+from omnirobot.experiments.markdown import md_table
 
 __all__ = [
     "Comparison",
@@ -600,11 +601,9 @@ _CELL_STAT_COLUMNS = {
 # ---------------------------------------------------------------------------
 
 
-def _md_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
-    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    for r in rows:
-        out.append("| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |")
-    return out
+def _table(header: Sequence[str], rows) -> list[str]:
+    """A Markdown table, every column left-aligned, as lines."""
+    return md_table(header, rows, "l" * len(header)).split("\n")
 
 
 def _markdown(cmp: Comparison, figures: Sequence[str]) -> str:
@@ -635,7 +634,7 @@ def _markdown(cmp: Comparison, figures: Sequence[str]) -> str:
     ]
     if cmp.claims:
         lines += ["## The paper's claims", ""]
-        lines += _md_table(
+        lines += _table(
             ["#", "claim", "rule", "verdict", "evidence"],
             [
                 [c["id"], c["claim"], c["rule"], f"**{c['verdict']}**", c["evidence"]]
@@ -657,7 +656,7 @@ def _markdown(cmp: Comparison, figures: Sequence[str]) -> str:
              _sig3(r["median_diff"]), f"{_sig3(r['ci_low'])} to {_sig3(r['ci_high'])}",
              _p(r["p_value"]), r["verdict"], r["failed_a"], r["failed_b"]]
         )  # fmt: skip
-    lines += _md_table(head, rows) + [""]
+    lines += _table(head, rows) + [""]
     failed = df[df["status"] != "ok"]
     lines += ["## Failed runs", ""]
     if failed.empty:
@@ -667,7 +666,7 @@ def _markdown(cmp: Comparison, figures: Sequence[str]) -> str:
         counts = failed.groupby(axes, sort=False, dropna=False).size().reset_index(name="failed")
         first = failed.groupby(axes, sort=False, dropna=False)["reason"].first().reset_index()
         counts["first reason"] = first["reason"]
-        lines += _md_table(
+        lines += _table(
             [*axes, "failed runs", "first reason"],
             [[*(_fmt_value(v) for v in r[:-2]), r[-2], r[-1]]
              for r in counts.itertuples(index=False)],
@@ -686,23 +685,16 @@ def _markdown(cmp: Comparison, figures: Sequence[str]) -> str:
 # ---------------------------------------------------------------------------
 
 
-def _new_figure(width: float, height: float):
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width, height), layout="constrained")
-    return fig
-
-
 def plot_distributions(cmp: Comparison, metric: str):
     """Box plots of ``metric`` per controller (A, B) and reference; the number of failed
     runs of each controller is printed under its box."""
-    from omnirobot.figures.plotting import PALETTE
+    from omnirobot.figures.plotting import PALETTE, new_figure
 
     df = cmp.data
     ctrl = cmp.meta["controller_column"]
     ref = cmp.meta.get("reference_column")
     refs = list(dict.fromkeys(df[ref].tolist())) if ref else [None]
-    fig = _new_figure(min(7.0, 1.9 * len(refs) + 0.6), 2.6)
+    fig = new_figure((min(7.0, 1.9 * len(refs) + 0.6), 2.6))
     axs = fig.subplots(1, len(refs), squeeze=False)[0]
     unit = _unit(metric)
     for ax, r in zip(axs, refs, strict=True):
@@ -758,6 +750,8 @@ def plot_heatmap(cmp: Comparison, metric: str, statistic: str = "median"):
     hatched and show how many failed."""
     from matplotlib.colors import Normalize, TwoSlopeNorm
 
+    from omnirobot.figures.plotting import new_figure
+
     if len(cmp.heat_axes) != 2:
         raise ValueError("the comparison has no heat-map axes")
     x, y = cmp.heat_axes
@@ -765,7 +759,7 @@ def plot_heatmap(cmp: Comparison, metric: str, statistic: str = "median"):
     ctrl = cmp.meta["controller_column"]
     ref = cmp.meta.get("reference_column")
     refs = list(dict.fromkeys(df[ref].tolist())) if ref and ref not in (x, y) else [None]
-    fig = _new_figure(min(7.5, 1.75 * len(refs) + 1.2), 5.4)
+    fig = new_figure((min(7.5, 1.75 * len(refs) + 1.2), 5.4))
     axs = fig.subplots(3, len(refs), squeeze=False)
     unit = _unit(metric)
     u = f" ({unit})" if unit else ""

@@ -87,6 +87,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from omnirobot._version import __version__
+from omnirobot.analysis.metrics import LATE_FRACTION
 from omnirobot.errors import ConfigError, format_number, one_line
 from omnirobot.experiments.config import (
     RunConfig,
@@ -119,7 +120,7 @@ RESERVED_KEYS = {
     "simulation.seed": "each run's seed comes from the experiment's `seeds`",
 }
 FIGURE_FORMATS = ("png", "svg", "pdf")
-_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$"
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$"
 _NAME_RULE = "a folder-safe name: letters, digits and _ . + - (not starting with one of those)"
 
 
@@ -132,13 +133,13 @@ class _Spec(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
 
-def _flatten(table: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+def dotted_items(table: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
     """Nested tables -> ``(dotted key, value)`` pairs (lists and scalars are leaves)."""
     items: list[tuple[str, Any]] = []
     for key, value in table.items():
         dotted = f"{prefix}{key}"
         if isinstance(value, dict):
-            items.extend(_flatten(value, dotted + "."))
+            items.extend(dotted_items(value, dotted + "."))
         else:
             items.append((dotted, value))
     return items
@@ -154,7 +155,7 @@ def _normalise_set(value: Any) -> Any:
     if not isinstance(value, dict):
         return value  # the type check reports it
     out: dict[str, Any] = {}
-    for key, item in _flatten(value):
+    for key, item in dotted_items(value):
         if key in out:
             raise ValueError(f"{key}: given twice (as a dotted key and in a nested table)")
         reserved = _reserved(key)
@@ -192,7 +193,7 @@ class _SetMixin(_Spec):
 class ControllerSpec(_SetMixin):
     """One controller of an experiment."""
 
-    name: str = Field(pattern=_NAME_PATTERN, description="Folder-safe name.")
+    name: str = Field(pattern=NAME_PATTERN, description="Folder-safe name.")
     label: str | None = Field(None, description="Shown in tables and figures (default: name).")
     paper: Literal["smc", "asmc-rbf", "none"] = Field(
         "none",
@@ -205,7 +206,7 @@ class ControllerSpec(_SetMixin):
 class ConditionSpec(_SetMixin):
     """One condition (a variation of the base configuration) of an experiment."""
 
-    name: str = Field(pattern=_NAME_PATTERN, description="Folder-safe name.")
+    name: str = Field(pattern=NAME_PATTERN, description="Folder-safe name.")
     label: str | None = Field(None, description="Shown in the report (default: name).")
     description: str = Field("", description="One sentence for the report.")
     paper: Literal["nominal", "noise", "none"] = Field(
@@ -251,7 +252,7 @@ class ExperimentConfig(_Spec):
     :func:`parse_experiment` validates it and stores it fully resolved.
     """
 
-    name: str = Field(pattern=_NAME_PATTERN, description="Name of the experiment.")
+    name: str = Field(pattern=NAME_PATTERN, description="Name of the experiment.")
     description: str = Field("", description="What the experiment is for.")
     references: list[Literal["circle", "rose", "astroid", "eight", "step", "spline"]] = Field(
         min_length=1, description="Reference types, one table per reference."
@@ -578,7 +579,7 @@ def find_shipped_or_file(name_or_file: str, kind: str, folder: str) -> Path:
         return path
     if path.exists():
         raise ConfigError(f"{kind} file is not a regular file: {path}")
-    if re.fullmatch(_NAME_PATTERN, name_or_file) and not name_or_file.endswith(".toml"):
+    if re.fullmatch(NAME_PATTERN, name_or_file) and not name_or_file.endswith(".toml"):
         shipped = resources.files("omnirobot") / "data" / folder / f"{name_or_file}.toml"
         if shipped.is_file():
             return Path(str(shipped))
@@ -742,8 +743,6 @@ def _late_rmse(result: Any, fraction: float) -> float:
 def _run_extras(result: Any, cfg: RunConfig) -> dict[str, Any]:
     """Figures of a run the report uses beyond ``result.metrics()`` (stored in
     ``metrics.json`` under ``"extra"``)."""
-    from omnirobot.experiments.report import LATE_FRACTION
-
     e0 = (result.q[0] - result.q_ref[0]).tolist()
     return {
         "e0": [float(v) for v in e0],
@@ -804,7 +803,8 @@ def _provenance(argv: Sequence[str] | None, start: float, started: str) -> dict[
     }
 
 
-def _now() -> str:
+def local_timestamp() -> str:
+    """The time now, local, ISO 8601 to the second (``2024-05-01T12:00:00+02:00``)."""
     return datetime.now(timezone.utc).astimezone().isoformat(timespec="seconds")
 
 
@@ -849,12 +849,12 @@ def run_experiment(
     report; the other runs complete.
     """
     from omnirobot.experiments import report as _report
-    from omnirobot.io import atomic_write
+    from omnirobot.io import atomic_write, write_json
     from omnirobot.sim.batch import default_workers
 
     out = Path(out_dir)
     start = time.perf_counter()
-    prov = _provenance(argv, start, _now())
+    prov = _provenance(argv, start, local_timestamp())
     workers = default_workers() if workers is None else max(1, int(workers))
 
     out.mkdir(parents=True, exist_ok=True)
@@ -863,7 +863,7 @@ def run_experiment(
             (out / stale).unlink()
         except FileNotFoundError:
             pass
-    _write_json(out / "provenance.json", {**_public(prov), "status": "running"})
+    write_json(out / "provenance.json", {**_public(prov), "status": "running"})
     atomic_write(out / "experiment.toml", lambda fh: fh.write(experiment.to_toml()))
 
     groups = experiment.groups()
@@ -934,25 +934,19 @@ def run_experiment(
     end = time.perf_counter()
     prov.update(
         {
-            "end_time": _now(),
+            "end_time": local_timestamp(),
             "wall_time_s": round(end - start, 3),
             "runs": n_runs,
             "failed_runs": len(result.failed),
             "status": "complete",
         }
     )
-    _write_json(out / "provenance.json", _public(prov))
+    write_json(out / "provenance.json", _public(prov))
     return result
 
 
 def _public(prov: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in prov.items() if not k.startswith("_")}
-
-
-def _write_json(path: Path, data: Any) -> None:
-    from omnirobot.io import _write_json as write
-
-    write(path, data)
 
 
 def _group_job(
@@ -992,7 +986,7 @@ def _write_group(job: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, s
     Runs in a worker process (spawn) or in the caller.  Returns the written figure
     files per figure and the PNGs' embeddable data URIs.
     """
-    from omnirobot.io import atomic_write, write_run
+    from omnirobot.io import atomic_write, write_json, write_run
 
     out = Path(job["out"])
     for run in job["runs"]:
@@ -1000,7 +994,7 @@ def _write_group(job: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, s
         if run["result"] is None:
             folder.mkdir(parents=True, exist_ok=True)
             failure = {"status": "failed", "error": run["error"]}
-            _write_json(folder / "failed.json", failure)
+            write_json(folder / "failed.json", failure)
             atomic_write(folder / "run.toml", lambda fh, t=run["toml"]: fh.write(t))
             continue
         stale = folder / "failed.json"
@@ -1055,13 +1049,13 @@ def write_mat(result: Any, path: str | os.PathLike[str], metrics: dict | None = 
     import numpy as np
     import scipy.io
 
-    from omnirobot.io import _clean, _json_default, atomic_write
+    from omnirobot.io import atomic_write, json_default, nan_to_none
 
     cols = result.columns()
     data: dict[str, Any] = {n: np.asarray(v, dtype=float).reshape(-1, 1) for n, v in cols.items()}
-    data["config_json"] = json.dumps(_clean(result.config), default=_json_default)
+    data["config_json"] = json.dumps(nan_to_none(result.config), default=json_default)
     if metrics is not None:
-        data["metrics_json"] = json.dumps(_clean(metrics))
+        data["metrics_json"] = json.dumps(nan_to_none(metrics))
     target = Path(path)
     atomic_write(
         target,

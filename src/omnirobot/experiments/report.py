@@ -15,7 +15,8 @@ Everything here is computed from the runs of one invocation
 * :func:`assumptions` -- every setting the paper does not fix, read from the resolved
   configuration;
 * :func:`render_markdown`, :func:`markdown_to_html` -- ``report.md`` and the
-  self-contained ``report.html`` (figures embedded as base64 PNG data URIs);
+  self-contained ``report.html`` (figures embedded as base64 PNG data URIs; the HTML
+  by :mod:`omnirobot.experiments.markdown`);
 * :func:`write_report` -- all of the above into the output folder, atomically.
 """
 
@@ -23,15 +24,14 @@ from __future__ import annotations
 
 import base64
 import csv
-import html
 import io
 import math
-import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from omnirobot.analysis.metrics import LATE_FRACTION
 from omnirobot.experiments.claims import (
     NOT_EVALUATED,
     NOT_REPRODUCED,
@@ -40,6 +40,7 @@ from omnirobot.experiments.claims import (
     grade,
     paper_claim,
 )
+from omnirobot.experiments.markdown import markdown_to_html, md_table
 from omnirobot.experiments.paper import PAPER_TABLES, TABLE_NUMBERS, paper_value
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -79,8 +80,6 @@ FIGURE_TITLES = {
     "weights": "RBF weights",
 }
 REFERENCE_NAMES = {"eight": "eight-curve", "astroid": "astroid (the paper's 'asteroid')"}
-#: late window of the RMSE used by claim 6: after this fraction of the run
-LATE_FRACTION = 0.2
 #: width of the embedded figures in report.html (pixels)
 EMBED_WIDTH = 1000
 
@@ -194,21 +193,6 @@ def _g(value: float | None, spec: str = ".3g", none: str = DASH) -> str:
     return none if value is None else format(value, spec)
 
 
-def _md_cell(text: str) -> str:
-    return str(text).replace("|", "\\|").replace("\n", " ")
-
-
-def _md_table(header: Sequence[str], rows: Iterable[Sequence[Any]], align: str = "") -> str:
-    header = list(header)
-    align = align or ("l" + "r" * (len(header) - 1))
-    seps = [":---" if a == "l" else ("---:" if a == "r" else ":---:") for a in align]
-    lines = ["| " + " | ".join(_md_cell(h) for h in header) + " |"]
-    lines.append("| " + " | ".join(seps) + " |")
-    for row in rows:
-        lines.append("| " + " | ".join(_md_cell(c) for c in row) + " |")
-    return "\n".join(lines)
-
-
 # ---------------------------------------------------------------------------
 # Tables I-IV
 # ---------------------------------------------------------------------------
@@ -307,7 +291,7 @@ def table_markdown(table: Table) -> str:
     failed = [lab for n, lab in table.controllers if table.status[n] != "ok"]
     if failed:
         legend.append(f"Failed runs: {', '.join(failed)} (see the report).")
-    return f"**{table.title}**\n\n{_md_table(header, body)}\n\n" + " ".join(legend) + "\n"
+    return f"**{table.title}**\n\n{md_table(header, body)}\n\n" + " ".join(legend) + "\n"
 
 
 def table_csv(table: Table) -> str:
@@ -538,7 +522,7 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
             verdict,
             f"{n_all - n_fail} of {n_all} runs finished; {n_all - n_fail - n_bad} of "
             f"{n_all - n_fail} have e_ss <= {100 * band:g} % of A on x_w and y_w.",
-            _md_table(
+            md_table(
                 [
                     "condition",
                     "reference",
@@ -589,7 +573,7 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
             f"for {AL} on x_w.)",
             verdict,
             f"max POT <= 0.4 % on {ok_refs} of {len(refs)} references.",
-            _md_table(
+            md_table(
                 ["reference", "POT x_w (%)", "POT y_w (%)", "max (%)", "paper max (%)", "<= 0.4 %"],
                 rows,
                 "lrrrrr",
@@ -646,7 +630,7 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
                 rule,
                 verdict,
                 f"{AL} lower on {n} of 6 indicators (paper's table: {paper_text}).",
-                _md_table(["indicator", SL, AL, f"{AL} lower", "paper: ASMC lower"], rows, "lrrll"),
+                md_table(["indicator", SL, AL, f"{AL} lower", "paper: ASMC lower"], rows, "lrrll"),
             )
         )
 
@@ -676,7 +660,7 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
                 f"reproduced**. (Other references shown for context; not part of the rule.)",
                 verdict,
                 f"rose with noise: {AL} e_ss lower on {n} of 2 axes.",
-                _md_table(
+                md_table(
                     [
                         "reference",
                         f"{SL} e_ss,x (m)",
@@ -729,7 +713,7 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
                 f"**not reproduced**: 0. (The noise condition is shown for context.)",
                 verdict,
                 f"{checks} of 3 checks hold ({SL} larger).",
-                _md_table(["condition", "indicator", SL, AL, f"{SL} larger"], rows, "llrrl"),
+                md_table(["condition", "indicator", SL, AL, f"{SL} larger"], rows, "llrrl"),
             )
         )
 
@@ -785,7 +769,7 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
                 f"otherwise.",
                 verdict,
                 f"{AL} better in {better} of {total} pairs ({100 * frac:.0f} %), worse in {worse}.",
-                _md_table(
+                md_table(
                     [
                         "condition",
                         "reference",
@@ -827,7 +811,7 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
             f"**partly**; otherwise **not reproduced**.",
             verdict,
             f"t_ss finite on {finite} of {count} (run, axis) pairs.",
-            _md_table(["condition", "reference", "t_ss x_w (s)", "t_ss y_w (s)"], rows, "llrr"),
+            md_table(["condition", "reference", "t_ss x_w (s)", "t_ss y_w (s)"], rows, "llrr"),
         )
     )
     return claims
@@ -991,10 +975,6 @@ def _set_text(items: dict[str, Any]) -> str:
     return "; ".join(f"`{k} = {_toml_value(v)}`" for k, v in items.items())
 
 
-def _anchor(text: str) -> str:
-    return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-")
-
-
 def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[Claim]) -> str:
     """``report.md``: assumptions, conditions, verdicts, tables, figures, failures."""
     exp = result.experiment.config
@@ -1031,7 +1011,7 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
         )
     out += ["", "## Verdicts", ""]
     out.append(
-        _md_table(
+        md_table(
             ["#", "claim of the paper", "verdict", "numbers"],
             [[c.id, c.claim, f"**{c.verdict}**", c.summary] for c in claims],
             "llll",
@@ -1051,7 +1031,7 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
         )
         rows.append([c.name, c.label, role, c.description, _set_text(c.set)])
     out.append(
-        _md_table(["name", "label", "in the paper", "description", "settings"], rows, "lllll")
+        md_table(["name", "label", "in the paper", "description", "settings"], rows, "lllll")
     )
     out += ["", "Controllers: "]
     out.append(
@@ -1120,7 +1100,7 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
         out.append("None: every run finished.")
     else:
         out.append(
-            _md_table(
+            md_table(
                 ["condition", "reference", "controller", "seed", "reason"],
                 [
                     [
@@ -1154,90 +1134,8 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
 
 
 # ---------------------------------------------------------------------------
-# Markdown -> HTML (markdown-it-py, CommonMark with tables)
+# figures embedded in report.html
 # ---------------------------------------------------------------------------
-
-_CSS = """
-body { font-family: -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; max-width: 72em;
-  margin: 2em auto; padding: 0 1.5em; line-height: 1.45; color: #1b1b1b; }
-h1, h2, h3, h4 { line-height: 1.2; } h2 { border-bottom: 1px solid #ccc; padding-bottom: .2em; }
-table { border-collapse: collapse; margin: .8em 0; font-size: .88em; }
-th, td { border: 1px solid #bbb; padding: .25em .5em; vertical-align: top; }
-th { background: #eee; } tr:nth-child(even) td { background: #f7f7f7; }
-td.r, th.r { text-align: right; } td.c, th.c { text-align: center; }
-code { background: #f1f1f1; padding: 0 .2em; font-size: .92em; }
-figure { margin: 1em 0; } img { max-width: 100%; height: auto; border: 1px solid #ddd; }
-.scroll { overflow-x: auto; }
-"""
-
-_ALIGN_CLASSES = {"text-align:right": "r", "text-align:center": "c"}
-_COMPACT = {"bullet_list_open", "bullet_list_close", "list_item_open", "list_item_close"}
-
-
-def _report_tokens(state) -> None:
-    """markdown-it core rule: heading ids (for ``[Claims](#claims)``), table alignment as
-    the classes of :data:`_CSS`, a paragraph holding only an image as a ``<figure>``, and
-    lists on one line each."""
-    tokens = state.tokens
-    for i, tok in enumerate(tokens):
-        if tok.type == "heading_open":
-            tok.attrSet("id", _anchor(tokens[i + 1].content))
-        elif tok.type in ("th_open", "td_open"):
-            style = tok.attrs.pop("style", None)
-            if style in _ALIGN_CLASSES:
-                tok.attrSet("class", _ALIGN_CLASSES[style])
-        elif tok.type == "paragraph_open" and not tok.hidden:
-            children = tokens[i + 1].children or []
-            if len(children) == 1 and children[0].type == "image":
-                tok.tag = tokens[i + 2].tag = "figure"
-        elif tok.type in _COMPACT and not (tok.type == "bullet_list_close" and tok.level == 0):
-            tok.block = False  # no line breaks inside a list; one after it
-
-
-def _render_image(self, tokens, idx, options, env) -> str:
-    """``<img>`` whose ``src`` is replaced by ``env["images"][src]`` (e.g. a data URI)."""
-    tok = tokens[idx]
-    src = str(tok.attrGet("src") or "")
-    data = env.get("images", {}).get(src, src)
-    alt = self.renderInlineAsText(tok.children or [], options, env)
-    return f'<img alt="{html.escape(alt)}" src="{html.escape(data)}">'
-
-
-def _render_table_open(self, tokens, idx, options, env) -> str:
-    return '<div class="scroll"><table>\n'
-
-
-def _render_table_close(self, tokens, idx, options, env) -> str:
-    return "</table></div>\n"
-
-
-def _markdown_parser():
-    from markdown_it import MarkdownIt
-
-    md = MarkdownIt("commonmark", {"html": False}).enable("table")
-    md.core.ruler.push("omnirobot_report", _report_tokens)
-    md.add_render_rule("image", _render_image)
-    md.add_render_rule("table_open", _render_table_open)
-    md.add_render_rule("table_close", _render_table_close)
-    return md
-
-
-def markdown_to_html(markdown: str, images: dict[str, str] | None = None, title: str = "") -> str:
-    """Convert Markdown (CommonMark with pipe tables, raw HTML escaped) to a self-contained
-    HTML page, with markdown-it-py.
-
-    Images get ``src`` replaced by ``images[src]`` (e.g. a data URI), and an image alone
-    in its paragraph becomes a ``<figure>``; headings get ids (:func:`_anchor`), so that
-    ``[text](#id)`` links work; table cells aligned right or centre get the class ``r``
-    or ``c``.
-    """
-    body = _markdown_parser().render(markdown, {"images": images or {}})
-    head = (
-        '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
-        '<meta name="viewport" content="width=device-width, initial-scale=1">\n'
-        f"<title>{html.escape(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n"
-    )
-    return head + body + "</body>\n</html>\n"
 
 
 def embeddable_png(path: str | Path, width: int = EMBED_WIDTH) -> str:

@@ -86,7 +86,6 @@ import time
 import zlib
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -97,7 +96,12 @@ from omnirobot.experiments.config import (
     load_config_data,
     set_field,
 )
-from omnirobot.experiments.experiment import find_shipped_or_file, shipped_files
+from omnirobot.experiments.experiment import (
+    NAME_PATTERN,
+    find_shipped_or_file,
+    local_timestamp,
+    shipped_files,
+)
 
 __all__ = [
     "AXIS_SHORTHANDS",
@@ -158,7 +162,6 @@ POSE_AXES = ("x", "y", "phi")
 DEFAULT_KEEP = ("POT", "e_ss", "t_ss", "rmse")
 BASE_COLUMNS = ("run_id", "index")
 RUN_COLUMNS = ("seed", "status", "reason")
-_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$"
 _TOP_KEYS = (
     "name",
     "description",
@@ -736,7 +739,7 @@ def parse_study(
 
 
 def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Study:
-    from omnirobot.experiments.experiment import _flatten
+    from omnirobot.experiments.experiment import dotted_items
 
     if not isinstance(data, dict):
         raise ConfigError("study: must be a table")
@@ -746,7 +749,7 @@ def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Study:
     name = data.get("name")
     if name is None:
         raise ConfigError("name: required key is missing")
-    if not isinstance(name, str) or not re.fullmatch(_NAME_PATTERN, name):
+    if not isinstance(name, str) or not re.fullmatch(NAME_PATTERN, name):
         raise ConfigError(
             "name: must be a folder-safe name: letters, digits and _ . + - "
             f"(got {format_number(name)})"
@@ -763,7 +766,7 @@ def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Study:
     sets = data.get("set", {})
     if not isinstance(sets, dict):
         raise ConfigError(f"set: must be a table of dotted keys (got {format_number(sets)})")
-    for key, value in _flatten(sets):
+    for key, value in dotted_items(sets):
         try:
             set_field(base, key, copy.deepcopy(value))
         except ConfigError as exc:
@@ -1482,7 +1485,7 @@ class StudyStore:
     def begin(self, study: Study) -> list[str]:
         """Write ``study.json`` (kept from the first start) and clear stale temp files.
         Returns warnings (e.g. the simulation sources changed since the first start)."""
-        from omnirobot.io import _write_json
+        from omnirobot.io import write_json
 
         self.rows.mkdir(parents=True, exist_ok=True)
         for p in self.rows.glob(".*.tmp"):
@@ -1493,7 +1496,7 @@ class StudyStore:
         meta = self.meta()
         warnings = []
         if meta is None:
-            meta = {**study.meta(), "created": _now()}
+            meta = {**study.meta(), "created": local_timestamp()}
         elif self.parts():
             then = (meta.get("versions_last") or meta.get("versions") or {}).get("code")
             now = code_fingerprint()
@@ -1503,9 +1506,9 @@ class StudyStore:
                     f"(sources {then} -> {now}): rows from before and after may differ, if "
                     "only in the last digits; use --fresh to run every row with these"
                 )
-        meta["updated"] = _now()
+        meta["updated"] = local_timestamp()
         meta["versions_last"] = _versions()
-        _write_json(self.meta_path, meta)
+        write_json(self.meta_path, meta)
         return warnings
 
     def next_part(self) -> int:
@@ -1551,10 +1554,6 @@ class StudyStore:
         atomic_write(out_pq, lambda fh: pq.write_table(table, fh), binary=True)
         atomic_write(out_csv, lambda fh: df.to_csv(fh, index=False, lineterminator="\n"))
         return [out_pq, out_csv]
-
-
-def _now() -> str:
-    return datetime.now(timezone.utc).astimezone().isoformat(timespec="seconds")
 
 
 # ---------------------------------------------------------------------------

@@ -43,6 +43,7 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = [
     "MAX_DRAW_POINTS",
     "PALETTE",
+    "new_figure",
     "plot_comparison",
     "plot_result",
     "save_figure",
@@ -124,7 +125,9 @@ def _handle(style: dict[str, Any], **extra: Any) -> Line2D:
     return Line2D([], [], **st)
 
 
-def _new_figure(fig: Figure | None, figsize: tuple[float, float]) -> Figure:
+def new_figure(figsize: tuple[float, float], fig: Figure | None = None) -> Figure:
+    """A figure of ``figsize`` inches with the constrained layout: a new one, or ``fig``
+    cleared and resized."""
     if fig is None:
         return Figure(figsize=figsize, layout="constrained")
     fig.clear()
@@ -417,7 +420,7 @@ def plot_result(result: SimulationResult, fig: Figure | None = None) -> Figure:
     e = q - qr
     groups = _weight_groups(result) if _is_adaptive(result) else []
     n_rows = 3 + (1 if groups else 0)
-    fig = _new_figure(fig, (_FULL_WIDTH, 2.1 * n_rows + 0.3))
+    fig = new_figure((_FULL_WIDTH, 2.1 * n_rows + 0.3), fig)
     gs = fig.add_gridspec(n_rows, 3)
 
     # path
