@@ -85,7 +85,6 @@ __all__ = [
     "validate_config",
 ]
 
-REFERENCE_TYPES = ("circle", "rose", "astroid", "eight", "step", "spline")
 CONTROLLER_TYPES = ("smc", "asmc-rbf", "ctc")
 AXIS_ACCEL_UNITS = ("m/s^2", "m/s^2", "rad/s^2")
 POSE_UNITS = ("m", "m", "rad")

@@ -77,7 +77,7 @@ import platform
 import re
 import sys
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib import resources
@@ -1063,28 +1063,3 @@ def write_mat(result: Any, path: str | os.PathLike[str], metrics: dict | None = 
         binary=True,
     )
     return target
-
-
-def run_counts(experiment: Experiment) -> dict[str, int]:
-    """Numbers of conditions, references, controllers, seeds and runs."""
-    c = experiment.config
-    return {
-        "conditions": len(c.conditions),
-        "references": len(c.references),
-        "controllers": len(c.controllers),
-        "seeds": len(c.seeds),
-        "runs": len(experiment.runs),
-    }
-
-
-def iter_records(
-    records: Iterable[RunRecord], condition: str, reference: str, controller: str
-) -> list[RunRecord]:
-    """The records of one (condition, reference, controller), all seeds."""
-    return [
-        r
-        for r in records
-        if r.spec.condition.name == condition
-        and r.spec.reference == reference
-        and r.spec.controller.name == controller
-    ]

@@ -7,9 +7,6 @@ Trajectory Tracking Control with Diversity of Inputs", section IV.
 
 from __future__ import annotations
 
-#: Controller labels as the paper prints them, keyed by our controller names.
-PAPER_LABELS = {"smc": "SMC", "asmc-rbf": "GD-ASMC-RBF"}
-
 #: Table number per reference.
 TABLE_NUMBERS = {"circle": "I", "rose": "II", "astroid": "III", "eight": "IV"}
 
@@ -32,9 +29,6 @@ PAPER_TABLES: dict[str, dict[str, dict[str, tuple[float, float, float]]]] = {
         "asmc-rbf": {"x": (0.65, 0.009, 0.12), "y": (0.17, 0.001, 0.10)},
     },
 }
-
-#: Gains of section IV.
-PAPER_GAINS = {"k": (25.0, 25.0, 58.0), "eta": (20.0, 20.0, 20.0), "n_units": 5}
 
 
 def paper_value(reference: str, controller: str, axis: str, indicator: str) -> float | None:

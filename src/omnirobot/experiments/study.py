@@ -84,7 +84,7 @@ import re
 import sys
 import time
 import zlib
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -1774,9 +1774,3 @@ def read_results(out_dir: str | os.PathLike[str]):
     if final.exists():
         return pd.read_parquet(final), meta
     return store.read_rows(), meta
-
-
-def iter_design(study: Study) -> Iterable[dict[str, Any]]:
-    """The design as rows (varied values and seed), in order."""
-    for r in study.runs:
-        yield {"run_id": r.run_id, "index": r.index, **r.values, "seed": r.seed}
