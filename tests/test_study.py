@@ -18,12 +18,12 @@ import pandas as pd
 import pytest
 from cli_process import cli
 from scipy import stats
+from study_crash import crash_once
 
 from omnirobot.analysis.stats import compare, write_comparison
 from omnirobot.experiments.claims import VERDICTS, paper_claim
 from omnirobot.experiments.config import ConfigError
 from omnirobot.experiments.study import (
-    CRASH_HOOK,
     StudyStore,
     load_study,
     open_backend,
@@ -433,7 +433,7 @@ def test_dask_local_cluster_gives_the_same_table_and_survives_a_lost_worker(
     pytest.importorskip("dask.distributed")
     out_ref, _ = reference
     flag = tmp_path / "crash-once"
-    monkeypatch.setenv(CRASH_HOOK, str(flag))  # inherited by the worker processes
+    monkeypatch.setattr("omnirobot.experiments.study._worker_chunk", crash_once(flag))
     backend = open_backend("dask", workers=2, address="local", timeout=60)
     try:
         assert backend.workers == 2
@@ -456,7 +456,7 @@ def test_a_worker_that_dies_loses_no_finished_rows(reference, tmp_path, monkeypa
     out_ref, _ = reference
     flag = tmp_path / "crash-once"
     flag.write_text("")
-    monkeypatch.setenv(CRASH_HOOK, str(flag))
+    monkeypatch.setattr("omnirobot.experiments.study._worker_chunk", crash_once(flag))
     backend = open_backend("processes", workers=2)
     try:
         result = run_study(small_study(), tmp_path / "crash", backend=backend, chunk_size=4)

@@ -187,9 +187,6 @@ _AXIS_KEYS = (
     "draws",
     "group",
 )
-#: test hook: if this environment variable names an existing file, the first worker
-#: process (backends "processes" and "dask") to start a chunk removes it and dies
-CRASH_HOOK = "_OMNIROBOT_STUDY_CRASH_ONCE"
 
 
 # ---------------------------------------------------------------------------
@@ -977,22 +974,10 @@ def _row_metrics(metrics: dict[str, Any] | None, keep: Sequence[str]) -> dict[st
     return out
 
 
-def _maybe_crash(worker: bool) -> None:
-    flag = os.environ.get(CRASH_HOOK)
-    if not (worker and flag):
-        return
-    try:
-        os.unlink(flag)
-    except FileNotFoundError:
-        return
-    os._exit(3)
-
-
 def run_chunk(
     payload: dict[str, Any],
     workers: int | None = 1,
     progress: Callable[[int, int], None] | None = None,
-    _worker: bool = False,
 ) -> dict[str, Any]:
     """Run a chunk of study runs; everything in and out is plain data (picklable).
 
@@ -1013,7 +998,6 @@ def run_chunk(
     """
     from omnirobot.sim.batch import Scenario, simulate_batch
 
-    _maybe_crash(_worker)
     start = time.perf_counter()
     keep = payload["keep"]
     every = int(payload.get("every", 1))
@@ -1087,7 +1071,7 @@ def run_chunk(
 
 def _worker_chunk(payload: dict[str, Any]) -> dict[str, Any]:
     """What a worker process or a Dask worker runs: one chunk, one core."""
-    return run_chunk(payload, workers=1, _worker=True)
+    return run_chunk(payload, workers=1)
 
 
 def _worker_init() -> None:
