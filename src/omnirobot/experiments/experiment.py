@@ -77,7 +77,7 @@ import platform
 import re
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib import resources
@@ -851,6 +851,7 @@ def run_experiment(
     from omnirobot.experiments import report as _report
     from omnirobot.io import atomic_write, write_json
     from omnirobot.sim.batch import default_workers
+    from omnirobot.sim.pool import Outcome, WorkerPool
 
     out = Path(out_dir)
     start = time.perf_counter()
@@ -878,24 +879,20 @@ def run_experiment(
             progress("runs", done_runs, n_runs)
             progress("files", done_files, len(groups))
 
-    pool = None
-    if workers > 1 and len(groups) > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+    # the files and figures of a group are written by spawned workers while the next
+    # groups run (past 2 x workers groups waiting, all are waited for), collected in
+    # group order; a failure (or a worker that dies) is raised here, as in-process
+    in_process = workers <= 1 or len(groups) <= 1
 
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
-    pending: list[tuple[tuple[str, str], Any]] = []
-
-    def collect(block: bool) -> None:
+    def collect(outcomes: Iterable[Outcome]) -> None:
         nonlocal done_files
-        while pending and (block or pending[0][1].done()):
-            group, fut = pending.pop(0)
-            figures[group], new_images = fut.result()
+        for outcome in outcomes:
+            figures[outcome.key], new_images = outcome.get()
             images.update(new_images)
             done_files += 1
             report_progress()
 
-    try:
+    with WorkerPool(workers, in_process=in_process) as pool:
         report_progress()
         for cond, ref in groups:
             runs = experiment.runs_of(cond, ref)
@@ -907,20 +904,11 @@ def run_experiment(
                 report_progress()
                 items.append((spec, record, result))
             job = _group_job(experiment, out, cond, ref, items)
-            if pool is None:
-                figures[(cond, ref)], new_images = _write_group(job)
-                images.update(new_images)
-                done_files += 1
-                report_progress()
-            else:
-                pending.append(((cond, ref), pool.submit(_write_group, job)))
-                while len(pending) > 2 * workers:
-                    collect(block=True)
-                collect(block=False)
-        collect(block=True)
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+            pool.submit(_write_group, job, key=(cond, ref))
+            if pool.pending > 2 * workers:
+                collect(pool.drain())
+            collect(pool.ready())
+        collect(pool.drain())
 
     result = ExperimentResult(
         experiment=experiment,

@@ -1138,50 +1138,28 @@ class _LocalBackend(_Backend):
 
 
 class _ProcessBackend(_Backend):
-    """``workers`` local worker processes (spawned), one chunk at a time each."""
+    """``workers`` local worker processes (spawned), one chunk at a time each.
+
+    The processes live across rounds; if one dies, the chunks not finished come back
+    as errors (``BrokenProcessPool``) and the next round starts fresh processes
+    (:class:`omnirobot.sim.pool.WorkerPool`)."""
 
     name = "processes"
 
     def __init__(self, workers: int):
+        from omnirobot.sim.pool import WorkerPool
+
         self.workers = workers
-        self.pool = None
-
-    def _pool(self):
-        if self.pool is None:
-            import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor
-
-            self.pool = ProcessPoolExecutor(
-                max_workers=self.workers,
-                mp_context=mp.get_context("spawn"),
-                initializer=_worker_init,
-            )
-        return self.pool
+        self.pool = WorkerPool(workers, initializer=_worker_init)
 
     def run(self, chunks, progress):
-        from concurrent.futures import as_completed
-        from concurrent.futures.process import BrokenProcessPool
-
-        pool = self._pool()
-        futures = {pool.submit(_worker_chunk, c.payload): c for c in chunks}
-        broken = False
-        for fut in as_completed(futures):
-            chunk = futures[fut]
-            try:
-                yield chunk, fut.result()
-            except BrokenProcessPool as exc:
-                broken = True
-                yield chunk, exc
-            except Exception as exc:  # noqa: BLE001
-                yield chunk, exc
-        if broken:  # a worker died: the next round gets a fresh pool
-            self.pool.shutdown(wait=False, cancel_futures=True)
-            self.pool = None
+        for c in chunks:
+            self.pool.submit(_worker_chunk, c.payload, key=c)
+        for outcome in self.pool.drain(ordered=False):
+            yield outcome.key, (outcome.value if outcome.ok else outcome.error)
 
     def close(self):
-        if self.pool is not None:
-            self.pool.shutdown(wait=True, cancel_futures=True)
-            self.pool = None
+        self.pool.close()
 
 
 class _DaskBackend(_Backend):
