@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from test_engine import assert_same
 
 import omnirobot as om
 from omnirobot import registry
@@ -16,7 +17,6 @@ from omnirobot.experiments.config import config_to_toml, validate_config
 from omnirobot.plant.base import PhysicalParams, Plant
 from omnirobot.schema import setting
 from omnirobot.sim import engine
-from test_engine import assert_same
 
 CIRCLE = om.make_reference("circle")
 ROSE = om.make_reference("rose", heading=om.Heading("ramp", rate=0.4))

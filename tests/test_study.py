@@ -18,11 +18,12 @@ import pandas as pd
 import pytest
 from cli_process import cli
 from scipy import stats
+from study_crash import crash_once
 
 from omnirobot.analysis.stats import compare, write_comparison
+from omnirobot.experiments.claims import VERDICTS, paper_claim
 from omnirobot.experiments.config import ConfigError
 from omnirobot.experiments.study import (
-    CRASH_HOOK,
     StudyStore,
     load_study,
     open_backend,
@@ -432,7 +433,7 @@ def test_dask_local_cluster_gives_the_same_table_and_survives_a_lost_worker(
     pytest.importorskip("dask.distributed")
     out_ref, _ = reference
     flag = tmp_path / "crash-once"
-    monkeypatch.setenv(CRASH_HOOK, str(flag))  # inherited by the worker processes
+    monkeypatch.setattr("omnirobot.experiments.study._worker_chunk", crash_once(flag))
     backend = open_backend("dask", workers=2, address="local", timeout=60)
     try:
         assert backend.workers == 2
@@ -455,7 +456,7 @@ def test_a_worker_that_dies_loses_no_finished_rows(reference, tmp_path, monkeypa
     out_ref, _ = reference
     flag = tmp_path / "crash-once"
     flag.write_text("")
-    monkeypatch.setenv(CRASH_HOOK, str(flag))
+    monkeypatch.setattr("omnirobot.experiments.study._worker_chunk", crash_once(flag))
     backend = open_backend("processes", workers=2)
     try:
         result = run_study(small_study(), tmp_path / "crash", backend=backend, chunk_size=4)
@@ -607,6 +608,9 @@ def test_compare_matches_scipy_on_the_study_table(reference):
     assert cmp.heat_axes == ["model_error.M", "simulation.divergence_limit"]
     assert cmp.cells is not None and set(cmp.cells["model_error.M"]) == {0.0, 0.3}
     assert [c["id"] for c in cmp.claims][:2] == ["3-circle", "3-rose"]
+    # the claims are worded, and judged in the words, of experiments.claims (as in a report)
+    assert {c["verdict"] for c in cmp.claims} <= set(VERDICTS)
+    assert cmp.claims[0]["claim"] == paper_claim("3", "circle").text
 
 
 def test_compare_writes_markdown_csv_and_figures(reference, tmp_path):

@@ -34,7 +34,9 @@ from typing import Any
 
 import numpy as np
 
-from omnirobot.experiments.config import ConfigError
+from omnirobot.errors import ConfigError
+from omnirobot.experiments.claims import NOT_EVALUATED, grade, paper_claim
+from omnirobot.experiments.markdown import md_table
 
 __all__ = [
     "Comparison",
@@ -194,10 +196,11 @@ def _label(metric: str) -> str:
     return f"{m.group(1)},{m.group(2)}" if m else metric
 
 
-def _num(v: float | None, spec: str = ".3g") -> str:
+def _sig3(v: float | None) -> str:
+    """A statistic to 3 significant digits; ``-`` if missing or not finite."""
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
-    return format(v, spec)
+    return format(v, ".3g")
 
 
 def _p(p: float | None) -> str:
@@ -256,7 +259,7 @@ def _sentence(lb: str, la: str, metric: str, where: str, r: dict[str, Any]) -> s
     if r["n"] == 0:
         return f"{what}: not evaluated (no pair of finished runs)."
     diff = r["mean_diff"]
-    ci = f"{conf} CI {_num(r['ci_low'])} to {_num(r['ci_high'])}{u}"
+    ci = f"{conf} CI {_sig3(r['ci_low'])} to {_sig3(r['ci_high'])}{u}"
     tail = f"Wilcoxon p = {_p(r['p_value'])}, {r['n']} pairs"
     fails = []
     if r["failed_a"]:
@@ -266,12 +269,13 @@ def _sentence(lb: str, la: str, metric: str, where: str, r: dict[str, Any]) -> s
     if fails:
         tail += "; " + ", ".join(fails)
     if r["verdict"] == YES:
-        return f"{what}: yes, by {_num(diff)}{u} ({ci}; {tail})."
+        return f"{what}: yes, by {_sig3(diff)}{u} ({ci}; {tail})."
     if r["verdict"] == HIGHER:
         # the same interval, for the excess of B over A (so its sign matches "higher by")
-        ci_up = f"{conf} CI {_num(-r['ci_high'])} to {_num(-r['ci_low'])}{u}"
-        return f"{what}: no, it is higher by {_num(-diff)}{u} ({ci_up}; {tail})."
-    return f"{what}: no, no significant difference (mean difference {_num(diff)}{u}, {ci}; {tail})."
+        ci_up = f"{conf} CI {_sig3(-r['ci_high'])} to {_sig3(-r['ci_low'])}{u}"
+        return f"{what}: no, it is higher by {_sig3(-diff)}{u} ({ci_up}; {tail})."
+    mean = f"mean difference {_sig3(diff)}{u}"
+    return f"{what}: no, no significant difference ({mean}, {ci}; {tail})."
 
 
 def _resolve_metrics(metrics: Sequence[str] | None, df, keep: list[str]) -> list[str]:
@@ -502,8 +506,10 @@ def paper_claims(cmp: Comparison) -> list[dict[str, Any]]:
     """The paper's comparative claims (SMC vs GD-ASMC-RBF) judged by the statistics.
 
     Needs a reference axis grouped on its own (``by = [reference]``); otherwise empty.
-    Each claim: ``{"id", "claim", "verdict": "survives" | "partly" | "does not
-    survive" | "not evaluated", "evidence"}``.
+    Each claim: ``{"id", "claim", "rule", "verdict", "evidence"}``; the id and the
+    claim's wording are those of :mod:`omnirobot.experiments.claims` (as in the
+    report of an experiment), the verdict one of its words: "reproduced" | "partly" |
+    "not reproduced" | "not evaluated".
     """
     ref_col = cmp.meta.get("reference_column")
     if not ref_col or cmp.by != [ref_col]:
@@ -518,39 +524,42 @@ def paper_claims(cmp: Comparison) -> list[dict[str, Any]]:
         yes = [m for m in _PAPER_INDICATORS if m in v and v[m]["verdict"] == YES]
         higher = [m for m in _PAPER_INDICATORS if m in v and v[m]["verdict"] == HIGHER]
         n = len([m for m in _PAPER_INDICATORS if m in v])
-        verdict = "survives" if len(yes) >= 5 else ("partly" if len(yes) >= 3 else
-                                                     "does not survive")  # fmt: skip
+        verdict = grade(len(yes), 5, 3)
         evidence = f"{lb} significantly lower on {len(yes)} of {n} indicators"
         if yes:
             evidence += f" ({', '.join(_label(m) for m in yes)})"
         if higher:
             evidence += f"; significantly higher on {', '.join(_label(m) for m in higher)}"
+        claim = paper_claim("3", ref, smc=la, asmc=lb)
         out.append(
             {
-                "id": f"3-{ref}",
-                "claim": f"{ref}: the responses with {lb} are better than with {la} "
-                f"(POT, e_ss, t_ss of x and y; >= 5 of 6 significantly lower to survive)",
+                "id": claim.id,
+                "claim": claim.text,
+                "rule": f"POT, e_ss, t_ss of x and y: {lb} significantly lower on >= 5 of 6: "
+                "reproduced; on 3-4: partly",
                 "verdict": verdict,
                 "evidence": evidence + ".",
             }
         )
-    for cid, ref, text in (
-        ("4", "rose", f"With noise, {lb} tracks the rose with a lower steady-state error"),
-        ("5", "astroid", f"On the astroid, {la} has the larger steady-state error"),
+    for cid, ref, rule in (
+        ("4", "rose", f"rose: {lb}'s e_ss significantly lower than {la}'s"),
+        ("5", "astroid", f"astroid: {la}'s e_ss significantly higher than {lb}'s"),
     ):
+        text = paper_claim(cid).text
+        rule += " on both x and y: reproduced; on one: partly"
         v = _verdicts(cmp, ref, ["e_ss_x", "e_ss_y"])
         if len(v) < 2:
-            out.append({"id": cid, "claim": text, "verdict": "not evaluated",
+            out.append({"id": cid, "claim": text, "rule": rule, "verdict": NOT_EVALUATED,
                         "evidence": f"no {ref} runs with e_ss_x and e_ss_y"})  # fmt: skip
             continue
         yes = [m for m in ("e_ss_x", "e_ss_y") if v[m]["verdict"] == YES]
-        verdict = "survives" if len(yes) == 2 else ("partly" if yes else "does not survive")
+        verdict = grade(len(yes), 2, 1)
         ev = "; ".join(
-            f"{_label(m)}: {v[m]['verdict']}, mean {la} - {lb} = {_num(v[m]['mean_diff'])} m "
-            f"(CI {_num(v[m]['ci_low'])} to {_num(v[m]['ci_high'])}, p = {_p(v[m]['p_value'])})"
+            f"{_label(m)}: {v[m]['verdict']}, mean {la} - {lb} = {_sig3(v[m]['mean_diff'])} m "
+            f"(CI {_sig3(v[m]['ci_low'])} to {_sig3(v[m]['ci_high'])}, p = {_p(v[m]['p_value'])})"
             for m in ("e_ss_x", "e_ss_y")
         )
-        out.append({"id": cid, "claim": text, "verdict": verdict, "evidence": ev})
+        out.append({"id": cid, "claim": text, "rule": rule, "verdict": verdict, "evidence": ev})
     if cmp.cells is not None and {"e_ss_x", "e_ss_y"} <= set(cmp.metrics):
         c = cmp.cells
         keys = [k for k in c.columns if k not in _CELL_STAT_COLUMNS]
@@ -563,15 +572,15 @@ def paper_claims(cmp: Comparison) -> list[dict[str, Any]]:
             better += v["e_ss_x"] == YES and v["e_ss_y"] == YES
             worse += HIGHER in (v["e_ss_x"], v["e_ss_y"])
         frac = better / n_cells if n_cells else 0.0
-        verdict = "survives" if frac >= 0.75 else ("partly" if frac >= 0.25 else
-                                                   "does not survive")  # fmt: skip
+        verdict = grade(frac, 0.75, 0.25)
         axes = " x ".join(cmp.heat_axes)
         out.append(
             {
                 "id": "6",
-                "claim": f"{lb} adapts to a wrong model ({axes}): lower e_ss than {la} "
-                "across the mismatch grid (>= 75 % of the cells, e_ss,x and e_ss,y both "
-                "significantly lower, to survive)",
+                "claim": paper_claim("6").text,
+                "rule": f"{lb}'s e_ss,x and e_ss,y both significantly lower than {la}'s "
+                f"in >= 75 % of the (reference, {axes}) cells of the model mismatch: "
+                "reproduced; in >= 25 %: partly",
                 "verdict": verdict,
                 "evidence": f"{better} of {n_cells} (reference, {axes}) cells significantly "
                 f"lower on both axes ({100 * frac:.0f} %); significantly higher on at least one "
@@ -592,11 +601,9 @@ _CELL_STAT_COLUMNS = {
 # ---------------------------------------------------------------------------
 
 
-def _md_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
-    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    for r in rows:
-        out.append("| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |")
-    return out
+def _table(header: Sequence[str], rows) -> list[str]:
+    """A Markdown table, every column left-aligned, as lines."""
+    return md_table(header, rows, "l" * len(header)).split("\n")
 
 
 def _markdown(cmp: Comparison, figures: Sequence[str]) -> str:
@@ -627,9 +634,12 @@ def _markdown(cmp: Comparison, figures: Sequence[str]) -> str:
     ]
     if cmp.claims:
         lines += ["## The paper's claims", ""]
-        lines += _md_table(
-            ["#", "claim", "verdict", "evidence"],
-            [[c["id"], c["claim"], f"**{c['verdict']}**", c["evidence"]] for c in cmp.claims],
+        lines += _table(
+            ["#", "claim", "rule", "verdict", "evidence"],
+            [
+                [c["id"], c["claim"], c["rule"], f"**{c['verdict']}**", c["evidence"]]
+                for c in cmp.claims
+            ],
         )
         lines.append("")
     lines += ["## Sentences", ""] + [f"- {s}" for s in cmp.sentences] + [""]
@@ -642,11 +652,11 @@ def _markdown(cmp: Comparison, figures: Sequence[str]) -> str:
         unit = f" {r['unit']}" if r["unit"] else ""
         rows.append(
             [*(_fmt_value(r[k]) for k in cmp.by), _label(r["metric"]) + unit, r["n"],
-             _num(r["mean_a"]), _num(r["mean_b"]), _num(r["mean_diff"]),
-             _num(r["median_diff"]), f"{_num(r['ci_low'])} to {_num(r['ci_high'])}",
+             _sig3(r["mean_a"]), _sig3(r["mean_b"]), _sig3(r["mean_diff"]),
+             _sig3(r["median_diff"]), f"{_sig3(r['ci_low'])} to {_sig3(r['ci_high'])}",
              _p(r["p_value"]), r["verdict"], r["failed_a"], r["failed_b"]]
         )  # fmt: skip
-    lines += _md_table(head, rows) + [""]
+    lines += _table(head, rows) + [""]
     failed = df[df["status"] != "ok"]
     lines += ["## Failed runs", ""]
     if failed.empty:
@@ -656,7 +666,7 @@ def _markdown(cmp: Comparison, figures: Sequence[str]) -> str:
         counts = failed.groupby(axes, sort=False, dropna=False).size().reset_index(name="failed")
         first = failed.groupby(axes, sort=False, dropna=False)["reason"].first().reset_index()
         counts["first reason"] = first["reason"]
-        lines += _md_table(
+        lines += _table(
             [*axes, "failed runs", "first reason"],
             [[*(_fmt_value(v) for v in r[:-2]), r[-2], r[-1]]
              for r in counts.itertuples(index=False)],
@@ -675,23 +685,16 @@ def _markdown(cmp: Comparison, figures: Sequence[str]) -> str:
 # ---------------------------------------------------------------------------
 
 
-def _new_figure(width: float, height: float):
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width, height), layout="constrained")
-    return fig
-
-
 def plot_distributions(cmp: Comparison, metric: str):
     """Box plots of ``metric`` per controller (A, B) and reference; the number of failed
     runs of each controller is printed under its box."""
-    from omnirobot.figures.plotting import PALETTE
+    from omnirobot.figures.plotting import PALETTE, new_figure
 
     df = cmp.data
     ctrl = cmp.meta["controller_column"]
     ref = cmp.meta.get("reference_column")
     refs = list(dict.fromkeys(df[ref].tolist())) if ref else [None]
-    fig = _new_figure(min(7.0, 1.9 * len(refs) + 0.6), 2.6)
+    fig = new_figure((min(7.0, 1.9 * len(refs) + 0.6), 2.6))
     axs = fig.subplots(1, len(refs), squeeze=False)[0]
     unit = _unit(metric)
     for ax, r in zip(axs, refs, strict=True):
@@ -747,6 +750,8 @@ def plot_heatmap(cmp: Comparison, metric: str, statistic: str = "median"):
     hatched and show how many failed."""
     from matplotlib.colors import Normalize, TwoSlopeNorm
 
+    from omnirobot.figures.plotting import new_figure
+
     if len(cmp.heat_axes) != 2:
         raise ValueError("the comparison has no heat-map axes")
     x, y = cmp.heat_axes
@@ -754,7 +759,7 @@ def plot_heatmap(cmp: Comparison, metric: str, statistic: str = "median"):
     ctrl = cmp.meta["controller_column"]
     ref = cmp.meta.get("reference_column")
     refs = list(dict.fromkeys(df[ref].tolist())) if ref and ref not in (x, y) else [None]
-    fig = _new_figure(min(7.5, 1.75 * len(refs) + 1.2), 5.4)
+    fig = new_figure((min(7.5, 1.75 * len(refs) + 1.2), 5.4))
     axs = fig.subplots(3, len(refs), squeeze=False)
     unit = _unit(metric)
     u = f" ({unit})" if unit else ""

@@ -87,11 +87,10 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from omnirobot._version import __version__
+from omnirobot.analysis.metrics import LATE_FRACTION
+from omnirobot.errors import ConfigError, format_number, one_line
 from omnirobot.experiments.config import (
-    ConfigError,
     RunConfig,
-    _num,
-    _one_line,
     apply_overrides,
     config_to_toml,
     load_config_data,
@@ -121,7 +120,7 @@ RESERVED_KEYS = {
     "simulation.seed": "each run's seed comes from the experiment's `seeds`",
 }
 FIGURE_FORMATS = ("png", "svg", "pdf")
-_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$"
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$"
 _NAME_RULE = "a folder-safe name: letters, digits and _ . + - (not starting with one of those)"
 
 
@@ -134,13 +133,13 @@ class _Spec(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
 
-def _flatten(table: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+def dotted_items(table: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
     """Nested tables -> ``(dotted key, value)`` pairs (lists and scalars are leaves)."""
     items: list[tuple[str, Any]] = []
     for key, value in table.items():
         dotted = f"{prefix}{key}"
         if isinstance(value, dict):
-            items.extend(_flatten(value, dotted + "."))
+            items.extend(dotted_items(value, dotted + "."))
         else:
             items.append((dotted, value))
     return items
@@ -156,7 +155,7 @@ def _normalise_set(value: Any) -> Any:
     if not isinstance(value, dict):
         return value  # the type check reports it
     out: dict[str, Any] = {}
-    for key, item in _flatten(value):
+    for key, item in dotted_items(value):
         if key in out:
             raise ValueError(f"{key}: given twice (as a dotted key and in a nested table)")
         reserved = _reserved(key)
@@ -194,7 +193,7 @@ class _SetMixin(_Spec):
 class ControllerSpec(_SetMixin):
     """One controller of an experiment."""
 
-    name: str = Field(pattern=_NAME_PATTERN, description="Folder-safe name.")
+    name: str = Field(pattern=NAME_PATTERN, description="Folder-safe name.")
     label: str | None = Field(None, description="Shown in tables and figures (default: name).")
     paper: Literal["smc", "asmc-rbf", "none"] = Field(
         "none",
@@ -207,7 +206,7 @@ class ControllerSpec(_SetMixin):
 class ConditionSpec(_SetMixin):
     """One condition (a variation of the base configuration) of an experiment."""
 
-    name: str = Field(pattern=_NAME_PATTERN, description="Folder-safe name.")
+    name: str = Field(pattern=NAME_PATTERN, description="Folder-safe name.")
     label: str | None = Field(None, description="Shown in the report (default: name).")
     description: str = Field("", description="One sentence for the report.")
     paper: Literal["nominal", "noise", "none"] = Field(
@@ -253,7 +252,7 @@ class ExperimentConfig(_Spec):
     :func:`parse_experiment` validates it and stores it fully resolved.
     """
 
-    name: str = Field(pattern=_NAME_PATTERN, description="Name of the experiment.")
+    name: str = Field(pattern=NAME_PATTERN, description="Name of the experiment.")
     description: str = Field("", description="What the experiment is for.")
     references: list[Literal["circle", "rose", "astroid", "eight", "step", "spline"]] = Field(
         min_length=1, description="Reference types, one table per reference."
@@ -327,7 +326,7 @@ def _describe_spec_error(err: dict[str, Any]) -> str:
     kind = err.get("type", "")
     ctx = err.get("ctx") or {}
     name = _key(loc) or "experiment"
-    got = f" (got {_num(err.get('input'))})"
+    got = f" (got {format_number(err.get('input'))})"
     if kind == "extra_forbidden":
         model = _spec_model_at(loc[:-1])
         where = f"in [{_key(loc[:-1])}]" if loc[:-1] else "at the top level"
@@ -342,7 +341,7 @@ def _describe_spec_error(err: dict[str, Any]) -> str:
     bounds = {"greater_than_equal": ">=", "greater_than": ">", "less_than": "<"}
     if kind in bounds:
         limit = next(iter(ctx.values()), "?")
-        return f"{name}: must be {bounds[kind]} {_num(limit)}{got}"
+        return f"{name}: must be {bounds[kind]} {format_number(limit)}{got}"
     if kind == "too_short":
         return f"{name}: must have at least {ctx.get('min_length')} entries (got none)"
     if kind in ("int_type", "int_parsing", "int_from_float"):
@@ -374,7 +373,7 @@ def _run_config_error(exc: ValidationError, prefix: str) -> ConfigError:
     """A RunConfig validation error with every message prefixed by the experiment key."""
     from omnirobot.experiments import config as _config
 
-    parts = [prefix + _one_line(_config._describe_error(e)) for e in exc.errors(include_url=False)]
+    parts = [prefix + one_line(_config._describe_error(e)) for e in exc.errors(include_url=False)]
     return ConfigError(_join(parts))
 
 
@@ -516,7 +515,7 @@ def parse_experiment(
     try:
         spec = ExperimentConfig.model_validate(data)
     except ValidationError as exc:
-        parts = [_one_line(_describe_spec_error(e)) for e in exc.errors(include_url=False)]
+        parts = [one_line(_describe_spec_error(e)) for e in exc.errors(include_url=False)]
         raise ConfigError(prefix + _join(parts)) from None
 
     base = _validate_run(spec.base, f"{prefix}base.").model_dump(mode="json")
@@ -580,7 +579,7 @@ def find_shipped_or_file(name_or_file: str, kind: str, folder: str) -> Path:
         return path
     if path.exists():
         raise ConfigError(f"{kind} file is not a regular file: {path}")
-    if re.fullmatch(_NAME_PATTERN, name_or_file) and not name_or_file.endswith(".toml"):
+    if re.fullmatch(NAME_PATTERN, name_or_file) and not name_or_file.endswith(".toml"):
         shipped = resources.files("omnirobot") / "data" / folder / f"{name_or_file}.toml"
         if shipped.is_file():
             return Path(str(shipped))
@@ -744,8 +743,6 @@ def _late_rmse(result: Any, fraction: float) -> float:
 def _run_extras(result: Any, cfg: RunConfig) -> dict[str, Any]:
     """Figures of a run the report uses beyond ``result.metrics()`` (stored in
     ``metrics.json`` under ``"extra"``)."""
-    from omnirobot.experiments.report import LATE_FRACTION
-
     e0 = (result.q[0] - result.q_ref[0]).tolist()
     return {
         "e0": [float(v) for v in e0],
@@ -767,9 +764,9 @@ def _run_one(spec: RunSpec) -> tuple[RunRecord, Any]:
         msg = str(exc)
         if not msg.startswith("simulation diverged"):
             msg = f"simulation diverged: {msg}"
-        return RunRecord(spec, False, _one_line(msg)), None
+        return RunRecord(spec, False, one_line(msg)), None
     except (ConfigError, ValueError, FloatingPointError, ArithmeticError) as exc:
-        return RunRecord(spec, False, _one_line(f"{type(exc).__name__}: {exc}")), None
+        return RunRecord(spec, False, one_line(f"{type(exc).__name__}: {exc}")), None
     mcfg = spec.config.metrics
     metrics = result.metrics(band=mcfg.band, ss_fraction=mcfg.ss_fraction)
     extra = _run_extras(result, spec.config)
@@ -806,7 +803,8 @@ def _provenance(argv: Sequence[str] | None, start: float, started: str) -> dict[
     }
 
 
-def _now() -> str:
+def local_timestamp() -> str:
+    """The time now, local, ISO 8601 to the second (``2024-05-01T12:00:00+02:00``)."""
     return datetime.now(timezone.utc).astimezone().isoformat(timespec="seconds")
 
 
@@ -851,12 +849,13 @@ def run_experiment(
     report; the other runs complete.
     """
     from omnirobot.experiments import report as _report
-    from omnirobot.io import atomic_write
+    from omnirobot.io import atomic_write, write_json
     from omnirobot.sim.batch import default_workers
+    from omnirobot.sim.pool import Outcome, WorkerPool
 
     out = Path(out_dir)
     start = time.perf_counter()
-    prov = _provenance(argv, start, _now())
+    prov = _provenance(argv, start, local_timestamp())
     workers = default_workers() if workers is None else max(1, int(workers))
 
     out.mkdir(parents=True, exist_ok=True)
@@ -865,7 +864,7 @@ def run_experiment(
             (out / stale).unlink()
         except FileNotFoundError:
             pass
-    _write_json(out / "provenance.json", {**_public(prov), "status": "running"})
+    write_json(out / "provenance.json", {**_public(prov), "status": "running"})
     atomic_write(out / "experiment.toml", lambda fh: fh.write(experiment.to_toml()))
 
     groups = experiment.groups()
@@ -880,24 +879,20 @@ def run_experiment(
             progress("runs", done_runs, n_runs)
             progress("files", done_files, len(groups))
 
-    pool = None
-    if workers > 1 and len(groups) > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+    # the files and figures of a group are written by spawned workers while the next
+    # groups run (past 2 x workers groups waiting, all are waited for), collected in
+    # group order; a failure (or a worker that dies) is raised here, as in-process
+    in_process = workers <= 1 or len(groups) <= 1
 
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
-    pending: list[tuple[tuple[str, str], Any]] = []
-
-    def collect(block: bool) -> None:
+    def collect(outcomes: Iterable[Outcome]) -> None:
         nonlocal done_files
-        while pending and (block or pending[0][1].done()):
-            group, fut = pending.pop(0)
-            figures[group], new_images = fut.result()
+        for outcome in outcomes:
+            figures[outcome.key], new_images = outcome.get()
             images.update(new_images)
             done_files += 1
             report_progress()
 
-    try:
+    with WorkerPool(workers, in_process=in_process) as pool:
         report_progress()
         for cond, ref in groups:
             runs = experiment.runs_of(cond, ref)
@@ -909,20 +904,11 @@ def run_experiment(
                 report_progress()
                 items.append((spec, record, result))
             job = _group_job(experiment, out, cond, ref, items)
-            if pool is None:
-                figures[(cond, ref)], new_images = _write_group(job)
-                images.update(new_images)
-                done_files += 1
-                report_progress()
-            else:
-                pending.append(((cond, ref), pool.submit(_write_group, job)))
-                while len(pending) > 2 * workers:
-                    collect(block=True)
-                collect(block=False)
-        collect(block=True)
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+            pool.submit(_write_group, job, key=(cond, ref))
+            if pool.pending > 2 * workers:
+                collect(pool.drain())
+            collect(pool.ready())
+        collect(pool.drain())
 
     result = ExperimentResult(
         experiment=experiment,
@@ -936,25 +922,19 @@ def run_experiment(
     end = time.perf_counter()
     prov.update(
         {
-            "end_time": _now(),
+            "end_time": local_timestamp(),
             "wall_time_s": round(end - start, 3),
             "runs": n_runs,
             "failed_runs": len(result.failed),
             "status": "complete",
         }
     )
-    _write_json(out / "provenance.json", _public(prov))
+    write_json(out / "provenance.json", _public(prov))
     return result
 
 
 def _public(prov: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in prov.items() if not k.startswith("_")}
-
-
-def _write_json(path: Path, data: Any) -> None:
-    from omnirobot.io import _write_json as write
-
-    write(path, data)
 
 
 def _group_job(
@@ -994,7 +974,7 @@ def _write_group(job: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, s
     Runs in a worker process (spawn) or in the caller.  Returns the written figure
     files per figure and the PNGs' embeddable data URIs.
     """
-    from omnirobot.io import atomic_write, write_run
+    from omnirobot.io import atomic_write, write_json, write_run
 
     out = Path(job["out"])
     for run in job["runs"]:
@@ -1002,7 +982,7 @@ def _write_group(job: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, s
         if run["result"] is None:
             folder.mkdir(parents=True, exist_ok=True)
             failure = {"status": "failed", "error": run["error"]}
-            _write_json(folder / "failed.json", failure)
+            write_json(folder / "failed.json", failure)
             atomic_write(folder / "run.toml", lambda fh, t=run["toml"]: fh.write(t))
             continue
         stale = folder / "failed.json"
@@ -1057,13 +1037,13 @@ def write_mat(result: Any, path: str | os.PathLike[str], metrics: dict | None = 
     import numpy as np
     import scipy.io
 
-    from omnirobot.io import _clean, _json_default, atomic_write
+    from omnirobot.io import atomic_write, json_default, nan_to_none
 
     cols = result.columns()
     data: dict[str, Any] = {n: np.asarray(v, dtype=float).reshape(-1, 1) for n, v in cols.items()}
-    data["config_json"] = json.dumps(_clean(result.config), default=_json_default)
+    data["config_json"] = json.dumps(nan_to_none(result.config), default=json_default)
     if metrics is not None:
-        data["metrics_json"] = json.dumps(_clean(metrics))
+        data["metrics_json"] = json.dumps(nan_to_none(metrics))
     target = Path(path)
     atomic_write(
         target,
@@ -1071,28 +1051,3 @@ def write_mat(result: Any, path: str | os.PathLike[str], metrics: dict | None = 
         binary=True,
     )
     return target
-
-
-def run_counts(experiment: Experiment) -> dict[str, int]:
-    """Numbers of conditions, references, controllers, seeds and runs."""
-    c = experiment.config
-    return {
-        "conditions": len(c.conditions),
-        "references": len(c.references),
-        "controllers": len(c.controllers),
-        "seeds": len(c.seeds),
-        "runs": len(experiment.runs),
-    }
-
-
-def iter_records(
-    records: Iterable[RunRecord], condition: str, reference: str, controller: str
-) -> list[RunRecord]:
-    """The records of one (condition, reference, controller), all seeds."""
-    return [
-        r
-        for r in records
-        if r.spec.condition.name == condition
-        and r.spec.reference == reference
-        and r.spec.controller.name == controller
-    ]

@@ -15,7 +15,8 @@ Everything here is computed from the runs of one invocation
 * :func:`assumptions` -- every setting the paper does not fix, read from the resolved
   configuration;
 * :func:`render_markdown`, :func:`markdown_to_html` -- ``report.md`` and the
-  self-contained ``report.html`` (figures embedded as base64 PNG data URIs);
+  self-contained ``report.html`` (figures embedded as base64 PNG data URIs; the HTML
+  by :mod:`omnirobot.experiments.markdown`);
 * :func:`write_report` -- all of the above into the output folder, atomically.
 """
 
@@ -23,15 +24,23 @@ from __future__ import annotations
 
 import base64
 import csv
-import html
 import io
 import math
-import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from omnirobot.analysis.metrics import LATE_FRACTION
+from omnirobot.experiments.claims import (
+    NOT_EVALUATED,
+    NOT_REPRODUCED,
+    PARTLY,
+    REPRODUCED,
+    grade,
+    paper_claim,
+)
+from omnirobot.experiments.markdown import markdown_to_html, md_table
 from omnirobot.experiments.paper import PAPER_TABLES, TABLE_NUMBERS, paper_value
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -71,8 +80,6 @@ FIGURE_TITLES = {
     "weights": "RBF weights",
 }
 REFERENCE_NAMES = {"eight": "eight-curve", "astroid": "astroid (the paper's 'asteroid')"}
-#: late window of the RMSE used by claim 6: after this fraction of the run
-LATE_FRACTION = 0.2
 #: width of the embedded figures in report.html (pixels)
 EMBED_WIDTH = 1000
 
@@ -171,7 +178,7 @@ def _csv_ours(indicator: str, value: float | None, note: str | None) -> str:
     return repr(float(value))
 
 
-def _num(value: Any) -> str:
+def _csv_value(value: Any) -> str:
     """Full-precision CSV text of a value (empty for None)."""
     if value is None:
         return ""
@@ -184,21 +191,6 @@ def _num(value: Any) -> str:
 
 def _g(value: float | None, spec: str = ".3g", none: str = DASH) -> str:
     return none if value is None else format(value, spec)
-
-
-def _md_cell(text: str) -> str:
-    return str(text).replace("|", "\\|").replace("\n", " ")
-
-
-def _md_table(header: Sequence[str], rows: Iterable[Sequence[Any]], align: str = "") -> str:
-    header = list(header)
-    align = align or ("l" + "r" * (len(header) - 1))
-    seps = [":---" if a == "l" else ("---:" if a == "r" else ":---:") for a in align]
-    lines = ["| " + " | ".join(_md_cell(h) for h in header) + " |"]
-    lines.append("| " + " | ".join(seps) + " |")
-    for row in rows:
-        lines.append("| " + " | ".join(_md_cell(c) for c in row) + " |")
-    return "\n".join(lines)
 
 
 # ---------------------------------------------------------------------------
@@ -299,7 +291,7 @@ def table_markdown(table: Table) -> str:
     failed = [lab for n, lab in table.controllers if table.status[n] != "ok"]
     if failed:
         legend.append(f"Failed runs: {', '.join(failed)} (see the report).")
-    return f"**{table.title}**\n\n{_md_table(header, body)}\n\n" + " ".join(legend) + "\n"
+    return f"**{table.title}**\n\n{md_table(header, body)}\n\n" + " ".join(legend) + "\n"
 
 
 def table_csv(table: Table) -> str:
@@ -318,7 +310,7 @@ def table_csv(table: Table) -> str:
             for ind in INDICATORS:
                 ours, note, paper = table.rows[axis][name][ind]
                 text = FAILED if table.status[name] == "failed" else _csv_ours(ind, ours, note)
-                row += [text, _num(paper)]
+                row += [text, _csv_value(paper)]
         writer.writerow(row)
     return buf.getvalue()
 
@@ -378,24 +370,24 @@ def summary_csv(records: Iterable[RunRecord]) -> str:
             e0 = rec.extra.get("e0")
             row = head + [
                 axis,
-                _num(m.get("amplitude")),
-                _num(m.get("POT")),
-                _num(m.get("e_ss")),
-                _num(m.get("t_ss")),
-                _num(m.get("rmse")),
-                _num(m.get("iae")),
-                _num(m.get("ise")),
-                _num(m.get("itae")),
-                _num(m.get("max_abs_error")),
-                _num(m.get("transient_overshoot_pct")),
-                _num(m.get("transient_settling_time")),
-                _num(m.get("reaching_time")),
-                _num(e0[j] if e0 else None),
-                _num(rec.extra.get("rmse_xy_late")),
-                _num(rec.extra.get("direction_change_error")),
-                _num(control.get("energy")),
-                _num((control.get("chattering_index") or [None] * 3)[j]),
-                _num((control.get("max_abs") or [None] * 3)[j]),
+                _csv_value(m.get("amplitude")),
+                _csv_value(m.get("POT")),
+                _csv_value(m.get("e_ss")),
+                _csv_value(m.get("t_ss")),
+                _csv_value(m.get("rmse")),
+                _csv_value(m.get("iae")),
+                _csv_value(m.get("ise")),
+                _csv_value(m.get("itae")),
+                _csv_value(m.get("max_abs_error")),
+                _csv_value(m.get("transient_overshoot_pct")),
+                _csv_value(m.get("transient_settling_time")),
+                _csv_value(m.get("reaching_time")),
+                _csv_value(e0[j] if e0 else None),
+                _csv_value(rec.extra.get("rmse_xy_late")),
+                _csv_value(rec.extra.get("direction_change_error")),
+                _csv_value(control.get("energy")),
+                _csv_value((control.get("chattering_index") or [None] * 3)[j]),
+                _csv_value((control.get("max_abs") or [None] * 3)[j]),
                 m.get("note") or "",
                 rec.error or "",
                 spec.folder,
@@ -407,13 +399,6 @@ def summary_csv(records: Iterable[RunRecord]) -> str:
 # ---------------------------------------------------------------------------
 # claims
 # ---------------------------------------------------------------------------
-
-REPRODUCED, PARTLY, NOT_REPRODUCED, NOT_EVALUATED = (
-    "reproduced",
-    "partly",
-    "not reproduced",
-    "not evaluated",
-)
 
 
 @dataclass
@@ -469,8 +454,9 @@ def _paper_better_count(reference: str) -> int | None:
     return n
 
 
-def _not_evaluated(cid: str, claim: str, source: str, why: str) -> Claim:
-    return Claim(cid, claim, source, "-", NOT_EVALUATED, why)
+def _not_evaluated(cid: str, why: str) -> Claim:
+    c = paper_claim(cid)
+    return Claim(c.id, c.text, c.source, "-", NOT_EVALUATED, why)
 
 
 def evaluate_claims(result: ExperimentResult) -> list[Claim]:
@@ -488,7 +474,7 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
         need.append("a condition with paper = 'nominal'")
     if need:
         why = "the experiment has no " + " and no ".join(need)
-        return [_not_evaluated("all", "every claim", "-", why)]
+        return [Claim("all", "every claim", "-", "-", NOT_EVALUATED, why)]
     S, A = r.smc.name, r.asmc.name
     SL, AL = r.smc.label, r.asmc.label
     paper_conds = [c for c in (r.nominal, r.noise) if c is not None]
@@ -522,11 +508,12 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
                     ]
                 )
     verdict = NOT_REPRODUCED if n_fail else (REPRODUCED if n_bad == 0 else PARTLY)
+    c1 = paper_claim("1")
     claims.append(
         Claim(
-            "1",
-            "The system responses are stable without steady-state error.",
-            "Abstract; Section V",
+            c1.id,
+            c1.text,
+            c1.source,
             f"Over the paper's conditions ({', '.join(c.name for c in paper_conds)}), both "
             f"controllers, every reference: **reproduced** if every run finishes (no "
             f"divergence) and e_ss <= {100 * band:g} % of the reference amplitude A on x_w "
@@ -535,7 +522,7 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
             verdict,
             f"{n_all - n_fail} of {n_all} runs finished; {n_all - n_fail - n_bad} of "
             f"{n_all - n_fail} have e_ss <= {100 * band:g} % of A on x_w and y_w.",
-            _md_table(
+            md_table(
                 [
                     "condition",
                     "reference",
@@ -573,19 +560,20 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
                 "yes" if top <= 0.4 else "no",
             ]
         )
-    verdict = REPRODUCED if ok_refs == len(refs) else (PARTLY if ok_refs else NOT_REPRODUCED)
+    verdict = grade(ok_refs, len(refs), 1)
+    c2 = paper_claim("2")
     claims.append(
         Claim(
-            "2",
-            "The overshoots achieve 0.4 %.",
-            "Abstract ('archive 0.4 (%)')",
+            c2.id,
+            c2.text,
+            c2.source,
             f"{AL}, condition {r.nominal.name!r}, per reference the larger POT of x_w and "
             f"y_w: **reproduced** if <= 0.4 % on every reference, **partly** if on some, "
             f"**not reproduced** if on none. (The paper's own Table III prints POT = 3.30 % "
             f"for {AL} on x_w.)",
             verdict,
             f"max POT <= 0.4 % on {ok_refs} of {len(refs)} references.",
-            _md_table(
+            md_table(
                 ["reference", "POT x_w (%)", "POT y_w (%)", "max (%)", "paper max (%)", "<= 0.4 %"],
                 rows,
                 "lrrrrr",
@@ -599,9 +587,7 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
         cs, ca = agg[(r.nominal.name, ref, S)], agg[(r.nominal.name, ref, A)]
         paper_n = _paper_better_count(ref)
         paper_text = f"{paper_n} of 6" if paper_n is not None else "no table"
-        number = TABLE_NUMBERS.get(ref)
-        where = f"Table {number} and its text" if number else "Section IV"
-        claim_text = f"{ref}: the system responses with {AL} are better than with {SL}."
+        c3 = paper_claim("3", ref, smc=SL, asmc=AL)
         rule = (
             f"Condition {r.nominal.name!r}; count the 6 indicators (POT, e_ss, t_ss of x_w "
             f"and y_w) on which {AL} is strictly lower than {SL} (t_ss 'not settled' counts "
@@ -612,9 +598,9 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
             bad = SL if not cs.ok else AL
             claims.append(
                 Claim(
-                    f"3-{ref}",
-                    claim_text,
-                    where,
+                    c3.id,
+                    c3.text,
+                    c3.source,
                     rule,
                     NOT_REPRODUCED if not ca.ok else PARTLY,
                     f"the {bad} run failed.",
@@ -635,25 +621,22 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
                     _paper_cmp(ref, ax, ind),
                 ]
             )
-        verdict = REPRODUCED if n >= 5 else (PARTLY if n >= 3 else NOT_REPRODUCED)
+        verdict = grade(n, 5, 3)
         claims.append(
             Claim(
-                f"3-{ref}",
-                claim_text,
-                where,
+                c3.id,
+                c3.text,
+                c3.source,
                 rule,
                 verdict,
                 f"{AL} lower on {n} of 6 indicators (paper's table: {paper_text}).",
-                _md_table(["indicator", SL, AL, f"{AL} lower", "paper: ASMC lower"], rows, "lrrll"),
+                md_table(["indicator", SL, AL, f"{AL} lower", "paper: ASMC lower"], rows, "lrrll"),
             )
         )
 
     # (4) rose with noise: better steady-state error ----------------------------------------
-    c4 = "With noise, GD-ASMC-RBF drives the system to the (rose) reference with a better steady-state error."  # noqa: E501
     if r.noise is None or "rose" not in refs:
-        claims.append(
-            _not_evaluated("4", c4, "Section IV, Table II text", "no noise condition or no rose")
-        )
+        claims.append(_not_evaluated("4", "no noise condition or no rose"))
     else:
         rows = []
         for ref in refs:
@@ -665,18 +648,19 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
             rows.append([ref, *cells])
         cs, ca = agg[(r.noise.name, "rose", S)], agg[(r.noise.name, "rose", A)]
         n = sum(_lower(ca.get(ax, "e_ss"), cs.get(ax, "e_ss")) for ax in ("x", "y"))
-        verdict = REPRODUCED if n == 2 else (PARTLY if n == 1 else NOT_REPRODUCED)
+        verdict = grade(n, 2, 1)
+        c4 = paper_claim("4")
         claims.append(
             Claim(
-                "4",
-                c4,
-                "Section IV, text of Table II / Fig. 5",
+                c4.id,
+                c4.text,
+                c4.source,
                 f"Condition {r.noise.name!r}, rose: {AL}'s e_ss lower than {SL}'s on both "
                 f"x_w and y_w: **reproduced**; on one: **partly**; on none: **not "
                 f"reproduced**. (Other references shown for context; not part of the rule.)",
                 verdict,
                 f"rose with noise: {AL} e_ss lower on {n} of 2 axes.",
-                _md_table(
+                md_table(
                     [
                         "reference",
                         f"{SL} e_ss,x (m)",
@@ -693,12 +677,8 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
         )
 
     # (5) astroid: SMC worse at direction changes, larger e_ss -------------------------------
-    c5 = (
-        "Astroid: when the trajectory changes direction, the classical SMC can't track the "
-        "reference as well as GD-ASMC-RBF, resulting in larger steady-state error."
-    )
     if "astroid" not in refs:
-        claims.append(_not_evaluated("5", c5, "Section IV, Fig. 6", "no astroid reference"))
+        claims.append(_not_evaluated("5", "no astroid reference"))
     else:
         rows = []
         checks = 0
@@ -719,12 +699,13 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
                 if cond is r.nominal:
                     checks += larger
                 rows.append([cond.name, label, _g(vs), _g(va), "yes" if larger else "no"])
-        verdict = REPRODUCED if checks == 3 else (PARTLY if checks else NOT_REPRODUCED)
+        verdict = grade(checks, 3, 1)
+        c5 = paper_claim("5")
         claims.append(
             Claim(
-                "5",
-                c5,
-                "Section IV, text of Table III / Fig. 6",
+                c5.id,
+                c5.text,
+                c5.source,
                 f"Condition {r.nominal.name!r}, astroid, three checks: {SL}'s e_ss larger "
                 f"than {AL}'s on x_w, on y_w, and {SL}'s direction-change error larger "
                 f"(mean over the cusps at t >= 2 s of the peak position error |(e_x, e_y)| "
@@ -732,19 +713,13 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
                 f"**not reproduced**: 0. (The noise condition is shown for context.)",
                 verdict,
                 f"{checks} of 3 checks hold ({SL} larger).",
-                _md_table(["condition", "indicator", SL, AL, f"{SL} larger"], rows, "llrrl"),
+                md_table(["condition", "indicator", SL, AL, f"{SL} larger"], rows, "llrrl"),
             )
         )
 
     # (6) adapts to changes of the control conditions -----------------------------------------
-    c6 = (
-        "By the online training of the RBF networks, the SMC law can adapt to the changes "
-        "of control conditions (road friction, moment of inertia, ...)."
-    )
     if not r.beyond:
-        claims.append(
-            _not_evaluated("6", c6, "Abstract; Sections III.B, V", "no beyond-paper condition")
-        )
+        claims.append(_not_evaluated("6", "no beyond-paper condition"))
     else:
         rows = []
         better = worse = total = 0
@@ -777,13 +752,14 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
                 worse += outcome == "worse"
                 rows.append([cond.name, ref, _g(es), _g(ea), _g(rs), _g(ra), outcome])
         frac = better / total if total else 0.0
-        verdict = REPRODUCED if frac >= 0.75 else (PARTLY if frac >= 0.25 else NOT_REPRODUCED)
+        verdict = grade(frac, 0.75, 0.25)
         late = f"t >= {LATE_FRACTION:g} T"
+        c6 = paper_claim("6")
         claims.append(
             Claim(
-                "6",
-                c6,
-                "Abstract; Sections III.B and V (no simulation in the paper)",
+                c6.id,
+                c6.text,
+                c6.source,
                 f"Conditions beyond the paper ({', '.join(c.name for c in r.beyond)}) x "
                 f"references: a pair counts as *better* if {AL} has both the lower "
                 f"e_ss,x + e_ss,y and the lower RMSE of the position error |(e_x, e_y)| over "
@@ -793,7 +769,7 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
                 f"otherwise.",
                 verdict,
                 f"{AL} better in {better} of {total} pairs ({100 * frac:.0f} %), worse in {worse}.",
-                _md_table(
+                md_table(
                     [
                         "condition",
                         "reference",
@@ -823,18 +799,19 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
             rows.append([cond.name, ref, *cells])
     frac = finite / count if count else 0.0
     verdict = REPRODUCED if finite == count else (PARTLY if frac >= 0.5 else NOT_REPRODUCED)
+    c7 = paper_claim("7")
     claims.append(
         Claim(
-            "7",
-            "The trajectory tracking errors converge to small regions in finite time.",
-            "Section I; Section V",
+            c7.id,
+            c7.text,
+            c7.source,
             f"{AL}, the paper's conditions ({', '.join(c.name for c in paper_conds)}), x_w "
             f"and y_w: t_ss (the time after which |e| stays within {100 * band:g} % of A) "
             f"is finite for **every** axis and run: **reproduced**; for at least half: "
             f"**partly**; otherwise **not reproduced**.",
             verdict,
             f"t_ss finite on {finite} of {count} (run, axis) pairs.",
-            _md_table(["condition", "reference", "t_ss x_w (s)", "t_ss y_w (s)"], rows, "llrr"),
+            md_table(["condition", "reference", "t_ss x_w (s)", "t_ss y_w (s)"], rows, "llrr"),
         )
     )
     return claims
@@ -998,10 +975,6 @@ def _set_text(items: dict[str, Any]) -> str:
     return "; ".join(f"`{k} = {_toml_value(v)}`" for k, v in items.items())
 
 
-def _anchor(text: str) -> str:
-    return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-")
-
-
 def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[Claim]) -> str:
     """``report.md``: assumptions, conditions, verdicts, tables, figures, failures."""
     exp = result.experiment.config
@@ -1038,7 +1011,7 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
         )
     out += ["", "## Verdicts", ""]
     out.append(
-        _md_table(
+        md_table(
             ["#", "claim of the paper", "verdict", "numbers"],
             [[c.id, c.claim, f"**{c.verdict}**", c.summary] for c in claims],
             "llll",
@@ -1058,7 +1031,7 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
         )
         rows.append([c.name, c.label, role, c.description, _set_text(c.set)])
     out.append(
-        _md_table(["name", "label", "in the paper", "description", "settings"], rows, "lllll")
+        md_table(["name", "label", "in the paper", "description", "settings"], rows, "lllll")
     )
     out += ["", "Controllers: "]
     out.append(
@@ -1082,7 +1055,8 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
     out += ["", "## Claims", ""]
     out.append(
         "Each verdict follows from the rule written next to it, applied to this "
-        "invocation's runs. Verdict words: reproduced, partly, not reproduced."
+        "invocation's runs. "
+        f"Verdict words: {REPRODUCED}, {PARTLY}, {NOT_REPRODUCED}."
     )
     for c in claims:
         out += ["", f"### Claim {c.id}: {c.claim}", ""]
@@ -1126,7 +1100,7 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
         out.append("None: every run finished.")
     else:
         out.append(
-            _md_table(
+            md_table(
                 ["condition", "reference", "controller", "seed", "reason"],
                 [
                     [
@@ -1160,163 +1134,8 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
 
 
 # ---------------------------------------------------------------------------
-# Markdown -> HTML (the subset render_markdown writes)
+# figures embedded in report.html
 # ---------------------------------------------------------------------------
-
-_CSS = """
-body { font-family: -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; max-width: 72em;
-  margin: 2em auto; padding: 0 1.5em; line-height: 1.45; color: #1b1b1b; }
-h1, h2, h3, h4 { line-height: 1.2; } h2 { border-bottom: 1px solid #ccc; padding-bottom: .2em; }
-table { border-collapse: collapse; margin: .8em 0; font-size: .88em; }
-th, td { border: 1px solid #bbb; padding: .25em .5em; vertical-align: top; }
-th { background: #eee; } tr:nth-child(even) td { background: #f7f7f7; }
-td.r, th.r { text-align: right; } td.c, th.c { text-align: center; }
-code { background: #f1f1f1; padding: 0 .2em; font-size: .92em; }
-figure { margin: 1em 0; } img { max-width: 100%; height: auto; border: 1px solid #ddd; }
-.scroll { overflow-x: auto; }
-"""
-
-
-def _inline(text: str, images: dict[str, str]) -> str:
-    """Inline Markdown (code, images, links, bold, italics) on raw text -> HTML."""
-    out = []
-    for part in re.split(r"(`[^`]*`)", text):
-        if part.startswith("`") and part.endswith("`") and len(part) >= 2:
-            code = part[1:-1].replace("\\|", "|")
-            out.append(f"<code>{html.escape(code)}</code>")
-        else:
-            out.append(_inline_text(part.replace("\\|", "|"), images))
-    return "".join(out)
-
-
-def _inline_text(s: str, images: dict[str, str]) -> str:
-    tokens: list[str] = []
-
-    def keep(value: str) -> str:
-        tokens.append(value)
-        return f"\x00{len(tokens) - 1}\x00"
-
-    def image(m: re.Match) -> str:
-        alt, src = m.group(1), m.group(2)
-        data = images.get(src, src)
-        return keep(f'<img alt="{html.escape(alt)}" src="{html.escape(data)}">')
-
-    def link(m: re.Match) -> str:
-        label, href = m.group(1), m.group(2)
-        return keep(f'<a href="{html.escape(href)}">{html.escape(label)}</a>')
-
-    s = re.sub(r"!\[([^\]]*)\]\(([^)\s]+)\)", image, s)
-    s = re.sub(r"\[([^\]]+)\]\(([^)\s]+)\)", link, s)
-    s = html.escape(s, quote=False)
-    s = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", s)
-    s = re.sub(r"(?<![\w*])\*([^*\s][^*]*?)\*(?![\w*])", r"<em>\1</em>", s)
-    return re.sub(r"\x00(\d+)\x00", lambda m: tokens[int(m.group(1))], s)
-
-
-def _html_row(tag: str, cells: Sequence[str], aligns: Sequence[str], images) -> str:
-    parts = []
-    for j, cell in enumerate(cells):
-        a = aligns[j] if j < len(aligns) else ""
-        cls = f' class="{a}"' if a else ""
-        parts.append(f"<{tag}{cls}>{_inline(cell, images)}</{tag}>")
-    return "<tr>" + "".join(parts) + "</tr>"
-
-
-def _split_row(line: str) -> list[str]:
-    body = line.strip()[1:-1] if line.strip().endswith("|") else line.strip()[1:]
-    cells = re.split(r"(?<!\\)\|", body)
-    return [c.strip() for c in cells]
-
-
-def markdown_to_html(markdown: str, images: dict[str, str] | None = None, title: str = "") -> str:
-    """Convert the Markdown of :func:`render_markdown` to a self-contained HTML page.
-
-    Handles headings, paragraphs, ``-`` lists (one nested level), pipe tables with
-    alignment, images (``src`` replaced by ``images[src]``, e.g. a data URI), links,
-    inline code, bold and italics.
-    """
-    images = images or {}
-    lines = markdown.splitlines()
-    out: list[str] = []
-    i = 0
-    para: list[str] = []
-
-    def flush() -> None:
-        if para:
-            text = " ".join(p.strip() for p in para)
-            if re.fullmatch(r"!\[[^\]]*\]\([^)\s]+\)", text):
-                m = re.match(r"!\[([^\]]*)\]", text)
-                out.append(f"<figure>{_inline(text, images)}</figure>")
-                _ = m
-            else:
-                out.append(f"<p>{_inline(text, images)}</p>")
-            para.clear()
-
-    while i < len(lines):
-        line = lines[i]
-        stripped = line.strip()
-        if not stripped:
-            flush()
-            i += 1
-            continue
-        m = re.match(r"^(#{1,6})\s+(.*)$", line)
-        if m:
-            flush()
-            level, text = len(m.group(1)), m.group(2)
-            out.append(f'<h{level} id="{_anchor(text)}">{_inline(text, images)}</h{level}>')
-            i += 1
-            continue
-        if (
-            stripped.startswith("|")
-            and i + 1 < len(lines)
-            and re.match(r"^\|\s*:?-{3,}", lines[i + 1].strip())
-        ):
-            flush()
-            header = _split_row(line)
-            aligns = []
-            for spec in _split_row(lines[i + 1]):
-                if spec.startswith(":") and spec.endswith(":"):
-                    aligns.append("c")
-                elif spec.endswith(":"):
-                    aligns.append("r")
-                else:
-                    aligns.append("")
-            i += 2
-            rows = []
-            while i < len(lines) and lines[i].strip().startswith("|"):
-                rows.append(_split_row(lines[i]))
-                i += 1
-
-            html_rows = [_html_row("th", header, aligns, images)]
-            html_rows += [_html_row("td", row, aligns, images) for row in rows]
-            out.append('<div class="scroll"><table>' + "".join(html_rows) + "</table></div>")
-            continue
-        if re.match(r"^- ", line):
-            flush()
-            items: list[tuple[str, list[str]]] = []
-            while i < len(lines) and (re.match(r"^- ", lines[i]) or re.match(r"^  +- ", lines[i])):
-                if lines[i].startswith("- "):
-                    items.append((lines[i][2:], []))
-                elif items:
-                    items[-1][1].append(lines[i].strip()[2:])
-                i += 1
-            html_items = []
-            for text, subs in items:
-                sub = ""
-                if subs:
-                    sub = "<ul>" + "".join(f"<li>{_inline(s, images)}</li>" for s in subs) + "</ul>"
-                html_items.append(f"<li>{_inline(text, images)}{sub}</li>")
-            out.append("<ul>" + "".join(html_items) + "</ul>")
-            continue
-        para.append(line)
-        i += 1
-    flush()
-    head = (
-        '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
-        '<meta name="viewport" content="width=device-width, initial-scale=1">\n'
-        f"<title>{html.escape(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n"
-    )
-    return head + "\n".join(out) + "\n</body>\n</html>\n"
 
 
 def embeddable_png(path: str | Path, width: int = EMBED_WIDTH) -> str:

@@ -32,6 +32,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import ScalarFormatter
 
+from omnirobot.analysis.metrics import reaching_time
 from omnirobot.io import atomic_write
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -42,6 +43,7 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = [
     "MAX_DRAW_POINTS",
     "PALETTE",
+    "new_figure",
     "plot_comparison",
     "plot_result",
     "save_figure",
@@ -123,7 +125,9 @@ def _handle(style: dict[str, Any], **extra: Any) -> Line2D:
     return Line2D([], [], **st)
 
 
-def _new_figure(fig: Figure | None, figsize: tuple[float, float]) -> Figure:
+def new_figure(figsize: tuple[float, float], fig: Figure | None = None) -> Figure:
+    """A figure of ``figsize`` inches with the constrained layout: a new one, or ``fig``
+    cleared and resized."""
     if fig is None:
         return Figure(figsize=figsize, layout="constrained")
     fig.clear()
@@ -297,16 +301,6 @@ def _draw_switching(
         _plot_t(ax, mm[0], mm[1], {**mean_style, "zorder": 3}, window=window, stagger=stagger)
 
 
-def _reaching_time(t: np.ndarray, s: np.ndarray) -> float | None:
-    """First sample time at which ``s`` reaches zero (changes sign); ``None`` if never."""
-    if s.size == 0:
-        return None
-    if s[0] == 0:
-        return float(t[0])
-    hit = np.nonzero(np.sign(s) != np.sign(s[0]))[0]
-    return float(t[hit[0]]) if hit.size else None
-
-
 # --------------------------------------------------------------------------
 # result helpers
 # --------------------------------------------------------------------------
@@ -426,7 +420,7 @@ def plot_result(result: SimulationResult, fig: Figure | None = None) -> Figure:
     e = q - qr
     groups = _weight_groups(result) if _is_adaptive(result) else []
     n_rows = 3 + (1 if groups else 0)
-    fig = _new_figure(fig, (_FULL_WIDTH, 2.1 * n_rows + 0.3))
+    fig = new_figure((_FULL_WIDTH, 2.1 * n_rows + 0.3), fig)
     gs = fig.add_gridspec(n_rows, 3)
 
     # path
@@ -801,7 +795,7 @@ def _fig_sliding(items, title, transient) -> Figure:
             s = np.asarray(res.s)[:, c]
             st = _style(i)
             _draw_switching(ax_l, t, s, st, st, window=(t_start, t_end), stagger=_stagger(i))
-            tr = _reaching_time(t, s)
+            tr = reaching_time(t, s)
             reach[lab].append(f"{tr:.3g}" if tr is not None else "-")
             if tr is not None and t_start < tr <= t_end:
                 ax_l.axvline(tr, color=st["color"], linestyle=":", linewidth=0.9, zorder=1)
