@@ -63,6 +63,7 @@ __all__ = [
     "StepConfig",
     "apply_overrides",
     "config_to_toml",
+    "describe_error",
     "load_config",
     "load_config_data",
     "model_for",
@@ -833,15 +834,11 @@ def _is_model(tp: Any) -> bool:
     return isinstance(tp, type) and issubclass(tp, BaseModel)
 
 
-#: the run-configuration model errors and comments are described against (set per call)
-_ROOT: list[type[BaseModel]] = []
-
-
-def _walk(loc: Sequence[Any]) -> tuple[Any, Any, int | None]:
-    """Follow ``loc`` from the run configuration (:class:`RunConfig`, or the model of the
-    plant being validated): ``(type at loc, FieldInfo of the last named field, last list
+def _walk(loc: Sequence[Any], root: type[BaseModel] | None = None) -> tuple[Any, Any, int | None]:
+    """Follow ``loc`` from the run-configuration model ``root`` (default
+    :class:`RunConfig`): ``(type at loc, FieldInfo of the last named field, last list
     index)``; the type is None where the path leaves the schema."""
-    tp: Any = _ROOT[-1] if _ROOT else RunConfig
+    tp: Any = root or RunConfig
     info = None
     index = None
     for part in loc:
@@ -859,9 +856,9 @@ def _walk(loc: Sequence[Any]) -> tuple[Any, Any, int | None]:
     return _unwrap(tp) if tp is not None else None, info, index
 
 
-def _unit_of(loc: Sequence[Any]) -> str:
+def _unit_of(loc: Sequence[Any], root: type[BaseModel] | None = None) -> str:
     """The unit of the field at ``loc`` (the entry's unit for per-axis vectors)."""
-    _, info, index = _walk(loc)
+    _, info, index = _walk(loc, root)
     extra = getattr(info, "json_schema_extra", None)
     if not isinstance(extra, dict):
         return ""
@@ -881,18 +878,21 @@ def _dotted(loc: Sequence[Any]) -> str:
     return ".".join(str(p) for p in loc)
 
 
-def _allowed_keys(loc: Sequence[Any]) -> list[str]:
-    tp, _, _ = _walk(loc)
+def _allowed_keys(loc: Sequence[Any], root: type[BaseModel] | None = None) -> list[str]:
+    tp, _, _ = _walk(loc, root)
     return list(tp.model_fields) if _is_model(tp) else []
 
 
-def _describe_error(err: dict[str, Any]) -> str:
+def describe_error(err: dict[str, Any], root: type[BaseModel] | None = None) -> str:
+    """One line for one pydantic error of a run configuration validated by the model
+    ``root`` (default :class:`RunConfig`): the dotted field, what is allowed (with the
+    unit), what was given."""
     loc = tuple(err.get("loc", ()))
     kind = err.get("type", "")
     ctx = err.get("ctx") or {}
     value = err.get("input")
     name = _dotted(loc) or "config"
-    unit = _unit_of(loc)
+    unit = _unit_of(loc, root)
     got = f" (got {_num(value)})"
     bounds = {
         "greater_than": ("> ", "gt"),
@@ -906,7 +906,7 @@ def _describe_error(err: dict[str, Any]) -> str:
     if kind == "extra_forbidden":
         parent = loc[:-1]
         where = f"in [{_dotted(parent)}]" if parent else "at the top level"
-        keys = ", ".join(_allowed_keys(parent))
+        keys = ", ".join(_allowed_keys(parent, root))
         return f"{name}: unknown field; allowed {where}: {keys}"
     if kind == "literal_error":
         text = f"{name}: must be one of {ctx.get('expected', '?')}{got}"
@@ -914,7 +914,7 @@ def _describe_error(err: dict[str, Any]) -> str:
             text += _plugin_note()
         return text
     if kind in ("too_short", "too_long"):
-        info = _walk(loc)[1]
+        info = _walk(loc, root)[1]
         meta = {type(m).__name__: m for m in getattr(info, "metadata", [])}
         lo = getattr(meta.get("MinLen"), "min_length", ctx.get("min_length"))
         hi = getattr(meta.get("MaxLen"), "max_length", ctx.get("max_length"))
@@ -948,9 +948,11 @@ def _describe_error(err: dict[str, Any]) -> str:
     return f"{name}: {err.get('msg', 'invalid value')}{got}"
 
 
-def _from_validation_error(exc: ValidationError, prefix: str = "") -> ConfigError:
+def _from_validation_error(
+    exc: ValidationError, prefix: str = "", root: type[BaseModel] | None = None
+) -> ConfigError:
     errors = exc.errors(include_url=False)
-    parts = [_one_line(_describe_error(e)) for e in errors[:5]]
+    parts = [_one_line(describe_error(e, root)) for e in errors[:5]]
     if len(errors) > 5:
         parts.append(f"... and {len(errors) - 5} more")
     return ConfigError(prefix + "; ".join(parts))
@@ -1007,13 +1009,10 @@ def validate_config(data: dict[str, Any], *, source: str | None = None) -> RunCo
         model = model_for(data)
     except ConfigError as exc:
         raise ConfigError(prefix + str(exc)) from None
-    _ROOT.append(model)
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise _from_validation_error(exc, prefix) from None
-    finally:
-        _ROOT.pop()
+        raise _from_validation_error(exc, prefix, model) from None
 
 
 # ---------------------------------------------------------------------------
@@ -1117,11 +1116,11 @@ def _is_table_array(value: Any) -> bool:
     return isinstance(value, list) and bool(value) and all(isinstance(v, dict) for v in value)
 
 
-def _comment(loc: Sequence[Any], table: bool = False) -> list[str]:
+def _comment(loc: Sequence[Any], table: bool, root: type[BaseModel]) -> list[str]:
     """Comment lines with the description of the field at ``loc``."""
     import textwrap
 
-    _, info, _ = _walk(loc)
+    _, info, _ = _walk(loc, root)
     text = getattr(info, "description", None) if info is not None else None
     if not text:
         return []
@@ -1131,7 +1130,11 @@ def _comment(loc: Sequence[Any], table: bool = False) -> list[str]:
 
 
 def _toml_table(
-    data: dict[str, Any], loc: list[Any], lines: list[str], comments: bool = False
+    data: dict[str, Any],
+    loc: list[Any],
+    lines: list[str],
+    comments: bool = False,
+    root: type[BaseModel] | None = None,
 ) -> None:
     """Append the TOML of table ``data`` at ``loc`` (keys and list indices) to ``lines``."""
     header = ".".join(_toml_key(str(p)) for p in loc if not isinstance(p, int))
@@ -1139,7 +1142,7 @@ def _toml_table(
         if isinstance(value, dict) or _is_table_array(value):
             continue
         if comments:
-            lines.extend(_comment([*loc, key]))
+            lines.extend(_comment([*loc, key], False, root))
         if value is None:
             if comments:
                 lines.append(f"# {_toml_key(key)} is unset")
@@ -1150,16 +1153,16 @@ def _toml_table(
         if isinstance(value, dict):
             lines.append("")
             if comments:
-                lines.extend(_comment([*loc, key], table=True))
+                lines.extend(_comment([*loc, key], True, root))
             lines.append(f"[{sub_header}]")
-            _toml_table(value, [*loc, key], lines, comments)
+            _toml_table(value, [*loc, key], lines, comments, root)
         elif _is_table_array(value):
             for i, item in enumerate(value):
                 lines.append("")
                 if comments and i == 0:
-                    lines.extend(_comment([*loc, key], table=True))
+                    lines.extend(_comment([*loc, key], True, root))
                 lines.append(f"[[{sub_header}]]")
-                _toml_table(item, [*loc, key, i], lines, comments)
+                _toml_table(item, [*loc, key, i], lines, comments, root)
 
 
 def config_to_toml(cfg: RunConfig | dict[str, Any], comments: bool = False) -> str:
@@ -1179,11 +1182,8 @@ def config_to_toml(cfg: RunConfig | dict[str, Any], comments: bool = False) -> s
     """
     data = cfg.model_dump(mode="json") if isinstance(cfg, BaseModel) else cfg
     lines = ["# omnirobot run configuration (fully resolved)"]
-    _ROOT.append(type(cfg) if isinstance(cfg, BaseModel) else RunConfig)
-    try:
-        _toml_table(data, [], lines, comments)
-    finally:
-        _ROOT.pop()
+    root = type(cfg) if isinstance(cfg, BaseModel) else model_for(data)
+    _toml_table(data, [], lines, comments, root)
     return "\n".join(lines).strip("\n") + "\n"
 
 
@@ -1265,6 +1265,11 @@ def _set_path(root: dict[str, Any], parts: list[str], value: Any, key: str) -> N
     if parts == ["plant", "type"]:
         plant = root.setdefault("plant", {})
         if isinstance(plant, dict):
+            # another plant: its parameter tables start from its own defaults
+            if plant.get("type", "omni") != value:
+                root.pop("robot", None)
+                root.pop("model_error", None)
+                plant.pop("changes", None)
             plant["type"] = value
             return
     model: type[BaseModel] = model_for(root)

@@ -95,6 +95,7 @@ from omnirobot.experiments.config import (
     config_to_toml,
     load_config_data,
     set_field,
+    validate_config,
 )
 
 __all__ = [
@@ -369,19 +370,19 @@ def _join(parts: list[str]) -> str:
     return "; ".join(parts)
 
 
-def _run_config_error(exc: ValidationError, prefix: str) -> ConfigError:
-    """A RunConfig validation error with every message prefixed by the experiment key."""
+def _validate_run(data: dict[str, Any], prefix: str) -> RunConfig:
+    """A run configuration; every message of an error is prefixed by the experiment key."""
     from omnirobot.experiments import config as _config
 
-    parts = [prefix + one_line(_config._describe_error(e)) for e in exc.errors(include_url=False)]
-    return ConfigError(_join(parts))
-
-
-def _validate_run(data: dict[str, Any], prefix: str) -> RunConfig:
     try:
-        return RunConfig.model_validate(data)
+        model = _config.model_for(data)
+        return model.model_validate(data)
+    except ConfigError as exc:
+        raise ConfigError(prefix + str(exc)) from None
     except ValidationError as exc:
-        raise _run_config_error(exc, prefix) from None
+        errors = exc.errors(include_url=False)
+        parts = [prefix + one_line(_config.describe_error(e, model)) for e in errors]
+        raise ConfigError(_join(parts)) from None
 
 
 def _apply_set(data: dict[str, Any], items: dict[str, Any], prefix: str) -> dict[str, Any]:
@@ -666,7 +667,7 @@ def experiment_to_toml(cfg: ExperimentConfig) -> str:
     for cond in cfg.conditions:
         entry("conditions", cond, ("name", "label", "description", "paper"))
 
-    base = config_to_toml(RunConfig.model_validate(cfg.base), comments=True).splitlines()[1:]
+    base = config_to_toml(validate_config(cfg.base), comments=True).splitlines()[1:]
     lines.extend(["", "# base: the run configuration every run starts from"])
     for line in base:
         m = re.match(r"^(\[\[?)(.*)$", line)

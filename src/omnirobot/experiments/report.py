@@ -852,10 +852,10 @@ def assumptions(result: ExperimentResult) -> list[str]:
     """Every setting the paper does not fix, read from the resolved configuration
     (Markdown bullet items)."""
     from omnirobot.control import default_centres
-    from omnirobot.experiments.config import RunConfig
+    from omnirobot.experiments.config import validate_config
 
     exp = result.experiment.config
-    base = RunConfig.model_validate(exp.base)
+    base = validate_config(exp.base)
     ref, sim, ctrl, rbf, met = (
         base.reference,
         base.simulation,

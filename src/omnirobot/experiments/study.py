@@ -92,9 +92,9 @@ from typing import Any
 from omnirobot._version import __version__
 from omnirobot.errors import ConfigError, format_number, one_line
 from omnirobot.experiments.config import (
-    RunConfig,
     load_config_data,
     set_field,
+    validate_config,
 )
 from omnirobot.experiments.experiment import (
     NAME_PATTERN,
@@ -465,10 +465,11 @@ def _validate(data: dict[str, Any], prefix: str) -> dict[str, Any]:
     from omnirobot.experiments import config as _config
 
     try:
-        cfg = RunConfig.model_validate(data)
+        model = _config.model_for(data)
+        cfg = model.model_validate(data)
     except ValidationError as exc:
         errors = exc.errors(include_url=False)
-        parts = [one_line(_config._describe_error(e)) for e in errors[:3]]
+        parts = [one_line(_config.describe_error(e, model)) for e in errors[:3]]
         if len(errors) > 3:
             parts.append(f"... and {len(errors) - 3} more")
         raise ConfigError(prefix + "; ".join(parts)) from None
@@ -925,9 +926,13 @@ def _expand(
         values: dict[str, Any] = {}
         raw: dict[str, Any] = {}
         picks = {i: pos for block, pos in zip(blocks, combo, strict=True) for i in block}
-        for i, axis in enumerate(axes):
+        # plant.type first: it resets the plant's parameter tables that other axes set
+        for i in sorted(range(len(axes)), key=lambda i: axes[i].key != "plant.type"):
+            axis = axes[i]
             value = axis.values[picks[i]]
             _apply_axis(data, axis.key, value, ctx)
+        for i, axis in enumerate(axes):
+            value = axis.values[picks[i]]
             values[axis.column] = _cell_value(value, axis.dtype)
             raw[axis.column] = value
         text = ", ".join(f"{k} = {format_number(v)}" for k, v in raw.items())
@@ -1006,7 +1011,7 @@ def run_chunk(
     items: list[tuple[dict, Any, Scenario | None, str | None]] = []
     for run in payload["runs"]:
         try:
-            cfg = RunConfig.model_validate(run["config"])
+            cfg = validate_config(run["config"])
             plant, controller, reference, kw = cfg.build()
             # the resolved config goes with the run: its metrics options are applied
             scn = Scenario(
