@@ -42,7 +42,7 @@ import threading
 import time
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from omnirobot.sim import engine as _engine
+from omnirobot.sim.pool import WorkerPool
 from omnirobot.sim.result import (
     MeasurementNoise,
     SimulationDiverged,
@@ -404,13 +405,13 @@ def _run_processes(resolved, engines, keep, workers, progress) -> list[BatchRun]
         warnings.filterwarnings("ignore", message=".*fork.*", category=DeprecationWarning)
         _FORK_JOB = (resolved, engines, keep)  # inherited by the forked workers
         try:
-            ctx = multiprocessing.get_context("fork")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                futures = [(chunk, pool.submit(_child_chunk, chunk)) for chunk in chunks]
-                for chunk, fut in futures:
-                    try:
-                        runs.extend(fut.result())
-                    except Exception as exc:  # noqa: BLE001 - e.g. a worker died
+            with WorkerPool(workers, start_method="fork") as pool:
+                for outcome in pool.map(_child_chunk, chunks, keys=chunks):
+                    chunk = outcome.key
+                    if outcome.ok:
+                        runs.extend(outcome.value)
+                    else:  # e.g. a worker died
+                        exc = outcome.error
                         reason = f"worker process failed: {type(exc).__name__}: {exc}"
                         runs.extend(
                             BatchRun(
