@@ -32,7 +32,11 @@ compiles (or loads) the kernels of every registered controller on the omni robot
 The kernel is compiled without Numba's reference counting (``_nrt=False``: the loop
 allocates nothing), with NumPy's floating-point error model (a division by zero gives
 inf/nan as in Python), and releases the GIL (``nogil=True``), so batches can run on
-threads as well as on forked processes.
+threads as well as on forked processes.  Its specialisation also binds the plant's
+dimensions ``_N`` and ``_M`` as constants and ``_workspace`` to a work buffer on the
+kernel's own stack (:func:`_stack_workspace`): with constant offsets and sizes, the
+loops over coordinates unroll and LLVM keeps the state, the RK4 stages and the
+control step's values in registers, as a hand-written loop over scalars would.
 """
 
 from __future__ import annotations
@@ -233,6 +237,52 @@ class _Compiler:
 
 
 _COMPILER = _Compiler()
+_WORKSPACES: dict[int, Any] = {}
+# largest work buffer (floats) a compiled loop keeps on its stack; a plant with more
+# coordinates uses the caller's buffer
+_STACK_WORK_MAX = 4096
+
+
+def _stack_workspace(size: int):
+    """A Numba intrinsic ``workspace(work) -> buffer``: a C-contiguous float64 array of
+    ``size`` zeros on the stack of the compiled loop (``work`` only gives the type).
+
+    The loop's work values (state, measurement, reference, RK4 stages, ...) then live
+    in memory the compiler can see entirely: with the sizes compile-time constants and
+    the loops over coordinates unrolled, LLVM keeps them in registers, as a loop over
+    scalars would.  Bound to ``_workspace`` of :mod:`omnirobot.sim.loop`.
+    """
+    with _COMPILER.lock:
+        if size in _WORKSPACES:
+            return _WORKSPACES[size]
+        from llvmlite import ir
+        from numba.core import cgutils, types
+        from numba.extending import intrinsic
+        from numba.np.arrayobj import make_array, populate_array
+
+        arrty = types.Array(types.float64, 1, "C")
+
+        def codegen(context, builder, signature, args):
+            intp = context.get_value_type(types.intp)
+            double = context.get_value_type(types.float64)
+            # alloca in the entry block, zero-filled there (the loop calls this once)
+            storage = cgutils.alloca_once(builder, ir.ArrayType(double, size))
+            data = builder.gep(storage, [ir.Constant(intp, 0), ir.Constant(intp, 0)])
+            ary = make_array(arrty)(context, builder)
+            populate_array(ary, data=data, shape=[ir.Constant(intp, size)],
+                           strides=[ir.Constant(intp, 8)], itemsize=ir.Constant(intp, 8),
+                           meminfo=None)  # fmt: skip
+            return ary._getvalue()
+
+        def stack_workspace(typingctx, work):
+            return arrty(work), codegen
+
+        stack_workspace.__name__ = f"stack_workspace_{size}"
+        fn = intrinsic(stack_workspace)
+        _WORKSPACES[size] = fn
+        return fn
+
+
 _KERNELS: dict[tuple, Any] = {}
 _KERNEL_LOCK = threading.Lock()
 
@@ -253,37 +303,50 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
         functions = _tree([_loop.run_loop, _loop.control_step, cspec.law, pspec.accel,
                            nspec.drift, nspec.solve_input])  # fmt: skip
         tag = f"{pspec.name}_{cspec.name}_{nspec.name}_{int(cspec.uses_drift)}"
-        tag = "".join(ch if ch.isalnum() else "_" for ch in tag) + "_" + _source_hash(functions)
+        tag = "".join(ch if ch.isalnum() else "_" for ch in tag)
+        # this module's source too: the bindings and the stack workspace are made here
+        tag = f"{tag}_{_source_hash(functions + [_stack_workspace])}"
         step = _COMPILER.jit(
             _loop.control_step,
             {"_law": _COMPILER.jit(cspec.law), "_drift": _COMPILER.jit(nspec.drift),
              "_solve": _COMPILER.jit(nspec.solve_input), "_USES_DRIFT": bool(cspec.uses_drift)},
             qualname=f"control_step_{tag}",
         )  # fmt: skip
-        accel = _COMPILER.jit(_loop.accel_with_disturbance, {"_accel": _COMPILER.jit(pspec.accel)},
+        dims = {"_N": int(pspec.n), "_M": int(pspec.m)}
+        accel = _COMPILER.jit(_loop.accel_with_disturbance,
+                              {"_accel": _COMPILER.jit(pspec.accel), **dims},
                               qualname=f"accel_with_disturbance_{tag}")  # fmt: skip
-        rk4 = _COMPILER.jit(_loop.rk4_period, {"accel_with_disturbance": accel},
+        rk4 = _COMPILER.jit(_loop.rk4_period, {"accel_with_disturbance": accel, **dims},
                             qualname=f"rk4_period_{tag}")  # fmt: skip
-        kernel = _COMPILER.jit(_loop.run_loop, {"_control": step, "rk4_period": rk4},
+        saturate = _COMPILER.jit(_loop.saturate, dims, qualname=f"saturate_{tag}")
+        size = _loop.work_size(int(pspec.n), int(pspec.m))
+        workspace = (_stack_workspace(size) if size <= _STACK_WORK_MAX
+                     else _COMPILER.jit(_loop.python_workspace))  # fmt: skip
+        kernel = _COMPILER.jit(_loop.run_loop, {"_control": step, "rk4_period": rk4,
+                                                "saturate": saturate, "_workspace": workspace,
+                                                **dims},
                                qualname=f"run_loop_{tag}", inline="never")  # fmt: skip
         _KERNELS[key] = kernel
         return kernel
 
 
-def _python_loop(accel, control, disturbance=None):
-    """``run_loop`` as plain Python with ``_accel`` and ``_control`` bound; a user-defined
-    ``disturbance`` (not built in) is evaluated by calling it, ``d(t, k)``."""
-    ns = dict(vars(_loop))
+def _python_loop(accel, control, n: int, m: int, disturbance=None):
+    """``run_loop`` as plain Python with ``_accel``, ``_control`` and the dimensions bound;
+    a user-defined ``disturbance`` (not built in) is evaluated by calling it, ``d(t, k)``."""
+    ns = {**vars(_loop), "_N": n, "_M": m}
     bound = {**ns, "_accel": accel}
+    top = dict(ns)
     if disturbance is not None:
 
         def user_disturbance_at(tt, k, kind, par, rand, ridx, is_sum, out):
             out[:] = np.asarray(disturbance(tt, k), dtype=float)
 
         bound["disturbance_at"] = user_disturbance_at
+        top["has_disturbance"] = lambda kind: True
     accel_d = _copy(_loop.accel_with_disturbance, bound)
     rk4 = _copy(_loop.rk4_period, {**ns, "accel_with_disturbance": accel_d})
-    return _copy(_loop.run_loop, {**ns, "_control": control, "rk4_period": rk4})
+    top["saturate"] = _copy(_loop.saturate, ns)
+    return _copy(_loop.run_loop, {**top, "_control": control, "rk4_period": rk4})
 
 
 def _python_step(law, drift, solve, uses_drift: bool):
@@ -522,7 +585,7 @@ def prepare(
         step, lp, lw, nom = _python_controller_step(controller)
         pspec = _registered_plant(plant)
         accel = pspec.accel if pspec is not None else _object_accel(plant)
-        kernel = _python_loop(accel, step, accel_disturbance)
+        kernel = _python_loop(accel, step, n, m, accel_disturbance)
     args = (
         t_k, rq, rqd, rqdd, noise_arr, use_noise, float(dt), int(substeps),
         float(divergence_limit), pset, change_t, 0.0 if u_max is None else float(u_max),
@@ -549,13 +612,11 @@ def execute(prep: Prepared):
     S = np.empty((rows, n))
     Z = np.empty((rows, nz))
     fail = np.empty(2 * n + m)
-    work = np.zeros((17, n))
-    uwork = np.zeros((2, m))
-    pcur = np.zeros(prep.args[9].shape[1])
+    work = np.zeros(_loop.work_size(n, m))  # (a compiled loop uses its stack instead)
     zdot = np.zeros(nz)
     args = list(prep.args)
     args[22] = args[22].copy()  # z: updated in place
-    status, k = prep.kernel(*args, Q, QD, U, UC, S, Z, fail, work, uwork, pcur, zdot)
+    status, k = prep.kernel(*args, Q, QD, U, UC, S, Z, fail, work, zdot)
     if status != 0:
         labels = list(prep.plant.coordinate_names) + [
             f"{c}dot" for c in prep.plant.coordinate_names

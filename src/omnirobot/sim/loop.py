@@ -25,8 +25,11 @@ The functions here are plain Python over NumPy arrays and Numba-compilable.  The
 per (plant, controller, nominal model) by :mod:`omnirobot.sim.engine`: to the
 registered functions themselves for the readable Python path, to compiled copies of
 the same functions for the compiled engine.  So the two paths run the same
-arithmetic and agree to the bit by construction.  The loop allocates nothing: its
-work arrays come in as arguments.
+arithmetic and agree to the bit by construction.  ``_N`` and ``_M`` (the plant's
+coordinates and inputs) and ``_workspace`` are bound too: a compiled loop has them as
+constants and keeps its work buffer on its stack, so its loops over coordinates unroll
+and the values stay in registers.  The loop allocates nothing: its work arrays come in
+as arguments.
 """
 
 from __future__ import annotations
@@ -42,6 +45,30 @@ _drift = None
 _solve = None
 _law = None
 _USES_DRIFT = True
+# the plant's coordinates and inputs (compile-time constants of a compiled loop, so
+# its loops over coordinates unroll)
+_N = 0
+_M = 0
+
+
+def python_workspace(work):
+    """The loop's work buffer: on the Python path, ``work`` itself.  A compiled loop
+    binds ``_workspace`` to a buffer of the same size on its own stack (never seen by
+    the caller), which lets the compiler keep those values in registers."""
+    return work
+
+
+_workspace = python_workspace
+
+#: rows of ``_N`` floats in the work buffer (then two rows of ``_M``), see
+#: :func:`work_size`
+WORK_ROWS = 17
+
+
+def work_size(n, m):
+    """Length of the flat work buffer of :func:`run_loop` for ``n`` coordinates and
+    ``m`` inputs."""
+    return WORK_ROWS * n + 2 * m
 
 
 def params_index(change_t, tk, dt):
@@ -55,9 +82,14 @@ def params_index(change_t, tk, dt):
     return idx
 
 
+def has_disturbance(kind):
+    """Whether the encoded disturbance has parts (without, ``d = 0`` is not evaluated)."""
+    return kind.shape[0] > 0
+
+
 def saturate(uc, u_max, has_umax, u):
     """``u <- clip(uc, -u_max, u_max)`` (NaN passes through, as in ``np.clip``)."""
-    for i in range(u.shape[0]):
+    for i in range(_M):
         v = uc[i]
         if has_umax:
             if v < -u_max:
@@ -75,86 +107,95 @@ def control_step(t, q, qd, r, rd, rdd, z, nom, lp, lw, fn, a, s, zdot, uc):
     _solve(q, a, nom, uc)
 
 
-def accel_with_disturbance(tt, k, q, qd, u, p, dkind, dpar, drand, dridx, dsum, d, acc):
-    """``acc <- f(q, qd) + G(q) u + d(tt)`` of the true plant."""
-    disturbance_at(tt, k, dkind, dpar, drand, dridx, dsum, d)
+def accel_with_disturbance(tt, k, q, qd, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
+                           acc):  # fmt: skip
+    """``acc <- f(q, qd) + G(q) u + d(tt)`` of the true plant; ``dist`` false: no parts,
+    ``d`` keeps the zeros the loop put there."""
+    if dist:
+        disturbance_at(tt, k, dkind, dpar, drand, dridx, dsum, d)
     _accel(q, qd, u, p, acc)
-    for i in range(acc.shape[0]):
+    for i in range(_N):
         acc[i] = acc[i] + d[i]
 
 
-def rk4_period(tk, k, h, substeps, q, qd, u, p, dkind, dpar, drand, dridx, dsum, d, qs,
-               v2, v3, v4, a1, a2, a3, a4):  # fmt: skip
+def rk4_period(tk, k, h, substeps, q, qd, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
+               qs, v2, v3, v4, a1, a2, a3, a4):  # fmt: skip
     """Step 5: ``substeps`` classic RK4 steps of ``h`` over period ``k``, input held."""
-    n = q.shape[0]
     hs = 0.5 * h
     h6 = h / 6.0
     for m in range(substeps):
         ts = tk + m * h
         th = ts + 0.5 * h
-        accel_with_disturbance(ts, k, q, qd, u, p, dkind, dpar, drand, dridx, dsum, d, a1)
-        for i in range(n):
+        accel_with_disturbance(ts, k, q, qd, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
+                               a1)  # fmt: skip
+        for i in range(_N):
             qs[i] = q[i] + hs * qd[i]
             v2[i] = qd[i] + hs * a1[i]
-        accel_with_disturbance(th, k, qs, v2, u, p, dkind, dpar, drand, dridx, dsum, d, a2)
-        for i in range(n):
+        accel_with_disturbance(th, k, qs, v2, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
+                               a2)  # fmt: skip
+        for i in range(_N):
             qs[i] = q[i] + hs * v2[i]
             v3[i] = qd[i] + hs * a2[i]
-        accel_with_disturbance(th, k, qs, v3, u, p, dkind, dpar, drand, dridx, dsum, d, a3)
-        for i in range(n):
+        accel_with_disturbance(th, k, qs, v3, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
+                               a3)  # fmt: skip
+        for i in range(_N):
             qs[i] = q[i] + h * v3[i]
             v4[i] = qd[i] + h * a3[i]
-        accel_with_disturbance(ts + h, k, qs, v4, u, p, dkind, dpar, drand, dridx, dsum, d, a4)
-        for i in range(n):
+        accel_with_disturbance(ts + h, k, qs, v4, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
+                               a4)  # fmt: skip
+        for i in range(_N):
             q[i] = q[i] + h6 * (((qd[i] + 2.0 * v2[i]) + 2.0 * v3[i]) + v4[i])
             qd[i] = qd[i] + h6 * (((a1[i] + 2.0 * a2[i]) + 2.0 * a3[i]) + a4[i])
 
 
 def run_loop(t, rq, rqd, rqdd, noise, use_noise, dt, substeps, limit,
              pset, change_t, u_max, has_umax, dkind, dpar, drand, dridx, dsum,
-             nom, lp, lw, x0, z, Q, QD, U, UC, S, Z, fail, work, uwork, pcur, zdot):  # fmt: skip
+             nom, lp, lw, x0, z, Q, QD, U, UC, S, Z, fail, work, zdot):  # fmt: skip
     """The loop of the module docstring for one run; fills ``Q .. Z`` row by row.
 
     ``x0`` (2n,) is the initial state, ``z`` (nz,) the controller's initial states
-    (updated in place).  Work arrays: ``work`` (17, n), ``uwork`` (2, m), ``pcur``
-    (the plant's parameter vector), ``zdot`` (nz,).  Returns ``(0, N)`` on success,
-    ``(1, k)`` if the state left the bounded region while integrating period ``k``
-    (``fail`` then holds the state and the applied input).
+    (updated in place), ``pset`` the plant's parameter vectors (initial, then after
+    each change).  Work arrays: ``work`` (:func:`work_size` floats), ``zdot`` (nz,).
+    Returns ``(0, N)`` on success, ``(1, k)`` if the state left the bounded region
+    while integrating period ``k`` (``fail`` then holds the state and the applied
+    input).
     """
     rows = t.shape[0]
     n_periods = rows - 1
-    n = work.shape[1]
-    m = uwork.shape[1]
+    n = _N
+    m = _M
     nz = z.shape[0]
     h = dt / substeps
-    # views of the work arrays, made once
-    q = work[0]
-    qd = work[1]
-    qm = work[2]
-    qdm = work[3]
-    r = work[4]
-    rd = work[5]
-    rdd = work[6]
-    fn = work[7]
-    a = work[8]
-    s = work[9]
-    d = work[10]
-    qs = work[11]
-    v2 = work[12]
-    v3 = work[13]
-    v4 = work[14]
-    a1 = work[15]
-    a2 = work[16]
-    uc = uwork[0]
-    u = uwork[1]
+    dist = has_disturbance(dkind)
+    # views of the work buffer, made once (constant offsets in a compiled loop)
+    buf = _workspace(work)
+    q = buf[0:n]
+    qd = buf[n : 2 * n]
+    qm = buf[2 * n : 3 * n]
+    qdm = buf[3 * n : 4 * n]
+    r = buf[4 * n : 5 * n]
+    rd = buf[5 * n : 6 * n]
+    rdd = buf[6 * n : 7 * n]
+    fn = buf[7 * n : 8 * n]
+    a = buf[8 * n : 9 * n]
+    s = buf[9 * n : 10 * n]
+    d = buf[10 * n : 11 * n]
+    qs = buf[11 * n : 12 * n]
+    v2 = buf[12 * n : 13 * n]
+    v3 = buf[13 * n : 14 * n]
+    v4 = buf[14 * n : 15 * n]
+    a1 = buf[15 * n : 16 * n]
+    a2 = buf[16 * n : 17 * n]
+    uc = buf[17 * n : 17 * n + m]
+    u = buf[17 * n + m : 17 * n + 2 * m]
     a3 = fn  # fn and a are free while the plant is integrated
     a4 = a
     for i in range(n):
         q[i] = x0[i]
         qd[i] = x0[n + i]
         s[i] = 0.0
-    for j in range(pcur.shape[0]):
-        pcur[j] = pset[0, j]
+        d[i] = 0.0
+    p = pset[0]
     current = 0
     for k in range(rows):
         tk = t[k]
@@ -195,10 +236,9 @@ def run_loop(t, rq, rqd, rqdd, noise, use_noise, dt, substeps, limit,
             idx = params_index(change_t, tk, dt)
             if idx != current:
                 current = idx
-                for j in range(pcur.shape[0]):
-                    pcur[j] = pset[idx, j]
+                p = pset[idx]
         # 5. hold u_k, RK4 over the period
-        rk4_period(tk, k, h, substeps, q, qd, u, pcur, dkind, dpar, drand, dridx, dsum, d,
+        rk4_period(tk, k, h, substeps, q, qd, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
                    qs, v2, v3, v4, a1, a2, a3, a4)  # fmt: skip
         # divergence: a state not finite or beyond the limit, or an input not finite
         bad = False
