@@ -267,6 +267,9 @@ def _stack_workspace(size: int):
             double = context.get_value_type(types.float64)
             # alloca in the entry block, zero-filled there (the loop calls this once)
             storage = cgutils.alloca_once(builder, ir.ArrayType(double, size))
+            # zeros, as the Python path's buffer: a law that leaves an output entry
+            # unwritten reads the same 0.0 on both paths
+            cgutils.memset(builder, storage, ir.Constant(intp, 8 * size), 0)
             data = builder.gep(storage, [ir.Constant(intp, 0), ir.Constant(intp, 0)])
             ary = make_array(arrty)(context, builder)
             populate_array(ary, data=data, shape=[ir.Constant(intp, size)],
