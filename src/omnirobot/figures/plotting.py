@@ -340,7 +340,14 @@ def _weight_unit(result: SimulationResult, net: str) -> str:
         return ("1/s", "-", "1/s")[(int(net[1:]) - 1) % 3]
     if form == "unstructured" and net[:1] == "w" and net[1:].isdigit():
         return ("m/s$^2$", "m/s$^2$", "rad/s$^2$")[(int(net[1:]) - 1) % 3]
+    if isinstance(ctrl, dict) and ctrl.get("type") == "super-twisting":
+        return "m/s$^2$, rad/s$^2$"  # v, the integral of -k2 sign(S): an acceleration
     return "-"
+
+
+def _state_axis_label(net: str, unit: str) -> str:
+    """``Weight (unit)`` for the nets of RBF weights, ``State (unit)`` for others."""
+    return f"{'State' if net == 'z' else 'Weight'} ({unit})"
 
 
 def _weight_label(lab: str) -> str:
@@ -507,7 +514,7 @@ def plot_result(result: SimulationResult, fig: Figure | None = None) -> Figure:
             ax = fig.add_subplot(gs[3, g])
             for j, (col, lab) in enumerate(zip(cols, labs, strict=True)):
                 _plot_t(ax, t, z[:, col], _style(j), label=_weight_label(lab), stagger=_stagger(j))
-            _finish_axes(ax, "Time (s)", f"Weight ({_weight_unit(result, net)})")
+            _finish_axes(ax, "Time (s)", _state_axis_label(net, _weight_unit(result, net)))
             _axes_legend(ax, ncols=3)
     for ax in fig.axes:
         if ax is not fig.axes[0]:
@@ -865,20 +872,17 @@ def _fig_weights(items, title) -> Figure | None:
             if g >= len(groups):
                 ax.axis("off")
                 continue
-            net, cols, _labs = groups[g]
+            net, cols, labs = groups[g]
             n_units = max(n_units, len(cols))
             for j, col in enumerate(cols):
                 _plot_t(ax, t, z[:, col], _style(j), stagger=_stagger(j))
-            unit = _weight_unit(res, net)
-            _finish_axes(
-                ax,
-                "Time (s)" if r == n - 1 else None,
-                f"{lab}\nWeight ({unit})" if g == 0 else f"Weight ({unit})",
-            )
+            text = _state_axis_label(net, _weight_unit(res, net))
+            _finish_axes(ax, "Time (s)" if r == n - 1 else None,
+                         f"{lab}\n{text}" if g == 0 else text)  # fmt: skip
             if net != "z":
                 _title(ax, f"Net {net[1:]}: $w_{{{net[1:]},j}}$")
-            else:
-                _title(ax, "Adaptive states")
+            else:  # markers in the order of the labels (the legend's "unit j")
+                _title(ax, "States: " + ", ".join(labs))
             ax.set_xlim(t[0], t[-1])
     handles = [_handle(_style(j)) for j in range(n_units)]
     _figure_legend(fig, handles, [f"unit $j={j + 1}$" for j in range(n_units)])
