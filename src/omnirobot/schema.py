@@ -16,7 +16,11 @@ from typing import Annotated, Any
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 __all__ = [
+    "ACCEL_UNITS",
+    "AXES",
     "NonNegativeVec3",
+    "POSE_UNITS",
+    "VELOCITY_UNITS",
     "Point2",
     "Pose3",
     "PositiveVec3",
@@ -76,6 +80,13 @@ def _as_list(value: Any) -> Any:
     value = plain(value)
     return [plain(v) for v in value] if isinstance(value, list) else value
 
+
+#: the coordinates of the three-coordinate robots the configuration tables describe
+#: (the per-axis vectors below have one entry each), and their units
+AXES = ("x", "y", "phi")
+POSE_UNITS = ("m", "m", "rad")
+VELOCITY_UNITS = ("m/s", "m/s", "rad/s")
+ACCEL_UNITS = ("m/s^2", "m/s^2", "rad/s^2")
 
 _Positive = Annotated[float, Field(gt=0)]
 _NonNegative = Annotated[float, Field(ge=0)]

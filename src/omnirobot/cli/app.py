@@ -28,6 +28,7 @@ import typer
 from omnirobot import registry
 from omnirobot._version import __version__
 from omnirobot.errors import one_line
+from omnirobot.schema import AXES, POSE_UNITS
 
 app = typer.Typer(
     name="omnirobot",
@@ -39,8 +40,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-AXES = ("x", "y", "phi")
-AXIS_UNITS = {"x": "m", "y": "m", "phi": "rad"}
+AXIS_UNITS = dict(zip(AXES, POSE_UNITS, strict=True))
 DEMO_REFERENCES = ("circle", "rose", "astroid", "eight")
 DEMO_CONTROLLERS = ("smc", "asmc-rbf")
 

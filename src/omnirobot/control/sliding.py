@@ -18,13 +18,12 @@ from typing import Literal
 import numpy as np
 
 from omnirobot.control.base import Controller, gains_of, per_axis
-from omnirobot.schema import NonNegativeVec3, PositiveVec3, Table, setting
+from omnirobot.schema import ACCEL_UNITS, NonNegativeVec3, PositiveVec3, Table, setting
 
 __all__ = ["SWITCHING", "SlidingConfig", "SurfaceConfig", "switch", "surface"]
 
 #: switching functions: name -> the code the laws read
 SWITCHING = {"sign": 0, "sat": 1, "tanh": 2}
-AXIS_ACCEL_UNITS = ("m/s^2", "m/s^2", "rad/s^2")
 
 
 def switch(s, kind, boundary):
@@ -70,7 +69,7 @@ class SlidingConfig(SurfaceConfig):
     eta: NonNegativeVec3 = setting(
         factory=lambda: [20.0, 20.0, 20.0],
         doc="Switching gains (smc, asmc-rbf; paper: 20, 20, 20).",
-        unit=AXIS_ACCEL_UNITS,
+        unit=ACCEL_UNITS,
         allowed="three numbers >= 0 (or one, used for all axes)",
     )
     switching: Literal["sign", "sat", "tanh"] = setting(

@@ -30,9 +30,9 @@ from typing import Literal, NamedTuple
 import numpy as np
 
 from omnirobot.control.base import Controller, gains_of, per_axis
-from omnirobot.control.sliding import AXIS_ACCEL_UNITS, SurfaceConfig, surface
+from omnirobot.control.sliding import SurfaceConfig, surface
 from omnirobot.registry import ControllerSpec, register
-from omnirobot.schema import NonNegativeVec3, setting
+from omnirobot.schema import ACCEL_UNITS, NonNegativeVec3, setting
 
 __all__ = ["SuperTwistingConfig", "SuperTwistingController"]
 
@@ -53,7 +53,7 @@ class SuperTwistingConfig(SurfaceConfig):
     k2: NonNegativeVec3 = setting(
         factory=lambda: [22.0, 22.0, 22.0],
         doc="Gain of the integral v' = -k2 sign(S) (super-twisting; 1.1 C for C = 20).",
-        unit=tuple(u.replace("^2", "^3") for u in AXIS_ACCEL_UNITS),
+        unit=tuple(u.replace("^2", "^3") for u in ACCEL_UNITS),
         allowed="three numbers >= 0 (or one, used for all axes)",
     )
 

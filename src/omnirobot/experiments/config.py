@@ -43,7 +43,17 @@ from omnirobot import registry
 from omnirobot.errors import ConfigError
 from omnirobot.errors import format_number as _num
 from omnirobot.errors import one_line as _one_line
-from omnirobot.schema import NonNegativeVec3, Point2, Pose3, Table, Vec3, setting
+from omnirobot.schema import (
+    ACCEL_UNITS,
+    POSE_UNITS,
+    VELOCITY_UNITS,
+    NonNegativeVec3,
+    Point2,
+    Pose3,
+    Table,
+    Vec3,
+    setting,
+)
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -74,9 +84,6 @@ __all__ = [
     "validate_config",
 ]
 
-AXIS_ACCEL_UNITS = ("m/s^2", "m/s^2", "rad/s^2")
-POSE_UNITS = ("m", "m", "rad")
-VELOCITY_UNITS = ("m/s", "m/s", "rad/s")
 
 
 # ---------------------------------------------------------------------------
@@ -134,13 +141,13 @@ class DisturbanceConfig(Table):
     value: Vec3 = setting(
         factory=lambda: [0.0, 0.0, 0.0],
         doc="Constant disturbance (kind 'constant').",
-        unit=AXIS_ACCEL_UNITS,
+        unit=ACCEL_UNITS,
         allowed="three finite numbers (or one, used for all axes)",
     )
     amplitude: Vec3 = setting(
         factory=lambda: [0.0, 0.0, 0.0],
         doc="Amplitude of the sinusoid (kind 'sinusoid').",
-        unit=AXIS_ACCEL_UNITS,
+        unit=ACCEL_UNITS,
         allowed="three finite numbers (or one, used for all axes)",
     )
     frequency: NonNegativeVec3 = setting(
@@ -159,7 +166,7 @@ class DisturbanceConfig(Table):
         factory=lambda: [0.0, 0.0, 0.0],
         doc="Standard deviation of the white disturbance, constant over each control "
         "period (kind 'random').",
-        unit=AXIS_ACCEL_UNITS,
+        unit=ACCEL_UNITS,
         allowed="three numbers >= 0 (or one, used for all axes)",
     )
 

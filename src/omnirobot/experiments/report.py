@@ -42,6 +42,7 @@ from omnirobot.experiments.claims import (
 )
 from omnirobot.experiments.markdown import markdown_to_html, md_table
 from omnirobot.experiments.paper import PAPER_TABLES, TABLE_NUMBERS, paper_value
+from omnirobot.schema import AXES
 
 if TYPE_CHECKING:  # pragma: no cover
     from omnirobot.experiments.experiment import ExperimentResult, RunRecord
@@ -62,7 +63,6 @@ __all__ = [
     "write_report",
 ]
 
-AXES = ("x", "y", "phi")
 ROW_LABELS = {"x": "x_w", "y": "y_w", "phi": "phi_w"}
 UNITS = {"x": "m", "y": "m", "phi": "rad"}
 INDICATORS = ("POT", "e_ss", "t_ss")

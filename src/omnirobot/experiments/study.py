@@ -102,6 +102,7 @@ from omnirobot.experiments.experiment import (
     local_timestamp,
     shipped_files,
 )
+from omnirobot.schema import AXES
 
 __all__ = [
     "AXIS_SHORTHANDS",
@@ -158,7 +159,6 @@ AXIS_METRICS = (
 )
 #: metrics of the control input: name -> number of channels (None: a single value)
 CONTROL_METRICS = {"energy": None, "chattering_index": 3, "max_abs": 3, "rms": 3}
-POSE_AXES = ("x", "y", "phi")
 DEFAULT_KEEP = ("POT", "e_ss", "t_ss", "rmse")
 BASE_COLUMNS = ("run_id", "index")
 RUN_COLUMNS = ("seed", "status", "reason")
@@ -568,11 +568,11 @@ def _parse_keep(keep: Any) -> tuple[list[str], list[str]]:
 
 def _metric_columns(name: str) -> list[str] | None:
     if name in AXIS_METRICS:
-        return [f"{name}_{ax}" for ax in POSE_AXES]
+        return [f"{name}_{ax}" for ax in AXES]
     if name in CONTROL_METRICS:
         n = CONTROL_METRICS[name]
         return [name] if n is None else [f"{name}_u{j + 1}" for j in range(n)]
-    for ax in POSE_AXES:
+    for ax in AXES:
         if name.endswith("_" + ax) and name[: -len(ax) - 1] in AXIS_METRICS:
             return [name]
     m = re.fullmatch(r"(.+)_u([123])", name)

@@ -34,6 +34,7 @@ from matplotlib.ticker import ScalarFormatter
 
 from omnirobot.analysis.metrics import reaching_time
 from omnirobot.io import atomic_write
+from omnirobot.schema import AXES, POSE_UNITS, VELOCITY_UNITS
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
@@ -78,10 +79,10 @@ _REF_STYLE: dict[str, Any] = {
     "zorder": 5,
 }
 _GRID: dict[str, Any] = {"color": "0.85", "linewidth": 0.5, "linestyle": "-"}
-_NAMES = ("x", "y", "phi")
+_NAMES = AXES
 _TEX = {"x": "x", "y": "y", "phi": r"\varphi"}
-_POSE_UNITS = ("m", "m", "rad")
-_RATE_UNITS = ("m/s", "m/s", "rad/s")
+_POSE_UNITS = POSE_UNITS
+_RATE_UNITS = VELOCITY_UNITS
 
 
 # --------------------------------------------------------------------------

@@ -21,7 +21,7 @@ import numpy as np
 
 from omnirobot.plant.base import PhysicalParams, Plant
 from omnirobot.registry import PlantSpec, register
-from omnirobot.schema import setting
+from omnirobot.schema import AXES, POSE_UNITS, setting
 
 __all__ = ["OmniRobot", "RobotParams", "WHEEL_ANGLES", "omni_coefficients"]
 
@@ -294,8 +294,8 @@ OmniRobot.spec = SPEC = register(
         accel=accel,
         drift=drift,
         solve_input=solve_input,
-        coordinate_names=("x", "y", "phi"),
-        coordinate_units=("m", "m", "rad"),
+        coordinate_names=AXES,
+        coordinate_units=POSE_UNITS,
         input_names=("u1", "u2", "u3"),
         input_unit="V",
         description="three-wheeled omnidirectional robot, eq. (1) of the paper",
