@@ -81,6 +81,9 @@ __all__ = [
     "run_config",
     "run_config_class",
     "set_field",
+    "toml_key",
+    "toml_string",
+    "toml_value",
     "validate_config",
 ]
 
@@ -1072,11 +1075,11 @@ def load_config(path: str | Path) -> RunConfig:
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
-def _toml_key(key: str) -> str:
-    return key if _BARE_KEY.match(key) else _toml_string(key)
+def toml_key(key: str) -> str:
+    return key if _BARE_KEY.match(key) else toml_string(key)
 
 
-def _toml_string(text: str) -> str:
+def toml_string(text: str) -> str:
     out = ['"']
     for ch in text:
         code = ord(ch)
@@ -1098,7 +1101,7 @@ def _toml_string(text: str) -> str:
     return "".join(out)
 
 
-def _toml_value(value: Any) -> str:
+def toml_value(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, int):
@@ -1110,11 +1113,11 @@ def _toml_value(value: Any) -> str:
             return "inf" if value > 0 else "-inf"
         return repr(value)
     if isinstance(value, str):
-        return _toml_string(value)
+        return toml_string(value)
     if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml_value(v) for v in value if v is not None) + "]"
+        return "[" + ", ".join(toml_value(v) for v in value if v is not None) + "]"
     if isinstance(value, dict):
-        items = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items() if v is not None]
+        items = [f"{toml_key(k)} = {toml_value(v)}" for k, v in value.items() if v is not None]
         return "{" + ", ".join(items) + "}"
     raise TypeError(f"cannot write {type(value).__name__} as TOML")
 
@@ -1144,7 +1147,7 @@ def _toml_table(
     root: type[BaseModel] | None = None,
 ) -> None:
     """Append the TOML of table ``data`` at ``loc`` (keys and list indices) to ``lines``."""
-    header = ".".join(_toml_key(str(p)) for p in loc if not isinstance(p, int))
+    header = ".".join(toml_key(str(p)) for p in loc if not isinstance(p, int))
     for key, value in data.items():
         if isinstance(value, dict) or _is_table_array(value):
             continue
@@ -1152,11 +1155,11 @@ def _toml_table(
             lines.extend(_comment([*loc, key], False, root))
         if value is None:
             if comments:
-                lines.append(f"# {_toml_key(key)} is unset")
+                lines.append(f"# {toml_key(key)} is unset")
             continue
-        lines.append(f"{_toml_key(key)} = {_toml_value(value)}")
+        lines.append(f"{toml_key(key)} = {toml_value(value)}")
     for key, value in data.items():
-        sub_header = f"{header}.{_toml_key(key)}" if header else _toml_key(key)
+        sub_header = f"{header}.{toml_key(key)}" if header else toml_key(key)
         if isinstance(value, dict):
             lines.append("")
             if comments:

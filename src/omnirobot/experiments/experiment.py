@@ -634,7 +634,7 @@ def experiment_to_toml(cfg: ExperimentConfig) -> str:
 
     ``base`` is written fully resolved, every field commented with its unit and range.
     """
-    from omnirobot.experiments.config import _toml_key, _toml_string, _toml_value
+    from omnirobot.experiments.config import toml_key, toml_string, toml_value
 
     lines = [
         f"# omnirobot experiment {cfg.name!r} (fully resolved; omnirobot {__version__})",
@@ -642,25 +642,25 @@ def experiment_to_toml(cfg: ExperimentConfig) -> str:
         "# base + the condition's set + reference.type + the controller's set + simulation.seed.",
         "# `set` keys are dotted run-configuration keys; `--set KEY=VALUE` applies to base.",
         "",
-        f"name = {_toml_string(cfg.name)}",
-        f"description = {_toml_string(cfg.description)}",
-        f"references = {_toml_value(list(cfg.references))}",
-        f"seeds = {_toml_value(list(cfg.seeds))}",
+        f"name = {toml_string(cfg.name)}",
+        f"description = {toml_string(cfg.description)}",
+        f"references = {toml_value(list(cfg.references))}",
+        f"seeds = {toml_value(list(cfg.seeds))}",
         "",
         "[outputs]",
-        f"figures = {_toml_value(cfg.outputs.figures)}",
-        f"formats = {_toml_value(list(cfg.outputs.formats))}",
-        f"mat = {_toml_value(cfg.outputs.mat)}",
+        f"figures = {toml_value(cfg.outputs.figures)}",
+        f"formats = {toml_value(list(cfg.outputs.formats))}",
+        f"mat = {toml_value(cfg.outputs.mat)}",
     ]
 
     def entry(kind: str, spec: _SetMixin, keys: Sequence[str]) -> None:
         lines.extend(["", f"[[{kind}]]"])
         for key in keys:
-            lines.append(f"{key} = {_toml_value(getattr(spec, key))}")
+            lines.append(f"{key} = {toml_value(getattr(spec, key))}")
         if spec.set:
             lines.extend(["", f"[{kind}.set]"])
             for key, value in spec.set.items():
-                lines.append(f"{_toml_key(key)} = {_toml_value(value)}")
+                lines.append(f"{toml_key(key)} = {toml_value(value)}")
 
     for ctrl in cfg.controllers:
         entry("controllers", ctrl, ("name", "label", "paper"))

@@ -970,9 +970,9 @@ def _noise_text(result: ExperimentResult, condition: str) -> str:
 def _set_text(items: dict[str, Any]) -> str:
     if not items:
         return "(base only)"
-    from omnirobot.experiments.config import _toml_value
+    from omnirobot.experiments.config import toml_value
 
-    return "; ".join(f"`{k} = {_toml_value(v)}`" for k, v in items.items())
+    return "; ".join(f"`{k} = {toml_value(v)}`" for k, v in items.items())
 
 
 def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[Claim]) -> str:
