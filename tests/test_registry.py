@@ -246,3 +246,14 @@ def test_unsupported_reasons_name_the_part():
                                                                  om.SlidingModeController())
     ctrl = om.SlidingModeController(model=Puck(), k=1.0, eta=1.0)
     assert "coordinates" in engine.unsupported_reason(om.OmniRobot(), ctrl)
+
+
+def test_resolved_configuration_holds_only_the_controllers_own_fields():
+    """A study's run id hashes ``RunConfig.resolved()``: the fields of the active
+    controller only, so a plug-in controller's fields (installed or not) change nothing."""
+    cfg = validate_config({"controller": {"type": "super-twisting"}})
+    assert set(cfg.resolved()["controller"]) == {"type", "k", "k1", "k2"}
+    full = cfg.model_dump(mode="json")["controller"]
+    assert {"eta", "rbf", "kp"} <= set(full)  # the merged table holds every controller's
+    again = validate_config(cfg.resolved())
+    assert again.build()[1].describe() == cfg.build()[1].describe()

@@ -627,6 +627,15 @@ class _RunConfigBase(Table):
         Parameters of the quality indicators.
     """
 
+    def resolved(self) -> dict[str, Any]:
+        """The configuration as JSON with the ``[controller]`` table cut to the fields its
+        ``type`` reads: what identifies a run (a study hashes it), whatever other
+        controllers (plug-ins) are installed."""
+        data = self.model_dump(mode="json")
+        own = registry.controller_spec(self.controller.type).config.model_fields
+        data["controller"] = {k: v for k, v in data["controller"].items() if k in own}
+        return data
+
     def build(self) -> tuple[Any, Any, Any, dict[str, Any]]:
         """The objects of one run.
 

@@ -45,9 +45,11 @@ whole design is expanded and every run's configuration validated before anything
 written; every problem is a :class:`~omnirobot.experiments.config.ConfigError` with one line that
 names the key in the study file, e.g. ``axes[1].key: model_error.Q: unknown field ...``.
 
-Each run has a stable ``run_id``, a hash of its resolved configuration, and the study
-a hash of its resolved content (base, axes and their values, seeds, metrics,
-time-series selection).  :func:`run_study` writes::
+Each run has a stable ``run_id``, a hash of its resolved configuration
+(``RunConfig.resolved()``: the ``[controller]`` table cut to the fields of its type,
+so that installing a plug-in controller changes no run id), and the study a hash of
+its resolved content (base, axes and their values, seeds, metrics, time-series
+selection).  :func:`run_study` writes::
 
     DIR/study.json              the resolved study, its hash, versions
     DIR/rows/part-00000.parquet one file per finished chunk of runs (atomic writes)
@@ -477,7 +479,7 @@ def _validate(data: dict[str, Any], prefix: str) -> dict[str, Any]:
         cfg.build()
     except ConfigError as exc:
         raise ConfigError(prefix + str(exc)) from None
-    return cfg.model_dump(mode="json")
+    return cfg.resolved()
 
 
 def shipped_studies() -> list[str]:
