@@ -1,4 +1,4 @@
-"""Tests of omnirobot.analysis.metrics (NOTES.md section 5)."""
+"""Tests of omnirobot.analysis.metrics (docs/conventions.md §5)."""
 
 from __future__ import annotations
 

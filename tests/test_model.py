@@ -1,4 +1,4 @@
-"""The plant model against the wheel-level physics and the numbers of NOTES §1."""
+"""The plant model against the wheel-level physics and the numbers of docs/conventions.md §1."""
 
 import numpy as np
 import pytest
@@ -54,7 +54,7 @@ def random_params(rng):
 
 
 def test_coefficients_match_notes():
-    # NOTES §1 prints the coefficients to 6 significant figures: compare at 5e-6 relative.
+    # conventions §1 prints the coefficients to 6 significant figures: compare at 5e-6 relative.
     a1, a2, a3, b1, b2 = RobotParams().coefficients()
     np.testing.assert_allclose(
         [a1, a2, a3, b1, b2], [-7.60419, 0.848578, -2.05051, 0.147280, 0.223117], rtol=5e-6

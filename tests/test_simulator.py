@@ -1,4 +1,4 @@
-"""The sampled-data loop of NOTES §3: integration accuracy, sliding-mode properties,
+"""The sampled-data loop of docs/conventions.md §3: integration accuracy, sliding-mode properties,
 noise rules, divergence, adaptation."""
 
 import numpy as np
