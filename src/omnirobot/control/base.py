@@ -54,7 +54,8 @@ def per_axis(name: str, value: Any, n: int, *, strict: bool = True, positive: bo
         bad |= (arr <= 0) if strict else (arr < 0)
     if np.any(bad):
         rel = (" and > 0" if strict else " and >= 0") if positive else ""
-        raise ValueError(f"{name}: every entry must be finite{rel}, got {value!r}")
+        shown = np.asarray(value).tolist() if isinstance(value, np.ndarray) else value
+        raise ValueError(f"{name}: every entry must be finite{rel}, got {shown!r}")
     return arr
 
 

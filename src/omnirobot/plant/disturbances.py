@@ -23,14 +23,12 @@ import numpy as np
 def _vec3(name: str, value: float | Sequence[float], *, nonneg: bool = False) -> np.ndarray:
     """One entry per coordinate: a single number is the same on the three axes of the
     omni robot (x, y, phi); give an array for a plant with another number of
-    coordinates."""
+    coordinates.  Validated by :func:`omnirobot.control.base.per_axis`."""
+    from omnirobot.control.base import per_axis
+
     arr = np.asarray(value, dtype=float)
-    arr = np.broadcast_to(arr, (3,)).copy() if arr.ndim == 0 else arr.ravel().copy()
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: must be finite, got {value!r}")
-    if nonneg and np.any(arr < 0):
-        raise ValueError(f"{name}: must be >= 0, got {value!r}")
-    return arr
+    n = 3 if arr.ndim == 0 else arr.size
+    return per_axis(name, arr.ravel() if arr.ndim else arr, n, strict=False, positive=nonneg)
 
 
 class Disturbance:
