@@ -139,17 +139,17 @@ _DIRS = np.array([[math.cos(a) for a in (0, 2.1, 4.2)], [math.sin(a) for a in (0
 _PINV = np.linalg.pinv(_DIRS)  # minimum-norm right inverse, 3 x 2
 
 
-def puck_accel(q, qd, u, p, out):
+def puck_accel(q, dq, u, p, out):
     for i in range(2):
         f = 0.0
         for j in range(3):
             f += p[2 + 3 * i + j] * u[j]
-        out[i] = f / p[0] - p[1] / p[0] * qd[i]
+        out[i] = f / p[0] - p[1] / p[0] * dq[i]
 
 
-def puck_drift(q, qd, p, out):
+def puck_drift(q, dq, p, out):
     for i in range(2):
-        out[i] = -p[1] / p[0] * qd[i]
+        out[i] = -p[1] / p[0] * dq[i]
 
 
 def puck_solve(q, a, p, u):
@@ -208,15 +208,15 @@ def test_rbf_net_inputs_per_net():
     ctrl = om.AdaptiveRBFSlidingModeController(form="unstructured",
                                                inputs=["tracking", "state", "state"])  # fmt: skip
     assert ctrl.centres.shape == (3, 5, 6) and ctrl.n_in == [5, 6, 6]
-    q, qd = np.array([0.1, 0.2, 0.3]), np.array([1.0, -1.0, 0.5])
-    r, rd, rdd = np.array([0.0, 0.1, 0.0]), np.zeros(3), np.zeros(3)
-    h = ctrl.activations(q, qd, r, rd, rdd)
+    q, dq = np.array([0.1, 0.2, 0.3]), np.array([1.0, -1.0, 0.5])
+    r, dr, ddr = np.array([0.0, 0.1, 0.0]), np.zeros(3), np.zeros(3)
+    h = ctrl.activations(q, dq, r, dr, ddr)
     # independent: the Gaussians of eq. (16) written out for net 1 (state) and 0 (tracking)
-    x1 = np.concatenate([q, qd])
+    x1 = np.concatenate([q, dq])
     c = ctrl.centres[1, :, :6]
     np.testing.assert_allclose(h[1], np.exp(-np.sum((x1 - c) ** 2, 1) / (2 * 10.0**2)),
                                rtol=1e-14)  # fmt: skip
-    x0 = np.array([q[0] - r[0], qd[0] - rd[0], r[0], rd[0], rdd[0]])
+    x0 = np.array([q[0] - r[0], dq[0] - dr[0], r[0], dr[0], ddr[0]])
     np.testing.assert_allclose(
         h[0], np.exp(-np.sum((x0 - ctrl.centres[0, :, :5]) ** 2, 1) / 200.0), rtol=1e-14
     )
@@ -237,7 +237,7 @@ def test_unsupported_reasons_name_the_part():
     class Wrapped:
         n = 3
 
-        def dynamics(self, q, qd, u, d=None):  # pragma: no cover - not run
+        def dynamics(self, q, dq, u, d=None):  # pragma: no cover - not run
             return np.zeros(3)
 
     assert "not a registered controller" in engine.unsupported_reason(om.OmniRobot(),

@@ -5,8 +5,8 @@ model: the only home of its parameters' defaults, units and ranges), its dimensi
 (``n`` generalised coordinates, ``m >= n`` inputs), and its dynamics as three
 Numba-compilable functions over flat float64 arrays::
 
-    accel(q, qd, u, p, out)     # out <- f(q, qd) + G(q) u          (eq. (1) for the omni robot)
-    drift(q, qd, p, out)        # out <- f(q, qd)                   (a controller's nominal model)
+    accel(q, dq, u, p, out)     # out <- f(q, dq) + G(q) u          (eq. (1) for the omni robot)
+    drift(q, dq, p, out)        # out <- f(q, dq)                   (a controller's nominal model)
     solve_input(q, a, p, u)     # u <- a solution of G(q) u = a     (minimum norm for m > n)
 
 where ``p`` is the plant's parameter vector (:meth:`Plant.packed`).
@@ -14,10 +14,10 @@ where ``p`` is the plant's parameter vector (:meth:`Plant.packed`).
 A **controller** entry (:class:`ControllerSpec`) declares its configuration table and
 its law, one Numba-compilable function::
 
-    law(t, q, qd, r, rd, rdd, f_nom, z, p, w, a, s, zdot)
+    law(t, q, dq, r, dr, ddr, f_nom, z, p, w, a, s, zdot)
 
-over the measured state ``q, qd`` (n,), the reference ``r, rd, rdd`` (n,), the nominal
-drift ``f_nom = f_hat(q, qd)`` (n,), the adaptive states ``z`` (nz,), the law's
+over the measured state ``q, dq`` (n,), the reference ``r, dr, ddr`` (n,), the nominal
+drift ``f_nom = f_hat(q, dq)`` (n,), the adaptive states ``z`` (nz,), the law's
 parameters ``p`` and work arrays ``w`` (tuples of arrays made by the controller
 object); it writes the commanded generalised acceleration ``a`` (n,), the sliding
 variables ``s`` (n,) and the rates ``zdot`` (nz,).  The loop then applies

@@ -156,19 +156,19 @@ class RBFWork(NamedTuple):
     a_hat: np.ndarray  # (n,) structured: estimated a1, a2, a3
 
 
-def net_input(i, q, qd, r, rd, rdd, kind, x):
+def net_input(i, q, dq, r, dr, ddr, kind, x):
     """Write the input of net ``i`` into ``x``; returns its length."""
     if kind == 0:
         x[0] = q[i] - r[i]
-        x[1] = qd[i] - rd[i]
+        x[1] = dq[i] - dr[i]
         x[2] = r[i]
-        x[3] = rd[i]
-        x[4] = rdd[i]
+        x[3] = dr[i]
+        x[4] = ddr[i]
         return 5
     n = q.shape[0]
     for j in range(n):
         x[j] = q[j]
-        x[n + j] = qd[j]
+        x[n + j] = dq[j]
     return 2 * n
 
 
@@ -194,16 +194,16 @@ def net_output(z, h, i, n_units):
     return total
 
 
-def law(t, q, qd, r, rd, rdd, f_nom, z, p, w, a, s, zdot):
+def law(t, q, dq, r, dr, ddr, f_nom, z, p, w, a, s, zdot):
     """Eqs. (16)-(22) with the update law of conventions §4 (module docstring)."""
     n = q.shape[0]
     nu = p.widths.shape[1]
     h = w.h
     sl = w.s_learn
     fh = w.f_hat
-    surface(q, qd, r, rd, p.k, s)
+    surface(q, dq, r, dr, p.k, s)
     for i in range(n):
-        n_in = net_input(i, q, qd, r, rd, rdd, p.inputs[i], w.x)
+        n_in = net_input(i, q, dq, r, dr, ddr, p.inputs[i], w.x)
         gaussian_units(w.x, n_in, p.centres, p.widths, i, h)
     # adaptation ignores axes inside the dead zone |S_i| <= dead_zone
     for i in range(n):
@@ -212,13 +212,13 @@ def law(t, q, qd, r, rd, rdd, f_nom, z, p, w, a, s, zdot):
         ah = w.a_hat
         for i in range(3):
             ah[i] = p.prior[i] + net_output(z, h, i, nu)
-        fx, fy, fphi = omni_drift(qd[0], qd[1], qd[2], ah[0], ah[1], ah[2])
+        fx, fy, fphi = omni_drift(dq[0], dq[1], dq[2], ah[0], ah[1], ah[2])
         fh[0] = fx
         fh[1] = fy
         fh[2] = fphi
-        xi0 = sl[0] * qd[0] + sl[1] * qd[1]
-        xi1 = qd[2] * (sl[1] * qd[0] - sl[0] * qd[1])
-        xi2 = sl[2] * qd[2]
+        xi0 = sl[0] * dq[0] + sl[1] * dq[1]
+        xi1 = dq[2] * (sl[1] * dq[0] - sl[0] * dq[1])
+        xi2 = sl[2] * dq[2]
         for j in range(nu):
             zdot[j] = p.gamma[0] * (h[0, j] * xi0 - p.leakage * z[j])
             zdot[nu + j] = p.gamma[1] * (h[1, j] * xi1 - p.leakage * z[nu + j])
@@ -229,7 +229,7 @@ def law(t, q, qd, r, rd, rdd, f_nom, z, p, w, a, s, zdot):
             fh[i] = net_output(z, h, i, nu) + prior
             for j in range(nu):
                 zdot[i * nu + j] = p.gamma[i] * (sl[i] * h[i, j] - p.leakage * z[i * nu + j])
-    smc_command(qd, rd, rdd, fh, s, p.k, p.eta, p.switching, p.boundary, a)
+    smc_command(dq, dr, ddr, fh, s, p.k, p.eta, p.switching, p.boundary, a)
 
 
 class AdaptiveRBFSlidingModeController(SlidingController):
@@ -426,13 +426,13 @@ class AdaptiveRBFSlidingModeController(SlidingController):
         return RBFWork(np.zeros((n, self.n_units)), np.zeros(self.centres.shape[2]),
                        np.zeros(n), np.zeros(n), np.zeros(n))  # fmt: skip
 
-    def activations(self, q, qd, qr, qrd, qrdd) -> np.ndarray:
+    def activations(self, q, dq, r, dr, ddr) -> np.ndarray:
         """Hidden-layer outputs ``h`` of the nets at a measured state, ``(n, n_units)``."""
         h = np.empty((self.n, self.n_units))
         x = np.empty(self.centres.shape[2])
         codes = [NET_INPUTS[v] for v in self.inputs]
         for i in range(self.n):
-            n_in = net_input(i, q, qd, qr, qrd, qrdd, codes[i], x)
+            n_in = net_input(i, q, dq, r, dr, ddr, codes[i], x)
             gaussian_units(x, n_in, self.centres, self.widths, i, h)
         return h
 

@@ -10,7 +10,7 @@ Interface (what :func:`omnirobot.simulate` uses):
 
 ``initial_state() -> z0``
     the adaptive states (a flat array; empty for static laws);
-``compute(t, q, qd, qr, qrd, qrdd, z) -> (u, s, zdot)``
+``compute(t, q, dq, r, dr, ddr, z) -> (u, s, zdot)``
     control ``u`` (m,), sliding variables ``s`` (n,; zeros where there are none) and
     the time derivative of the adaptive states.  The simulator integrates
     ``z_{k+1} = z_k + Ts zdot_k`` (forward Euler, docs/conventions.md §3).
@@ -101,14 +101,14 @@ class Controller:
         """Work arrays of the registered law (a named tuple; allocated once per run)."""
         return (np.zeros(1),)
 
-    def compute(self, t, q, qd, qr, qrd, qrdd, z):
+    def compute(self, t, q, dq, r, dr, ddr, z):
         """``(u, s, zdot)`` from the measured state, the reference and the states.
 
         For a registered controller this runs the same control step as the simulation
         loop (nominal drift, the law, the nominal model's input solve)."""
         from omnirobot.sim.engine import python_control_step
 
-        return python_control_step(self, t, q, qd, qr, qrd, qrdd, z)
+        return python_control_step(self, t, q, dq, r, dr, ddr, z)
 
     def describe(self) -> dict:
         raise NotImplementedError

@@ -43,10 +43,10 @@ class CTCParams(NamedTuple):
     kd: np.ndarray
 
 
-def law(t, q, qd, r, rd, rdd, f_nom, z, p, w, a, s, zdot):
+def law(t, q, dq, r, dr, ddr, f_nom, z, p, w, a, s, zdot):
     """``a = -(f_hat - beta_d'' + kd edot + kp e)``; no surface (``s = 0``)."""
     for i in range(a.shape[0]):
-        v = f_nom[i] - rdd[i] + p.kd[i] * (qd[i] - rd[i]) + p.kp[i] * (q[i] - r[i])
+        v = f_nom[i] - ddr[i] + p.kd[i] * (dq[i] - dr[i]) + p.kp[i] * (q[i] - r[i])
         a[i] = -v
         s[i] = 0.0
 

@@ -38,16 +38,16 @@ def switch(s, kind, boundary):
     return math.tanh(s / boundary)
 
 
-def surface(q, qd, r, rd, k, s):
+def surface(q, dq, r, dr, k, s):
     """``s <- edot + k e`` (eq. 5) with ``e = q - r``."""
     for i in range(s.shape[0]):
-        s[i] = (qd[i] - rd[i]) + k[i] * (q[i] - r[i])
+        s[i] = (dq[i] - dr[i]) + k[i] * (q[i] - r[i])
 
 
-def smc_command(qd, rd, rdd, f_hat, s, k, eta, kind, boundary, a):
+def smc_command(dq, dr, ddr, f_hat, s, k, eta, kind, boundary, a):
     """``a <- -(f_hat - beta_d'' + k edot + eta sw(S))`` (eq. 14/22 in acceleration form)."""
     for i in range(a.shape[0]):
-        v = f_hat[i] - rdd[i] + k[i] * (qd[i] - rd[i]) + eta[i] * switch(s[i], kind, boundary[i])
+        v = f_hat[i] - ddr[i] + k[i] * (dq[i] - dr[i]) + eta[i] * switch(s[i], kind, boundary[i])
         a[i] = -v
 
 

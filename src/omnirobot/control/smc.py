@@ -35,10 +35,10 @@ class SMCParams(NamedTuple):
     switching: int
 
 
-def law(t, q, qd, r, rd, rdd, f_nom, z, p, w, a, s, zdot):
+def law(t, q, dq, r, dr, ddr, f_nom, z, p, w, a, s, zdot):
     """Eq. (14): ``a = -(f_hat - beta_d'' + k edot + eta sw(S))``."""
-    surface(q, qd, r, rd, p.k, s)
-    smc_command(qd, rd, rdd, f_nom, s, p.k, p.eta, p.switching, p.boundary, a)
+    surface(q, dq, r, dr, p.k, s)
+    smc_command(dq, dr, ddr, f_nom, s, p.k, p.eta, p.switching, p.boundary, a)
 
 
 class SlidingModeController(SlidingController):

@@ -64,12 +64,12 @@ class SuperTwistingParams(NamedTuple):
     k2: np.ndarray
 
 
-def law(t, q, qd, r, rd, rdd, f_nom, z, p, w, a, s, zdot):
+def law(t, q, dq, r, dr, ddr, f_nom, z, p, w, a, s, zdot):
     """``a = beta_d'' - f_hat - k edot - k1 |S|^(1/2) sign(S) + v``, ``v' = -k2 sign(S)``."""
-    surface(q, qd, r, rd, p.k, s)
+    surface(q, dq, r, dr, p.k, s)
     for i in range(a.shape[0]):
         sg = np.sign(s[i])
-        a_eq = rdd[i] - f_nom[i] - p.k[i] * (qd[i] - rd[i])
+        a_eq = ddr[i] - f_nom[i] - p.k[i] * (dq[i] - dr[i])
         a[i] = a_eq - p.k1[i] * math.sqrt(abs(s[i])) * sg + z[i]
         zdot[i] = -p.k2[i] * sg
 

@@ -292,7 +292,7 @@ class Plant(SecondOrderPlant):
         return out.reshape(shape + (width,))
 
     def drift(self, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
-        return self._rows(lambda q_, qd_, p, o: self.spec.drift(q_, qd_, p, o), q, qdot,
+        return self._rows(lambda q_, dq_, p, o: self.spec.drift(q_, dq_, p, o), q, qdot,
                           width=self.n)  # fmt: skip
 
     def input_matrix(self, q: np.ndarray) -> np.ndarray:
@@ -314,7 +314,7 @@ class Plant(SecondOrderPlant):
     def dynamics(
         self, q: np.ndarray, qdot: np.ndarray, u: np.ndarray, d: np.ndarray | None = None
     ) -> np.ndarray:
-        acc = self._rows(lambda q_, qd_, u_, p, o: self.spec.accel(q_, qd_, u_, p, o), q, qdot, u,
+        acc = self._rows(lambda q_, dq_, u_, p, o: self.spec.accel(q_, dq_, u_, p, o), q, qdot, u,
                          width=self.n)  # fmt: skip
         if d is not None:
             acc = acc + np.asarray(d, dtype=float)

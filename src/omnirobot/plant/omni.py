@@ -163,18 +163,18 @@ def omni_accel(phi, xd, yd, phid, u1, u2, u3, a1, a2, a3, b1, b2):
 # -- the registered functions: flat float64 arrays, p = (a1, a2, a3, b1, b2) -----------
 
 
-def accel(q, qd, u, p, out):
+def accel(q, dq, u, p, out):
     """``out <- A_w(phidot) qdot + B_w(phi) u`` (eq. (1) without ``D_f``)."""
-    ax, ay, aphi = omni_accel(q[2], qd[0], qd[1], qd[2], u[0], u[1], u[2], p[0], p[1], p[2],
+    ax, ay, aphi = omni_accel(q[2], dq[0], dq[1], dq[2], u[0], u[1], u[2], p[0], p[1], p[2],
                               p[3], p[4])  # fmt: skip
     out[0] = ax
     out[1] = ay
     out[2] = aphi
 
 
-def drift(q, qd, p, out):
+def drift(q, dq, p, out):
     """``out <- A_w(phidot) qdot``."""
-    fx, fy, fphi = omni_drift(qd[0], qd[1], qd[2], p[0], p[1], p[2])
+    fx, fy, fphi = omni_drift(dq[0], dq[1], dq[2], p[0], p[1], p[2])
     out[0] = fx
     out[1] = fy
     out[2] = fphi

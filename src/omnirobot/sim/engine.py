@@ -361,15 +361,15 @@ def _python_step(law, drift, solve, uses_drift: bool):
 
 
 def _object_accel(plant):
-    def accel(q, qd, u, p, out):
-        out[:] = plant.dynamics(q, qd, u)
+    def accel(q, dq, u, p, out):
+        out[:] = plant.dynamics(q, dq, u)
 
     return accel
 
 
 def _object_drift(model):
-    def drift(q, qd, p, out):
-        out[:] = model.drift(q, qd)
+    def drift(q, dq, p, out):
+        out[:] = model.drift(q, dq)
 
     return drift
 
@@ -382,9 +382,9 @@ def _object_solve(model):
 
 
 def _object_control(controller):
-    def control(t, q, qd, r, rd, rdd, z, nom, lp, lw, fn, a, s, zdot, uc):
-        u_, s_, zdot_ = controller.compute(t, q.copy(), qd.copy(), r.copy(), rd.copy(),
-                                           rdd.copy(), z.copy())  # fmt: skip
+    def control(t, q, dq, r, dr, ddr, z, nom, lp, lw, fn, a, s, zdot, uc):
+        u_, s_, zdot_ = controller.compute(t, q.copy(), dq.copy(), r.copy(), dr.copy(),
+                                           ddr.copy(), z.copy())  # fmt: skip
         uc[:] = u_
         s[:] = s_
         if zdot.shape[0]:
@@ -410,7 +410,7 @@ def _python_controller_step(controller):
     return step, controller.law_params(), controller.law_work(), nom
 
 
-def python_control_step(controller, t, q, qd, qr, qrd, qrdd, z):
+def python_control_step(controller, t, q, dq, r, dr, ddr, z):
     """``(u, s, zdot)`` of a registered controller: the loop's control step, in Python
     (what :meth:`omnirobot.control.base.Controller.compute` returns)."""
     cspec = _registered_controller(controller) or type(controller).spec
@@ -422,7 +422,7 @@ def python_control_step(controller, t, q, qd, qr, qrd, qrdd, z):
     z = np.asarray(z, dtype=float)
     fn, a, s = np.zeros(n), np.zeros(n), np.zeros(n)
     zdot, uc = np.zeros(z.shape[0]), np.zeros(m)
-    arrays = [np.array(v, dtype=float) for v in (q, qd, qr, qrd, qrdd)]
+    arrays = [np.array(v, dtype=float) for v in (q, dq, r, dr, ddr)]
     step(t, *arrays, z.copy(), nom, controller.law_params(), controller.law_work(), fn, a, s,
          zdot, uc)  # fmt: skip
     return uc, s, zdot

@@ -99,26 +99,26 @@ def saturate(uc, u_max, has_umax, u):
         u[i] = v
 
 
-def control_step(t, q, qd, r, rd, rdd, z, nom, lp, lw, fn, a, s, zdot, uc):
+def control_step(t, q, dq, r, dr, ddr, z, nom, lp, lw, fn, a, s, zdot, uc):
     """Step 3 of the loop: ``uc <- G_hat(q)^-1 a`` with ``a`` from the law."""
     if _USES_DRIFT:
-        _drift(q, qd, nom, fn)
-    _law(t, q, qd, r, rd, rdd, fn, z, lp, lw, a, s, zdot)
+        _drift(q, dq, nom, fn)
+    _law(t, q, dq, r, dr, ddr, fn, z, lp, lw, a, s, zdot)
     _solve(q, a, nom, uc)
 
 
-def accel_with_disturbance(tt, k, q, qd, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
+def accel_with_disturbance(tt, k, q, dq, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
                            acc):  # fmt: skip
-    """``acc <- f(q, qd) + G(q) u + d(tt)`` of the true plant; ``dist`` false: no parts,
+    """``acc <- f(q, dq) + G(q) u + d(tt)`` of the true plant; ``dist`` false: no parts,
     ``d`` keeps the zeros the loop put there."""
     if dist:
         disturbance_at(tt, k, dkind, dpar, drand, dridx, dsum, d)
-    _accel(q, qd, u, p, acc)
+    _accel(q, dq, u, p, acc)
     for i in range(_N):
         acc[i] = acc[i] + d[i]
 
 
-def rk4_period(tk, k, h, substeps, q, qd, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
+def rk4_period(tk, k, h, substeps, q, dq, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
                qs, v2, v3, v4, a1, a2, a3, a4):  # fmt: skip
     """Step 5: ``substeps`` classic RK4 steps of ``h`` over period ``k``, input held."""
     hs = 0.5 * h
@@ -126,26 +126,26 @@ def rk4_period(tk, k, h, substeps, q, qd, u, p, dist, dkind, dpar, drand, dridx,
     for m in range(substeps):
         ts = tk + m * h
         th = ts + 0.5 * h
-        accel_with_disturbance(ts, k, q, qd, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
+        accel_with_disturbance(ts, k, q, dq, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
                                a1)  # fmt: skip
         for i in range(_N):
-            qs[i] = q[i] + hs * qd[i]
-            v2[i] = qd[i] + hs * a1[i]
+            qs[i] = q[i] + hs * dq[i]
+            v2[i] = dq[i] + hs * a1[i]
         accel_with_disturbance(th, k, qs, v2, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
                                a2)  # fmt: skip
         for i in range(_N):
             qs[i] = q[i] + hs * v2[i]
-            v3[i] = qd[i] + hs * a2[i]
+            v3[i] = dq[i] + hs * a2[i]
         accel_with_disturbance(th, k, qs, v3, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
                                a3)  # fmt: skip
         for i in range(_N):
             qs[i] = q[i] + h * v3[i]
-            v4[i] = qd[i] + h * a3[i]
+            v4[i] = dq[i] + h * a3[i]
         accel_with_disturbance(ts + h, k, qs, v4, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
                                a4)  # fmt: skip
         for i in range(_N):
-            q[i] = q[i] + h6 * (((qd[i] + 2.0 * v2[i]) + 2.0 * v3[i]) + v4[i])
-            qd[i] = qd[i] + h6 * (((a1[i] + 2.0 * a2[i]) + 2.0 * a3[i]) + a4[i])
+            q[i] = q[i] + h6 * (((dq[i] + 2.0 * v2[i]) + 2.0 * v3[i]) + v4[i])
+            dq[i] = dq[i] + h6 * (((a1[i] + 2.0 * a2[i]) + 2.0 * a3[i]) + a4[i])
 
 
 def run_loop(t, rq, rqd, rqdd, noise, use_noise, dt, substeps, limit,
@@ -170,12 +170,12 @@ def run_loop(t, rq, rqd, rqdd, noise, use_noise, dt, substeps, limit,
     # views of the work buffer, made once (constant offsets in a compiled loop)
     buf = _workspace(work)
     q = buf[0:n]
-    qd = buf[n : 2 * n]
+    dq = buf[n : 2 * n]
     qm = buf[2 * n : 3 * n]
-    qdm = buf[3 * n : 4 * n]
+    dqm = buf[3 * n : 4 * n]
     r = buf[4 * n : 5 * n]
-    rd = buf[5 * n : 6 * n]
-    rdd = buf[6 * n : 7 * n]
+    dr = buf[5 * n : 6 * n]
+    ddr = buf[6 * n : 7 * n]
     fn = buf[7 * n : 8 * n]
     a = buf[8 * n : 9 * n]
     s = buf[9 * n : 10 * n]
@@ -192,7 +192,7 @@ def run_loop(t, rq, rqd, rqdd, noise, use_noise, dt, substeps, limit,
     a4 = a
     for i in range(n):
         q[i] = x0[i]
-        qd[i] = x0[n + i]
+        dq[i] = x0[n + i]
         s[i] = 0.0
         d[i] = 0.0
     p = pset[0]
@@ -201,23 +201,23 @@ def run_loop(t, rq, rqd, rqdd, noise, use_noise, dt, substeps, limit,
         tk = t[k]
         for i in range(n):
             Q[k, i] = q[i]
-            QD[k, i] = qd[i]
+            QD[k, i] = dq[i]
         # 1. measure (with noise)
         if use_noise:
             for i in range(n):
                 qm[i] = q[i] + noise[k, i]
-                qdm[i] = qd[i] + noise[k, n + i]
+                dqm[i] = dq[i] + noise[k, n + i]
         else:
             for i in range(n):
                 qm[i] = q[i]
-                qdm[i] = qd[i]
+                dqm[i] = dq[i]
         # 2. reference at t_k
         for i in range(n):
             r[i] = rq[k, i]
-            rd[i] = rqd[k, i]
-            rdd[i] = rqdd[k, i]
+            dr[i] = rqd[k, i]
+            ddr[i] = rqdd[k, i]
         # 3. control, then the input limit
-        _control(tk, qm, qdm, r, rd, rdd, z, nom, lp, lw, fn, a, s, zdot, uc)
+        _control(tk, qm, dqm, r, dr, ddr, z, nom, lp, lw, fn, a, s, zdot, uc)
         saturate(uc, u_max, has_umax, u)
         for j in range(m):
             UC[k, j] = uc[j]
@@ -238,13 +238,13 @@ def run_loop(t, rq, rqd, rqdd, noise, use_noise, dt, substeps, limit,
                 current = idx
                 p = pset[idx]
         # 5. hold u_k, RK4 over the period
-        rk4_period(tk, k, h, substeps, q, qd, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
+        rk4_period(tk, k, h, substeps, q, dq, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
                    qs, v2, v3, v4, a1, a2, a3, a4)  # fmt: skip
         # divergence: a state not finite or beyond the limit, or an input not finite
         bad = False
         for i in range(n):
-            ok = math.isfinite(q[i]) and math.isfinite(qd[i])
-            if not (ok and abs(q[i]) <= limit and abs(qd[i]) <= limit):
+            ok = math.isfinite(q[i]) and math.isfinite(dq[i])
+            if not (ok and abs(q[i]) <= limit and abs(dq[i]) <= limit):
                 bad = True
         for j in range(m):
             if not math.isfinite(u[j]):
@@ -252,7 +252,7 @@ def run_loop(t, rq, rqd, rqdd, noise, use_noise, dt, substeps, limit,
         if bad:
             for i in range(n):
                 fail[i] = q[i]
-                fail[n + i] = qd[i]
+                fail[n + i] = dq[i]
             for j in range(m):
                 fail[2 * n + j] = u[j]
             return 1, k

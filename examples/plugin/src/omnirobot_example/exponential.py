@@ -47,10 +47,10 @@ class ExponentialParams(NamedTuple):
     lam: np.ndarray
 
 
-def law(t, q, qd, r, rd, rdd, f_nom, z, p, w, a, s, zdot):
+def law(t, q, dq, r, dr, ddr, f_nom, z, p, w, a, s, zdot):
     """``a = -(f_hat - beta_d'' + k edot + eta sw(S) + lam S)``."""
-    surface(q, qd, r, rd, p.k, s)
-    smc_command(qd, rd, rdd, f_nom, s, p.k, p.eta, p.switching, p.boundary, a)
+    surface(q, dq, r, dr, p.k, s)
+    smc_command(dq, dr, ddr, f_nom, s, p.k, p.eta, p.switching, p.boundary, a)
     for i in range(a.shape[0]):
         a[i] = a[i] - p.lam[i] * s[i]
 

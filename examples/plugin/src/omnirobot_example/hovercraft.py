@@ -42,23 +42,23 @@ class HovercraftParams(PhysicalParams):
     arm: float = setting(0.2, doc="Lever arm of the thrusters.", unit="m", allowed="> 0", gt=0)
 
 
-def accel(q, qd, u, p, out):
+def accel(q, dq, u, p, out):
     """``out <- f(qdot) + G(phi) u``; ``p = (M, I, c_lin, c_rot, arm)``."""
     c = math.cos(q[2])
     s = math.sin(q[2])
     fx = u[3] - u[1]  # body force x
     fy = u[0] - u[2]  # body force y
     tau = p[4] * (((u[0] + u[1]) + u[2]) + u[3])
-    out[0] = (c * fx - s * fy) / p[0] - p[2] / p[0] * qd[0]
-    out[1] = (s * fx + c * fy) / p[0] - p[2] / p[0] * qd[1]
-    out[2] = tau / p[1] - p[3] / p[1] * qd[2]
+    out[0] = (c * fx - s * fy) / p[0] - p[2] / p[0] * dq[0]
+    out[1] = (s * fx + c * fy) / p[0] - p[2] / p[0] * dq[1]
+    out[2] = tau / p[1] - p[3] / p[1] * dq[2]
 
 
-def drift(q, qd, p, out):
+def drift(q, dq, p, out):
     """``out <- f(qdot)`` (drag)."""
-    out[0] = -p[2] / p[0] * qd[0]
-    out[1] = -p[2] / p[0] * qd[1]
-    out[2] = -p[3] / p[1] * qd[2]
+    out[0] = -p[2] / p[0] * dq[0]
+    out[1] = -p[2] / p[0] * dq[1]
+    out[2] = -p[3] / p[1] * dq[2]
 
 
 def solve_input(q, a, p, u):

@@ -24,13 +24,13 @@ class PendulumParams(PhysicalParams):
     g: float = setting(9.81, doc="Gravity.", unit="m/s^2", allowed=">= 0", ge=0)
 
 
-def drift(q, qd, p, out):
+def drift(q, dq, p, out):
     """``out <- -(g/l) sin(theta) - b/(m l^2) theta'``; ``p = (g/l, b/(m l^2), 1/(m l^2))``."""
-    out[0] = -p[0] * math.sin(q[0]) - p[1] * qd[0]
+    out[0] = -p[0] * math.sin(q[0]) - p[1] * dq[0]
 
 
-def accel(q, qd, u, p, out):
-    drift(q, qd, p, out)
+def accel(q, dq, u, p, out):
+    drift(q, dq, p, out)
     out[0] = out[0] + p[2] * u[0]
 
 
