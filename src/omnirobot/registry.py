@@ -155,22 +155,31 @@ _ERRORS: dict[str, str] = {}
 _loaded = False
 _lock = threading.RLock()
 
-#: modules that register the built-in entries, in the order they are listed
-_BUILTIN_MODULES = (
-    "omnirobot.plant.omni",
-    "omnirobot.control.smc",
-    "omnirobot.control.asmc_rbf",
-    "omnirobot.control.ctc",
-    "omnirobot.control.super_twisting",
-)
+#: packages whose modules register the built-in entries (every module is imported)
+_BUILTIN_PACKAGES = ("omnirobot.plant", "omnirobot.control")
+#: listed first, in this order (the paper's two controllers); the others alphabetically
+_FIRST = ("omni", "smc", "asmc-rbf")
 
 
 def _ordered(table: dict) -> dict:
-    """Built-in entries in the order of ``_BUILTIN_MODULES``, then plug-ins as loaded."""
-    rank = {m: i for i, m in enumerate(_BUILTIN_MODULES)}
+    """Built-in entries (``_FIRST``, then by name), then plug-ins in the order loaded."""
     names = list(table)
-    key = {n: (rank.get(table[n].cls.__module__, len(rank)), names.index(n)) for n in names}
-    return {n: table[n] for n in sorted(names, key=key.__getitem__)}
+
+    def key(name: str) -> tuple:
+        builtin = table[name].source == "built-in"
+        first = _FIRST.index(name) if name in _FIRST else len(_FIRST)
+        return (not builtin, first, name if builtin else "", names.index(name))
+
+    return {n: table[n] for n in sorted(names, key=key)}
+
+
+def _import_builtins() -> None:
+    import pkgutil
+
+    for package in _BUILTIN_PACKAGES:
+        pkg = importlib.import_module(package)
+        for info in pkgutil.iter_modules(pkg.__path__):
+            importlib.import_module(f"{package}.{info.name}")
 
 
 def register(spec: PlantSpec | ControllerSpec) -> PlantSpec | ControllerSpec:
@@ -225,8 +234,7 @@ def load() -> None:
     with _lock:
         if _loaded:
             return
-        for module in _BUILTIN_MODULES:
-            importlib.import_module(module)
+        _import_builtins()
         _loaded = True  # before the plug-ins: one that imports omnirobot must not recurse
         _load_plugins(PLANT_GROUP)
         _load_plugins(CONTROLLER_GROUP)
