@@ -313,7 +313,7 @@ def test_import_does_not_import_numba():
 
 def test_warm_up_command():
     out = subprocess.run(
-        [sys.executable, "-m", "omnirobot.sim.engine"], check=True, capture_output=True, text=True
+        [sys.executable, "-m", "omnirobot.sim"], check=True, capture_output=True, text=True
     )
     assert out.stdout.startswith("omnirobot compiled engine ready in")
 

@@ -6,6 +6,7 @@ tests/test_plugins.py."""
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import numpy as np
 import pytest
@@ -164,7 +165,7 @@ class Puck(Plant):
         return np.concatenate([[params.M, params.c], _DIRS.ravel(), _PINV.ravel()])
 
 
-Puck.spec = registry.register(
+Puck.spec = (
     registry.PlantSpec(
         name="test-puck", cls=Puck, config=PuckParams, n=2, m=3, accel=puck_accel,
         drift=puck_drift, solve_input=puck_solve, coordinate_names=("x", "y"),
@@ -174,7 +175,14 @@ Puck.spec = registry.register(
 )  # fmt: skip
 
 
-def test_plant_with_more_inputs_than_coordinates():
+@pytest.fixture
+def puck_registered():
+    registry.register(Puck.spec)
+    yield
+    registry.unregister("test-puck", "plant")
+
+
+def test_plant_with_more_inputs_than_coordinates(puck_registered):
     """n = 2, m = 3: the allocation is the minimum-norm solution (pinv), both engines
     agree, SMC and the unstructured RBF law track a curve on it."""
     plant = Puck()
@@ -230,7 +238,7 @@ def test_rbf_net_inputs_per_net():
     assert cfg.build()[1].inputs == ["state"] * 3
 
 
-def test_unsupported_reasons_name_the_part():
+def test_unsupported_reasons_name_the_part(puck_registered):
     class MyController(om.SlidingModeController):
         pass
 
@@ -257,3 +265,63 @@ def test_resolved_configuration_holds_only_the_controllers_own_fields():
     assert {"eta", "rbf", "kp"} <= set(full)  # the merged table holds every controller's
     again = validate_config(cfg.resolved())
     assert again.build()[1].describe() == cfg.build()[1].describe()
+
+
+class _Gains:
+    """A Python object: Numba cannot compile a law that calls it."""
+
+    def k(self) -> float:
+        return 5.0
+
+
+_GAINS = _Gains()
+
+
+class DictLawConfig(om.control.sliding.SurfaceConfig):
+    type: Literal["test-dict-law"] = setting("test-dict-law", doc="Type.", allowed="it")
+
+
+def dict_law(t, q, dq, r, dr, ddr, f_nom, z, p, w, a, s, zdot):
+    for i in range(a.shape[0]):
+        s[i] = (dq[i] - dr[i]) + p[0][i] * (q[i] - r[i])
+        a[i] = ddr[i] - f_nom[i] - _GAINS.k() * s[i]
+
+
+class DictLaw(om.Controller):
+    def __init__(self, model=None):
+        super().__init__(model)
+        self.k = np.full(self.n, 5.0)
+
+    def law_params(self):
+        return (self.k,)
+
+    def describe(self):
+        return {"type": "test-dict-law", "k": self.k.tolist()}
+
+
+DictLaw.spec = registry.ControllerSpec(
+    name="test-dict-law", cls=DictLaw, config=DictLawConfig, law=dict_law
+)
+
+
+@pytest.fixture
+def dict_law_registered():
+    """Registered for one test only (the merged [controller] table of the other tests
+    must not see it)."""
+    registry.register(DictLaw.spec)
+    yield
+    registry.unregister("test-dict-law")
+
+
+def test_a_law_that_does_not_compile_runs_on_the_python_path(dict_law_registered):
+    """engine='auto': one RuntimeWarning naming the triple, then the Python path (same
+    arrays as engine='python'); engine='compiled': a one-line ValueError."""
+    kw = dict(plant=om.OmniRobot(), controller=DictLaw(), reference=CIRCLE, duration=0.2)
+    with pytest.warns(RuntimeWarning, match=r"\(omni, test-dict-law, omni\) failed to compile"):
+        auto = om.simulate(**kw)
+    py = om.simulate(**kw, engine="python")
+    np.testing.assert_array_equal(auto.q, py.q)
+    assert "failed to compile" in engine.unsupported_reason(kw["plant"], kw["controller"])
+    with pytest.raises(ValueError, match="engine='compiled' cannot") as info:
+        om.simulate(**kw, engine="compiled")
+    assert "\n" not in str(info.value)

@@ -20,8 +20,8 @@ from cli_process import cli
 from scipy import stats
 from study_crash import crash_once
 
+from omnirobot.analysis.claims import VERDICTS, paper_claim
 from omnirobot.analysis.stats import compare, write_comparison
-from omnirobot.experiments.claims import VERDICTS, paper_claim
 from omnirobot.experiments.config import ConfigError
 from omnirobot.experiments.study import (
     StudyStore,

@@ -56,6 +56,7 @@ __all__ = [
     "plants",
     "plugin_errors",
     "register",
+    "unregister",
     "spec_of",
 ]
 
@@ -189,9 +190,15 @@ def register(spec: PlantSpec | ControllerSpec) -> PlantSpec | ControllerSpec:
     table = _PLANTS if isinstance(spec, PlantSpec) else _CONTROLLERS
     if not isinstance(spec, (PlantSpec, ControllerSpec)):
         raise TypeError(f"register: expected a PlantSpec or ControllerSpec, got {spec!r}")
+    if spec.source == "built-in" and not spec.cls.__module__.startswith("omnirobot."):
+        from dataclasses import replace
+
+        spec = replace(spec, source=f"registered by {spec.cls.__module__}")
     with _lock:
         old = table.get(spec.name)
-        if old is not None and old.cls.__qualname__ != spec.cls.__qualname__:
+        same = (old.cls.__module__, old.cls.__qualname__) == (
+            spec.cls.__module__, spec.cls.__qualname__) if old is not None else True  # fmt: skip
+        if not same:
             kind = "plant" if table is _PLANTS else "controller"
             raise ValueError(
                 f"{kind} {spec.name!r} is already registered by {old.cls.__module__}."
@@ -199,6 +206,14 @@ def register(spec: PlantSpec | ControllerSpec) -> PlantSpec | ControllerSpec:
             )
         table[spec.name] = spec
     return spec
+
+
+def unregister(name: str, kind: str = "controller") -> None:
+    """Remove the entry ``name`` of ``kind`` (``"controller"`` or ``"plant"``), e.g. one a
+    notebook or a test registered for a while."""
+    table = _PLANTS if kind == "plant" else _CONTROLLERS
+    with _lock:
+        table.pop(name, None)
 
 
 def _load_plugins(group: str) -> None:

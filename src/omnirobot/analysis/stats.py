@@ -34,9 +34,9 @@ from typing import Any
 
 import numpy as np
 
+from omnirobot.analysis.claims import NOT_EVALUATED, grade, paper_claim
 from omnirobot.errors import ConfigError
-from omnirobot.experiments.claims import NOT_EVALUATED, grade, paper_claim
-from omnirobot.experiments.markdown import md_table
+from omnirobot.markdown import md_table
 
 __all__ = [
     "Comparison",
@@ -507,7 +507,7 @@ def paper_claims(cmp: Comparison) -> list[dict[str, Any]]:
 
     Needs a reference axis grouped on its own (``by = [reference]``); otherwise empty.
     Each claim: ``{"id", "claim", "rule", "verdict", "evidence"}``; the id and the
-    claim's wording are those of :mod:`omnirobot.experiments.claims` (as in the
+    claim's wording are those of :mod:`omnirobot.analysis.claims` (as in the
     report of an experiment), the verdict one of its words: "reproduced" | "partly" |
     "not reproduced" | "not evaluated".
     """

@@ -551,7 +551,6 @@ def _check_out_writable(out: str | None) -> Path:
     return path
 
 
-
 @app.command("list")
 def list_entries(
     json_output: Annotated[
@@ -559,10 +558,15 @@ def list_entries(
     ] = False,
 ) -> None:
     """List the registered plants and controllers (built-in and plug-ins), and any
-    plug-in that failed to load with its error."""
+    plug-in that failed to load (or whose configuration fields clash with another
+    controller's) with its error."""
+    from omnirobot.experiments.config import controller_clashes
+
     plants = registry.plants()
     controllers = registry.controllers()
     broken = registry.plugin_errors()
+    clashes = controller_clashes()
+    broken.update(clashes)
     if json_output:
         rows = {
             "plants": [
@@ -592,10 +596,12 @@ def list_entries(
     for column in ("name", "label", "description", "source"):
         table.add_column(column)
     for s in controllers.values():
-        table.add_row(s.name, s.label, s.description, s.source)
+        source = s.source + (" (left out: its fields clash)" if s.name in clashes else "")
+        table.add_row(s.name, s.label, s.description, source)
     console.print(table)
     for name, error in broken.items():
         console.print(f"plug-in {name} failed to load: {error}")
+
 
 @app.command()
 def reproduce(

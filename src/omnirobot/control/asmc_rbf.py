@@ -28,11 +28,10 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from omnirobot.control.base import per_axis
 from omnirobot.control.sliding import SlidingConfig, SlidingController, smc_command, surface
 from omnirobot.plant.omni import omni_drift
 from omnirobot.registry import ControllerSpec, register
-from omnirobot.schema import NonNegativeVec3, Table, setting
+from omnirobot.schema import NonNegativeVec3, Table, per_axis, setting
 
 __all__ = ["ASMCConfig", "AdaptiveRBFSlidingModeController", "RBFConfig", "default_centres"]
 

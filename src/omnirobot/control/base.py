@@ -30,33 +30,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-__all__ = ["Controller", "per_axis"]
-
-
-def per_axis(name: str, value: Any, n: int, *, strict: bool = True, positive: bool = True):
-    """``value`` as a float array of ``n`` entries, one per coordinate (a single number,
-    or a vector whose entries are all equal, such as the default ``eta = (20, 20, 20)``
-    of the three-coordinate robot, is broadcast).  ``positive``: entries must be
-    ``> 0`` (``strict``) or ``>= 0``; otherwise only finite.  Raises ``ValueError``
-    naming ``name``."""
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 1 and arr.size and arr.shape[0] != n and np.all(arr == arr[0]):
-        arr = arr[:1]
-    try:
-        arr = np.broadcast_to(arr, (n,)).copy()
-    except ValueError:
-        raise ValueError(
-            f"{name}: need one value per coordinate ({n}), got {np.shape(value)} "
-            f"({np.asarray(value).tolist()!r})"
-        ) from None
-    bad = ~np.isfinite(arr)
-    if positive:
-        bad |= (arr <= 0) if strict else (arr < 0)
-    if np.any(bad):
-        rel = (" and > 0" if strict else " and >= 0") if positive else ""
-        shown = np.asarray(value).tolist() if isinstance(value, np.ndarray) else value
-        raise ValueError(f"{name}: every entry must be finite{rel}, got {shown!r}")
-    return arr
+__all__ = ["Controller", "gains_of"]
 
 
 class Controller:

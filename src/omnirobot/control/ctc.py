@@ -13,9 +13,9 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from omnirobot.control.base import Controller, gains_of, per_axis
+from omnirobot.control.base import Controller, gains_of
 from omnirobot.registry import ControllerSpec, register
-from omnirobot.schema import PositiveVec3, Table, setting
+from omnirobot.schema import PositiveVec3, Table, per_axis, setting
 
 __all__ = ["CTCConfig", "ComputedTorqueController"]
 

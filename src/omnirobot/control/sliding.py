@@ -17,8 +17,8 @@ from typing import Literal
 
 import numpy as np
 
-from omnirobot.control.base import Controller, gains_of, per_axis
-from omnirobot.schema import ACCEL_UNITS, NonNegativeVec3, PositiveVec3, Table, setting
+from omnirobot.control.base import Controller, gains_of
+from omnirobot.schema import ACCEL_UNITS, NonNegativeVec3, PositiveVec3, Table, per_axis, setting
 
 __all__ = ["SWITCHING", "SlidingConfig", "SurfaceConfig", "switch", "surface"]
 

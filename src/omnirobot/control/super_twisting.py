@@ -29,10 +29,10 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from omnirobot.control.base import Controller, gains_of, per_axis
+from omnirobot.control.base import Controller, gains_of
 from omnirobot.control.sliding import SurfaceConfig, surface
 from omnirobot.registry import ControllerSpec, register
-from omnirobot.schema import ACCEL_UNITS, NonNegativeVec3, setting
+from omnirobot.schema import ACCEL_UNITS, NonNegativeVec3, per_axis, setting
 
 __all__ = ["SuperTwistingConfig", "SuperTwistingController"]
 

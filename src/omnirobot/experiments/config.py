@@ -73,6 +73,7 @@ __all__ = [
     "StepConfig",
     "apply_overrides",
     "config_to_toml",
+    "controller_clashes",
     "describe_error",
     "load_config",
     "load_config_data",
@@ -977,11 +978,16 @@ def _from_validation_error(
     return ConfigError(prefix + "; ".join(parts))
 
 
+def controller_clashes() -> dict[str, str]:
+    """Registered controllers left out of the ``[controller]`` table because a field of
+    theirs clashes with an earlier controller's: name -> reason."""
+    return _controller_table()[1]
+
+
 def _plugin_note() -> str:
     """``"; plug-ins that failed to load: ..."`` (empty if none failed)."""
     broken = registry.plugin_errors()
-    _, clashes = _controller_table()
-    broken.update({name: reason for name, reason in clashes.items()})
+    broken.update(controller_clashes())
     if not broken:
         return ""
     return "; plug-ins that failed to load: " + "; ".join(f"{n} ({e})" for n, e in broken.items())

@@ -1,6 +1,6 @@
 """Experiments: many runs described by one TOML file, run, recorded and reported.
 
-An experiment file (e.g. the shipped ``omnirobot/experiments/paper.toml``) holds::
+An experiment file (e.g. the shipped ``omnirobot/data/experiments/paper.toml``) holds::
 
     name = "paper"
     description = "..."

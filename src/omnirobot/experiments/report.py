@@ -16,7 +16,7 @@ Everything here is computed from the runs of one invocation
   configuration;
 * :func:`render_markdown`, :func:`markdown_to_html` -- ``report.md`` and the
   self-contained ``report.html`` (figures embedded as base64 PNG data URIs; the HTML
-  by :mod:`omnirobot.experiments.markdown`);
+  by :mod:`omnirobot.markdown`);
 * :func:`write_report` -- all of the above into the output folder, atomically.
 """
 
@@ -31,8 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from omnirobot.analysis.metrics import LATE_FRACTION
-from omnirobot.experiments.claims import (
+from omnirobot.analysis.claims import (
     NOT_EVALUATED,
     NOT_REPRODUCED,
     PARTLY,
@@ -40,8 +39,9 @@ from omnirobot.experiments.claims import (
     grade,
     paper_claim,
 )
-from omnirobot.experiments.markdown import markdown_to_html, md_table
+from omnirobot.analysis.metrics import LATE_FRACTION
 from omnirobot.experiments.paper import PAPER_TABLES, TABLE_NUMBERS, paper_value
+from omnirobot.markdown import markdown_to_html, md_table
 from omnirobot.schema import AXES
 
 if TYPE_CHECKING:  # pragma: no cover

@@ -1,6 +1,6 @@
 """Monte Carlo and robustness studies: one design of many runs, stored as a table.
 
-A study file (e.g. the shipped ``omnirobot/studies/paper-robustness.toml``)::
+A study file (e.g. the shipped ``omnirobot/data/studies/paper-robustness.toml``)::
 
     name = "my-study"
     description = "..."
@@ -483,7 +483,7 @@ def _validate(data: dict[str, Any], prefix: str) -> dict[str, Any]:
 
 
 def shipped_studies() -> list[str]:
-    """Names of the studies shipped in ``omnirobot/studies/``."""
+    """Names of the studies shipped in ``omnirobot/data/studies/``."""
     return shipped_files("studies")
 
 

@@ -44,7 +44,7 @@ class PhysicalParams(Table):
     The table is the only home of the parameters' defaults, units and ranges (declared
     with :func:`omnirobot.schema.setting`); it is the ``[robot]`` table of a run
     configuration.  Constructed directly, a bad value raises ``ValueError`` with one
-    line such as ``RobotParams.M: must be > 0, got -1.0``.  NumPy numbers are accepted
+    line such as ``RobotParams.M: must be > 0.0, got -1.0``.  NumPy numbers are accepted
     and stored as floats.
     """
 
@@ -139,8 +139,8 @@ class SecondOrderPlant:
 
     #: number of generalised coordinates
     n: int = 3
-    #: number of inputs (None: ``n``)
-    m: int | None = None
+    #: number of inputs (None: ``n``); not ``m``, which a user plant may well use for a mass
+    n_inputs: int | None = None
     #: names of the coordinates, used in tables and plots
     coordinate_names: tuple[str, ...] = ("x", "y", "phi")
     #: units of the coordinates
@@ -155,14 +155,10 @@ class SecondOrderPlant:
     u_max: float | None = None
 
     @property
-    def n_inputs(self) -> int:
-        return self.n if self.m is None else self.m
-
-    @property
     def input_labels(self) -> tuple[str, ...]:
         if self.input_names is not None:
             return tuple(self.input_names)
-        return tuple(f"u{i + 1}" for i in range(self.n_inputs))
+        return tuple(f"u{i + 1}" for i in range(self.n if self.n_inputs is None else self.n_inputs))
 
     def drift(self, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -245,7 +241,12 @@ class Plant(SecondOrderPlant):
         return self.spec.n
 
     @property
-    def m(self) -> int:  # type: ignore[override]
+    def m(self) -> int:
+        """Inputs (the spec's ``m``)."""
+        return self.spec.m
+
+    @property
+    def n_inputs(self) -> int:  # type: ignore[override]
         return self.spec.m
 
     @property

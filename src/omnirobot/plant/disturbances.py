@@ -19,13 +19,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from omnirobot.schema import per_axis
+
 
 def _vec3(name: str, value: float | Sequence[float], *, nonneg: bool = False) -> np.ndarray:
     """One entry per coordinate: a single number is the same on the three axes of the
     omni robot (x, y, phi); give an array for a plant with another number of
-    coordinates.  Validated by :func:`omnirobot.control.base.per_axis`."""
-    from omnirobot.control.base import per_axis
-
+    coordinates.  Validated by :func:`omnirobot.schema.per_axis`."""
     arr = np.asarray(value, dtype=float)
     n = 3 if arr.ndim == 0 else arr.size
     return per_axis(name, arr.ravel() if arr.ndim else arr, n, strict=False, positive=nonneg)
@@ -36,8 +36,11 @@ class Disturbance:
 
     kind = "none"
 
-    def realise(self, rng: np.random.Generator, n_periods: int, dt: float) -> Disturbance:
-        """Return the disturbance of one run (draws random samples, if any)."""
+    def realise(
+        self, rng: np.random.Generator, n_periods: int, dt: float, n: int | None = None
+    ) -> Disturbance:
+        """Return the disturbance of one run (draws random samples, if any; ``n``: the
+        plant's coordinates, default the disturbance's own length)."""
         return self
 
     def __call__(self, t: float, k: int) -> np.ndarray:
@@ -113,8 +116,11 @@ class RandomDisturbance(Disturbance):
         self.std = _vec3("disturbance.std", std, nonneg=True)
         self._samples = _samples
 
-    def realise(self, rng: np.random.Generator, n_periods: int, dt: float) -> Disturbance:
-        samples = rng.standard_normal((max(n_periods, 1), self.std.shape[0])) * self.std
+    def realise(
+        self, rng: np.random.Generator, n_periods: int, dt: float, n: int | None = None
+    ) -> Disturbance:
+        std = self.std if n is None else per_axis("disturbance.std", self.std, n, strict=False)
+        samples = rng.standard_normal((max(n_periods, 1), std.shape[0])) * std
         return RandomDisturbance(self.std, samples)
 
     def __call__(self, t: float, k: int) -> np.ndarray:
@@ -137,13 +143,15 @@ class SumDisturbance(Disturbance):
             flat.extend(p.parts if isinstance(p, SumDisturbance) else [p])
         self.parts = flat
 
-    def realise(self, rng: np.random.Generator, n_periods: int, dt: float) -> Disturbance:
-        return SumDisturbance([p.realise(rng, n_periods, dt) for p in self.parts])
+    def realise(
+        self, rng: np.random.Generator, n_periods: int, dt: float, n: int | None = None
+    ) -> Disturbance:
+        return SumDisturbance([p.realise(rng, n_periods, dt, n) for p in self.parts])
 
     def __call__(self, t: float, k: int) -> np.ndarray:
-        total = np.zeros(3)
+        total = np.zeros(3) if not self.parts else 0.0
         for p in self.parts:
-            total += p(t, k)
+            total = total + p(t, k)
         return total
 
     def describe(self) -> dict:
@@ -179,12 +187,12 @@ def encode(d: Disturbance, n: int) -> tuple:
     for i, part in enumerate(parts):
         if type(part) is ConstantDisturbance:
             kind[i] = D_CONSTANT
-            par[i, 0] = part.value
+            par[i, 0] = per_axis("disturbance.value", part.value, n, positive=False)
         elif type(part) is SinusoidalDisturbance:
             kind[i] = D_SINUSOID
-            par[i, 0] = part.amplitude
-            par[i, 1] = part.frequency
-            par[i, 2] = part.phase
+            par[i, 0] = per_axis("disturbance.amplitude", part.amplitude, n, positive=False)
+            par[i, 1] = per_axis("disturbance.frequency", part.frequency, n, strict=False)
+            par[i, 2] = per_axis("disturbance.phase", part.phase, n, positive=False)
         elif type(part) is RandomDisturbance:
             if part._samples is None:
                 raise RuntimeError("RandomDisturbance must be realised before it is encoded")

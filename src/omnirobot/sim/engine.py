@@ -25,8 +25,8 @@ Compiled kernels are cached on disk (Numba ``cache=True``, in ``__pycache__`` be
 ``loop.py`` or in Numba's user cache directory): the name of a kernel carries a hash
 of the source files of every function it compiles, so editing a law or a plant
 recompiles it.  The first use of a new (plant, controller, nominal) triple compiles
-it (about 5-15 s on this project's two-core machine, docs/extending.md); later runs,
-in any process, load it in a fraction of a second.  ``python -m omnirobot.sim.engine``
+it (about 5 s on this project's two-core machine, docs/architecture.md); later runs,
+in any process, load it in a fraction of a second.  ``python -m omnirobot.sim``
 compiles (or loads) the kernels of every registered controller on the omni robot.
 
 The kernel is compiled without Numba's reference counting (``_nrt=False``: the loop
@@ -142,10 +142,16 @@ def unsupported_reason(plant, controller) -> str | None:
                 return f"option(s) {sorted(extra)} not implemented in the compiled engine"
         return f"controller overrides {overrides} on the instance"
     nominal = getattr(controller, "model", None)
-    if _registered_plant(nominal) is None:
+    nspec = _registered_plant(nominal)
+    if nspec is None:
         return f"nominal model {type(nominal).__name__} is not a registered plant"
     if int(nominal.n) != int(plant.n):
         return f"nominal model has {nominal.n} coordinates, the plant {plant.n}"
+    failed = _FAILED.get(_key(pspec, cspec, nspec))
+    if failed is not None:
+        return (
+            f"the kernel of ({pspec.name}, {cspec.name}, {nspec.name}) failed to compile: {failed}"
+        )
     return None
 
 
@@ -288,6 +294,22 @@ def _stack_workspace(size: int):
 
 _KERNELS: dict[tuple, Any] = {}
 _KERNEL_LOCK = threading.Lock()
+#: triples whose kernel failed to compile: key -> the compiler's message (one line)
+_FAILED: dict[tuple, str] = {}
+
+
+def _compile_error(exc: BaseException) -> str | None:
+    """The one-line message of a Numba compile (or caching) error, else None."""
+    try:
+        from numba.core.errors import NumbaError
+    except ImportError:  # pragma: no cover - numba missing: nothing compiles
+        return None
+    if isinstance(exc, NumbaError) or (
+        isinstance(exc, RuntimeError) and "cannot cache function" in str(exc)
+    ):
+        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+        return " ".join(lines[:2])[:300] if lines else type(exc).__name__
+    return None
 
 
 def _key(pspec, cspec, nspec) -> tuple:
@@ -418,7 +440,7 @@ def python_control_step(controller, t, q, dq, r, dr, ddr, z):
     drift, solve, nom = _nominal_functions(model)
     step = _python_step(cspec.law, drift, solve, bool(cspec.uses_drift))
     n = int(model.n)
-    m = int(getattr(model, "m", None) or n)
+    m = _inputs_of(model)
     z = np.asarray(z, dtype=float)
     fn, a, s = np.zeros(n), np.zeros(n), np.zeros(n)
     zdot, uc = np.zeros(z.shape[0]), np.zeros(m)
@@ -460,6 +482,19 @@ class Prepared:
     kernel: Any  # the loop to call
 
 
+def _inputs_of(plant) -> int:
+    """The plant's number of inputs (``n_inputs``; ``n`` for a square plant)."""
+    n = int(plant.n)
+    m = getattr(plant, "n_inputs", None)
+    m = n if m is None else m
+    if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < n:
+        raise ValueError(
+            f"plant.n_inputs: must be an integer >= n = {n} (inputs of "
+            f"{type(plant).__name__}), got {m!r}"
+        )
+    return int(m)
+
+
 def _plant_arrays(plant, n: int):
     """``(pset, change_t)``: the parameter vectors of the initial parameters and after
     each change, and the change times."""
@@ -483,6 +518,14 @@ def _needs_rng_after_noise(d) -> bool:
     if type(d) is _dist.SumDisturbance:
         return any(_needs_rng_after_noise(p) for p in d.parts)
     return not _dist.is_builtin(d)  # a user disturbance may draw from the generator
+
+
+def _realise(d, rng, n_periods: int, dt: float, n: int):
+    """``d.realise(...)`` for ``n`` coordinates (a user disturbance may not take ``n``)."""
+    try:
+        return d.realise(rng, n_periods, dt, n)
+    except TypeError:
+        return d.realise(rng, n_periods, dt)
 
 
 def _reference_arrays(ref, rows: int, n: int, copy: bool):
@@ -527,7 +570,7 @@ def prepare(
     n_periods = check_timing(duration, dt, substeps)
     noise = noise if noise is not None else MeasurementNoise()
     n = int(plant.n)
-    m = int(getattr(plant, "n_inputs", None) or getattr(plant, "m", None) or n)
+    m = _inputs_of(plant)
     q0 = check_vector("simulation.q0", q0, n)
     qd0 = check_vector("simulation.qd0", qd0, n)
     scales = noise.scales(n)
@@ -535,7 +578,7 @@ def prepare(
     if np.any(scales != 0.0) or _needs_rng_after_noise(base_disturbance):
         rng = np.random.default_rng(seed)
         noise_samples = rng.standard_normal((n_periods + 1, 2 * n)) * scales
-        disturbance = base_disturbance.realise(rng, n_periods, dt)
+        disturbance = _realise(base_disturbance, rng, n_periods, dt, n)
         use_noise = 1
     else:
         # zero noise and no random disturbance: the draws would be (signed) zeros and
@@ -675,10 +718,37 @@ def assemble(prep: Prepared, outputs, config: dict | None = None) -> SimulationR
 def run(plant, controller, reference, duration=10.0, dt=1e-3, substeps=1, noise=None, seed=0,
         q0=None, qd0=None, divergence_limit=1e6, config=None, engine="auto",
         ref_cache=None) -> SimulationResult:  # fmt: skip
-    """Prepare, execute and assemble one run (what :func:`omnirobot.simulate` does)."""
-    prep = prepare(plant, controller, reference, duration, dt, substeps, noise, seed, q0, qd0,
-                   divergence_limit, engine, ref_cache)  # fmt: skip
-    return assemble(prep, execute(prep), config)
+    """Prepare, execute and assemble one run (what :func:`omnirobot.simulate` does).
+
+    A registered law or plant that Numba cannot compile (e.g. it calls a Python object)
+    is reported once and recorded: with ``engine="auto"`` the run, and every later run
+    of the same triple, takes the Python path (a ``RuntimeWarning`` says why); with
+    ``engine="compiled"`` it is a ``ValueError`` naming the triple and the error.
+    """
+    args = (plant, controller, reference, duration, dt, substeps, noise, seed, q0, qd0,
+            divergence_limit)  # fmt: skip
+    try:
+        prep = prepare(*args, engine, ref_cache)
+        outputs = execute(prep)
+    except Exception as exc:
+        message = _compile_error(exc)
+        if message is None:
+            raise
+        key = _key(_registered_plant(plant), _registered_controller(controller),
+                   _registered_plant(controller.model))  # fmt: skip
+        _FAILED[key] = message
+        names = f"({key[0]}, {key[1]}, {key[2]})"
+        if engine == "compiled":
+            raise ValueError(
+                f"engine='compiled' cannot compile the kernel of {names}: {message}"
+            ) from None
+        import warnings
+
+        warnings.warn(f"the kernel of {names} failed to compile ({message}); running it on "
+                      "the Python path", RuntimeWarning, stacklevel=2)  # fmt: skip
+        prep = prepare(*args, "python", ref_cache)
+        outputs = execute(prep)
+    return assemble(prep, outputs, config)
 
 
 def compile_engine(warm: bool = False) -> list:
@@ -713,32 +783,35 @@ def ensure_compiled(pairs) -> None:
         if key in seen:
             continue
         seen.add(key)
+        import warnings
+
         from omnirobot.plant.references import StepReference
 
         zeros = np.zeros(int(plant.n))
         ref = StepReference(target=zeros, start=zeros)
-        run(plant, controller, ref, duration=1e-3, dt=1e-3, engine="compiled")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # reported when the run runs
+            run(plant, controller, ref, duration=1e-3, dt=1e-3, engine="auto")
 
 
-def _main() -> None:  # pragma: no cover - a command
-    """``python -m omnirobot.sim.engine``: compile the kernels (or load them from the cache)."""
-    import time
-
-    t0 = time.perf_counter()
-    kernels = compile_engine(warm=True)
-    t1 = time.perf_counter()
-    names = ", ".join(k.py_func.__qualname__.removeprefix("run_loop_") for k in kernels)
-    print(f"omnirobot compiled engine ready in {t1 - t0:.2f} s ({len(kernels)} kernels: {names})")
-
-
-def simulate_compiled(plant, controller, reference, duration=10.0, dt=1e-3, substeps=1,
-                      noise=None, seed=0, q0=None, qd0=None, divergence_limit=1e6,
-                      config=None) -> SimulationResult:  # fmt: skip
+def simulate_compiled(
+    plant,
+    controller,
+    reference,
+    duration=10.0,
+    dt=1e-3,
+    substeps=1,
+    noise=None,
+    seed=0,
+    q0=None,
+    qd0=None,
+    divergence_limit=1e6,
+    config=None,
+    fallback: bool = False,
+) -> SimulationResult:
     """:func:`omnirobot.simulate` on the compiled engine (same arguments, same result);
-    ``ValueError`` if the pair is not supported (:func:`unsupported_reason`)."""
+    ``ValueError`` if the pair is not supported (:func:`unsupported_reason`) or its
+    kernel does not compile, unless ``fallback`` (what ``engine="auto"`` does): then a
+    kernel that does not compile runs on the Python path with a ``RuntimeWarning``."""
     return run(plant, controller, reference, duration, dt, substeps, noise, seed, q0, qd0,
-               divergence_limit, config, "compiled")  # fmt: skip
-
-
-if __name__ == "__main__":  # pragma: no cover
-    _main()
+               divergence_limit, config, "auto" if fallback else "compiled")  # fmt: skip

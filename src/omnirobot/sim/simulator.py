@@ -76,7 +76,7 @@ def simulate(
     if engine != "python" and _engine.unsupported_reason(plant, controller) is None:
         return _engine.simulate_compiled(
             plant, controller, reference, duration, dt, substeps, noise, seed, q0, qd0,
-            divergence_limit, config,
+            divergence_limit, config, engine == "auto",
         )  # fmt: skip
     return _engine.run(plant, controller, reference, duration, dt, substeps, noise, seed, q0,
                        qd0, divergence_limit, config, engine)  # fmt: skip

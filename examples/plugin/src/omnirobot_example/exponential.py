@@ -19,10 +19,9 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from omnirobot.control.base import per_axis
 from omnirobot.control.sliding import SlidingConfig, SlidingController, smc_command, surface
 from omnirobot.registry import ControllerSpec
-from omnirobot.schema import NonNegativeVec3, setting
+from omnirobot.schema import NonNegativeVec3, per_axis, setting
 
 
 class ExponentialConfig(SlidingConfig):
