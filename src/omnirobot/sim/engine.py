@@ -222,7 +222,9 @@ class _Compiler:
         self.lock = threading.RLock()
 
     def jit(self, fn, bindings: dict | None = None, qualname: str | None = None,
-            inline: str = "always"):  # fmt: skip
+            inline: str = "always", cache: bool = False):  # fmt: skip
+        """A compiled copy of ``fn`` with ``bindings``; only the top-level kernel is
+        cached on disk (``cache=True``): its cached code holds its callees."""
         import numba
 
         with self.lock:
@@ -235,7 +237,7 @@ class _Compiler:
                                     else "always")  # fmt: skip
             for name, value in (bindings or {}).items():
                 ns[name] = value
-            compiled = numba.njit(cache=True, nogil=True, inline=inline, error_model="numpy",
+            compiled = numba.njit(cache=cache, nogil=True, inline=inline, error_model="numpy",
                                   _nrt=False)(_copy(fn, ns, qualname))  # fmt: skip
             if bindings is None:
                 self.memo[id(fn)] = compiled
@@ -350,7 +352,7 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
         kernel = _COMPILER.jit(_loop.run_loop, {"_control": step, "rk4_period": rk4,
                                                 "saturate": saturate, "_workspace": workspace,
                                                 **dims},
-                               qualname=f"run_loop_{tag}", inline="never")  # fmt: skip
+                               qualname=f"run_loop_{tag}", inline="never", cache=True)  # fmt: skip
         _KERNELS[key] = kernel
         return kernel
 
