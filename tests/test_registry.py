@@ -107,7 +107,7 @@ def test_super_twisting_tracks_without_chattering():
     assert du_sta < 1e-2 * du_smc, (du_sta, du_smc)
     e_smc = np.abs(smc.e[2500:, :2]).max()
     e_sta = np.abs(sta.e[2500:, :2]).max()
-    assert e_sta < 1e-2 * e_smc, (e_sta, e_smc)  # measured 2e-8 m against 3.5e-4 m
+    assert e_sta < 1e-2 * e_smc, (e_sta, e_smc)  # measured 1.3e-7 m against 4.0e-4 m
     assert sta.state_labels == ["v_x", "v_y", "v_phi"]
     assert set(sta.columns()) >= {"v_x", "v_y", "v_phi"}
 
