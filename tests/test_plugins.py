@@ -80,6 +80,10 @@ def test_plugin_controller_and_plant_run_from_the_cli(site):
     assert "controller.rbf.form: 'structured' needs an OmniRobot nominal model" in out.stderr
     out = cli("run", "--plant", "hovercraft", "--set", "robot.arm=-1", env=_env(site))
     assert out.returncode == 2 and out.stderr.startswith("error: robot.arm: must be > 0 m")
+    # a one-coordinate plant runs from Python; a configuration file says so in one line
+    out = cli("run", "--plant", "pendulum", env=_env(site))
+    assert out.returncode == 2 and "\n" not in out.stderr.strip()
+    assert out.stderr.startswith("error: plant.type: 'pendulum' has 1 coordinate(s)")
 
 
 def test_plugin_entries_compile_and_agree_with_python(site):

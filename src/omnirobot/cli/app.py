@@ -418,6 +418,8 @@ def _run_or_fail(run_config, cfg):
         if not message.startswith("simulation diverged"):
             message = f"simulation diverged: {message}"
         raise _fail(message, code=1) from None
+    except ValueError as exc:  # a value the simulation rejects (named by its message)
+        raise _fail(str(exc)) from None
 
 
 def _write_or_fail(result, out_dir: Path, metrics: dict[str, Any]) -> None:

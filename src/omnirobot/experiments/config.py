@@ -45,6 +45,7 @@ from omnirobot.errors import format_number as _num
 from omnirobot.errors import one_line as _one_line
 from omnirobot.schema import (
     ACCEL_UNITS,
+    AXES,
     POSE_UNITS,
     VELOCITY_UNITS,
     NonNegativeVec3,
@@ -666,6 +667,13 @@ class _RunConfigBase(Table):
         section = "plant"
         try:
             spec = registry.plant_spec(self.plant.type)
+            if spec.n != len(AXES):
+                raise ConfigError(
+                    f"plant.type: {spec.name!r} has {spec.n} coordinate(s); configuration "
+                    f"files describe plants with the three coordinates {', '.join(AXES)} "
+                    "(per-axis gains are three numbers): run it from Python "
+                    "(docs/extending.md)"
+                )
             true_params = self.robot
             changes = []
             params = true_params
