@@ -41,8 +41,8 @@ from pathlib import Path
 import numpy as np
 
 import omnirobot as om
-from omnirobot.sim import engine
 from omnirobot.plant import omni as omni_model
+from omnirobot.sim import engine
 from omnirobot.sim.batch import Scenario, simulate_batch
 
 DURATION = 20.0
@@ -525,6 +525,23 @@ def main() -> int:
             f"({STEPS / tk / 1e6:.2f} M steps/s), result {ta * 1e3:.2f} ms"
         )
     print(f"(a) first use in this process (load the cached kernel): {first_use:.2f} s")
+    # every registered controller (the registry's, plug-ins included), compiled, warm
+    from omnirobot import registry
+
+    data["registered"] = {}
+    for name, spec in registry.controllers().items():
+        law = spec.cls(om.OmniRobot())
+        kw = dict(plant=PLANT, controller=law, reference=REFERENCE, duration=DURATION, dt=DT)
+        om.simulate(**kw, engine="compiled")
+        wall, _, _ = best_of(lambda kw=kw: om.simulate(**kw, engine="compiled"), rep_a)
+        prep = engine.prepare(PLANT, law, REFERENCE, DURATION, DT, engine="compiled")
+        loop, _, _ = best_of(lambda p=prep: engine.execute(p), rep_a)
+        data["registered"][name] = {"wall_s": wall, "loop_s": loop}
+        print(
+            f"(a) {name:<15} compiled, warm: {wall * 1e3:6.2f} ms end to end "
+            f"({STEPS / wall / 1e6:5.2f} M steps/s), loop {loop * 1e3:5.2f} ms "
+            f"({STEPS / loop / 1e6:5.2f} M steps/s)"
+        )
     s1, s2, s2t = batch_rate["1 core"], batch_rate["2 cores"], batch_rate["2 threads"]
     print(
         f"batch of {n_batch:,} ASMC-RBF runs (20 s, noise, keep='metrics'): "
