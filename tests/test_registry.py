@@ -233,8 +233,9 @@ def test_rbf_net_inputs_per_net():
     assert_same(py, cc, sign=True)
     with pytest.raises(ValueError, match="controller.rbf.inputs"):
         om.AdaptiveRBFSlidingModeController(inputs=["state"])
-    cfg = validate_config({"controller": {"type": "asmc-rbf",
-                                          "rbf": {"form": "unstructured", "inputs": "state"}}})
+    cfg = validate_config(
+        {"controller": {"type": "asmc-rbf", "rbf": {"form": "unstructured", "inputs": "state"}}}
+    )
     assert cfg.build()[1].inputs == ["state"] * 3
 
 
@@ -248,10 +249,12 @@ def test_unsupported_reasons_name_the_part(puck_registered):
         def dynamics(self, q, dq, u, d=None):  # pragma: no cover - not run
             return np.zeros(3)
 
-    assert "not a registered controller" in engine.unsupported_reason(om.OmniRobot(),
-                                                                       MyController())
-    assert "not a registered plant" in engine.unsupported_reason(Wrapped(),
-                                                                 om.SlidingModeController())
+    assert "not a registered controller" in engine.unsupported_reason(
+        om.OmniRobot(), MyController()
+    )
+    assert "not a registered plant" in engine.unsupported_reason(
+        Wrapped(), om.SlidingModeController()
+    )
     ctrl = om.SlidingModeController(model=Puck(), k=1.0, eta=1.0)
     assert "coordinates" in engine.unsupported_reason(om.OmniRobot(), ctrl)
 
