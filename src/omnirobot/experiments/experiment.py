@@ -99,8 +99,8 @@ from omnirobot.experiments.config import (
 )
 
 __all__ = [
-    "ConditionSpec",
-    "ControllerSpec",
+    "ExperimentCondition",
+    "ExperimentController",
     "Experiment",
     "ExperimentConfig",
     "ExperimentResult",
@@ -191,7 +191,7 @@ class _SetMixin(_Spec):
         return self
 
 
-class ControllerSpec(_SetMixin):
+class ExperimentController(_SetMixin):
     """One controller of an experiment."""
 
     name: str = Field(pattern=NAME_PATTERN, description="Folder-safe name.")
@@ -204,7 +204,7 @@ class ControllerSpec(_SetMixin):
     )
 
 
-class ConditionSpec(_SetMixin):
+class ExperimentCondition(_SetMixin):
     """One condition (a variation of the base configuration) of an experiment."""
 
     name: str = Field(pattern=NAME_PATTERN, description="Folder-safe name.")
@@ -262,9 +262,9 @@ class ExperimentConfig(_Spec):
         default_factory=lambda: [0], min_length=1, description="Seeds, one run per seed."
     )
     outputs: OutputsSpec = Field(default_factory=OutputsSpec)
-    controllers: list[ControllerSpec] = Field(min_length=1)
-    conditions: list[ConditionSpec] = Field(
-        default_factory=lambda: [ConditionSpec(name="nominal", paper="nominal")], min_length=1
+    controllers: list[ExperimentController] = Field(min_length=1)
+    conditions: list[ExperimentCondition] = Field(
+        default_factory=lambda: [ExperimentCondition(name="nominal", paper="nominal")], min_length=1
     )
     base: dict[str, Any] = Field(
         default_factory=dict,
@@ -283,10 +283,10 @@ class ExperimentConfig(_Spec):
                     raise ValueError(f"{key}[{i}].name: duplicate name {n!r} (also {key}[{j}])")
         return self
 
-    def condition(self, name: str) -> ConditionSpec:
+    def condition(self, name: str) -> ExperimentCondition:
         return next(c for c in self.conditions if c.name == name)
 
-    def controller(self, name: str) -> ControllerSpec:
+    def controller(self, name: str) -> ExperimentController:
         return next(c for c in self.controllers if c.name == name)
 
 
@@ -409,9 +409,9 @@ class RunSpec:
     """One run of an experiment: where it comes from and its validated configuration."""
 
     index: int
-    condition: ConditionSpec
+    condition: ExperimentCondition
     reference: str
-    controller: ControllerSpec
+    controller: ExperimentController
     seed: int
     config: RunConfig
     folder: str  # relative to the output folder, "runs/<condition>/<reference>/<controller>"
