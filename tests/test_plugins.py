@@ -231,3 +231,56 @@ def test_a_broken_plugin_is_named_and_the_rest_works(site, tmp_path):
     line = out.stderr.strip()
     assert "\n" not in line and "'smc-exponential'" in line
     assert "plug-ins that failed to load: broken-law (broken_plugin:SPEC: ImportError" in line
+
+
+CLASHING = """
+from typing import Literal, NamedTuple
+
+import numpy as np
+
+from omnirobot.control.base import Controller
+from omnirobot.registry import ControllerSpec
+from omnirobot.schema import NonNegativeVec3, Table, setting
+
+
+class ClashConfig(Table):
+    type: Literal["clash"] = setting("clash", doc="Type.", allowed="'clash'")
+    # SMC's eta has the default (20, 20, 20): the same name with another default clashes
+    eta: NonNegativeVec3 = setting(factory=lambda: [1.0, 1.0, 1.0], doc="Gain.",
+                                   allowed="three numbers >= 0")
+
+
+def law(t, q, dq, r, dr, ddr, f_nom, z, p, w, a, s, zdot):
+    for i in range(a.shape[0]):
+        a[i] = 0.0
+        s[i] = 0.0
+
+
+class Clash(Controller):
+    def law_params(self):
+        return (np.zeros(1),)
+
+    def describe(self):
+        return {"type": "clash"}
+
+
+SPEC = ControllerSpec(name="clash", cls=Clash, config=ClashConfig, law=law)
+"""
+
+
+def test_a_plugin_whose_fields_clash_is_left_out_and_named(site, tmp_path):
+    folder = tmp_path / "clash"
+    dist = folder / "clash_plugin-1.0.dist-info"
+    dist.mkdir(parents=True)
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: clash-plugin\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text("[omnirobot.controllers]\nclash = clash_plugin:SPEC\n")
+    (folder / "clash_plugin.py").write_text(CLASHING)
+    env = _env(site, folder)
+    out = cli("list", "--json", env=env)
+    assert out.returncode == 0, out.stderr
+    failed = json.loads(out.stdout)["failed_plugins"]
+    assert "clash" in failed and "['eta'] differ from those of controller 'smc'" in failed["clash"]
+    out = cli("run", "--controller", "clash", env=env)
+    assert out.returncode == 2 and "plug-ins that failed to load: clash (field(s)" in out.stderr
+    out = cli("run", "--controller", "smc-exponential", "--duration", "0.3", env=env)
+    assert out.returncode == 0, out.stderr  # the others keep working
