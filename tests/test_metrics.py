@@ -20,7 +20,12 @@ from omnirobot.analysis.metrics import (
     tracking_indicators,
 )
 
-control = pytest.importorskip("control")
+try:  # python-control (the test extra) is the reference of the step_info tests only
+    import control
+except ImportError:
+    control = None
+#: the tests that compare with python-control; every other test runs without it
+needs_control = pytest.mark.skipif(control is None, reason="python-control not installed")
 
 STEP_KEYS = (
     "RiseTime",
@@ -93,6 +98,7 @@ STEP_CASES = {
 }
 
 
+@needs_control
 @pytest.mark.parametrize("case", sorted(STEP_CASES))
 def test_step_info_matches_python_control(case: str) -> None:
     y, kw = STEP_CASES[case]
@@ -107,6 +113,7 @@ def test_step_info_matches_python_control(case: str) -> None:
     _assert_same_step_info(mine, _reference_step_info(y, t, **kw))
 
 
+@needs_control
 def test_step_info_final_value_zero_matches_python_control() -> None:
     # y_inf = 0 (last sample exactly zero): divisions by y_inf in control.
     y = T_STEP * np.exp(-T_STEP)
@@ -116,6 +123,7 @@ def test_step_info_final_value_zero_matches_python_control() -> None:
     assert mine["RiseTime"] == 0.0 and mine["Overshoot"] == 0.0
 
 
+@needs_control
 def test_step_info_nan_final_value_matches_python_control() -> None:
     y = overdamped(T_STEP)
     y[-1] = np.nan
@@ -159,8 +167,13 @@ def test_step_info_unreached_rise_level_is_nan() -> None:
     assert math.isnan(info["RiseTime"])
     assert math.isnan(info["SettlingMin"]) and math.isnan(info["SettlingMax"])
     assert math.isnan(info["SettlingTime"])  # last sample is 50 % off
+
+
+@needs_control
+def test_python_control_raises_where_step_info_returns_nan() -> None:
+    # the deliberate difference of step_info (its Notes): python-control raises here
     with pytest.raises(IndexError):
-        control.step_info(y, T=T_STEP, yfinal=1.0)
+        control.step_info(0.5 * overdamped(T_STEP), T=T_STEP, yfinal=1.0)
 
 
 # --------------------------------------------------------------------------
