@@ -800,13 +800,6 @@ def run_config_class(plant: str = "omni") -> type[_RunConfigBase]:
     return cls
 
 
-def plant_type_of(data: Any) -> str:
-    """The ``plant.type`` of configuration data (default ``"omni"``)."""
-    plant = data.get("plant") if isinstance(data, dict) else None
-    kind = plant.get("type", "omni") if isinstance(plant, dict) else "omni"
-    return kind if isinstance(kind, str) else "omni"
-
-
 #: The run configuration of the default plant (the paper's omni robot); runs on another
 #: registered plant use :func:`run_config_class` (``validate_config`` picks it).
 RunConfig = run_config_class("omni")
@@ -1008,8 +1001,8 @@ def model_for(data: Any) -> type[BaseModel]:
     ConfigError
         ``plant.type`` is not a registered plant (the message lists them).
     """
-    kind = data.get("plant", {}).get("type", "omni") if isinstance(data, dict) and isinstance(
-        data.get("plant", {}), dict) else "omni"  # fmt: skip
+    plant = data.get("plant") if isinstance(data, dict) else None
+    kind = plant.get("type", "omni") if isinstance(plant, dict) else "omni"
     names = registry.plant_names()
     if kind not in names:
         listed = ", ".join(repr(n) for n in names)

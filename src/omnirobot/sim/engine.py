@@ -46,6 +46,7 @@ import importlib.util
 import inspect
 import threading
 import types
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -497,7 +498,7 @@ def _inputs_of(plant) -> int:
     return int(m)
 
 
-def _plant_arrays(plant, n: int):
+def _plant_arrays(plant):
     """``(pset, change_t)``: the parameter vectors of the initial parameters and after
     each change, and the change times."""
     if isinstance(plant, Plant):
@@ -611,7 +612,7 @@ def prepare(
             ref_cache[key] = (reference, t_k, (rq, rqd, rqdd), t_out, ref)
 
     z = np.ascontiguousarray(np.asarray(controller.initial_state(), dtype=float).copy())
-    pset, change_t = _plant_arrays(plant, n)
+    pset, change_t = _plant_arrays(plant)
     u_max = getattr(plant, "u_max", None)
     has_umax = 0 if u_max is None else 1
     if _dist.is_builtin(disturbance):
@@ -744,8 +745,6 @@ def run(plant, controller, reference, duration=10.0, dt=1e-3, substeps=1, noise=
             raise ValueError(
                 f"engine='compiled' cannot compile the kernel of {names}: {message}"
             ) from None
-        import warnings
-
         warnings.warn(f"the kernel of {names} failed to compile ({message}); running it on "
                       "the Python path", RuntimeWarning, stacklevel=2)  # fmt: skip
         prep = prepare(*args, "python", ref_cache)
@@ -785,8 +784,6 @@ def ensure_compiled(pairs) -> None:
         if key in seen:
             continue
         seen.add(key)
-        import warnings
-
         from omnirobot.plant.references import StepReference
 
         zeros = np.zeros(int(plant.n))
