@@ -90,6 +90,11 @@ class PlantSpec:
         Unit of the inputs (``"V"``).
     description : str
         One line for ``--help`` and listings.
+    wheel_speeds : callable, optional
+        ``wheel_speeds(q, dq, p, out)``: ``out`` (m,) <- the angular speed of each
+        wheel (rad/s, positive in the direction of a positive input), Numba-compilable;
+        for wheeled robots (physical figures, encoders, motors).  ``None``: the plant
+        has no wheels.
     """
 
     name: str
@@ -105,6 +110,7 @@ class PlantSpec:
     input_names: tuple[str, ...]
     input_unit: str
     description: str = ""
+    wheel_speeds: Callable | None = None
     source: str = field(default="built-in", compare=False)
 
     def __post_init__(self) -> None:

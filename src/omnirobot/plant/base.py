@@ -312,6 +312,14 @@ class Plant(SecondOrderPlant):
         return self._rows(lambda q_, v_, p, o: self.spec.solve_input(q_, v_, p, o), q, v,
                           width=self.m)  # fmt: skip
 
+    def wheel_speeds(self, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+        """Angular speed of each wheel (rad/s), shape ``(..., m)``, from the spec's
+        ``wheel_speeds`` (a plant without wheels raises ``ValueError``)."""
+        fn = self.spec.wheel_speeds
+        if fn is None:
+            raise ValueError(f"plant {self.spec.name!r} has no wheels (no wheel_speeds)")
+        return self._rows(lambda q_, dq_, p, o: fn(q_, dq_, p, o), q, qdot, width=self.m)
+
     def dynamics(
         self, q: np.ndarray, qdot: np.ndarray, u: np.ndarray, d: np.ndarray | None = None
     ) -> np.ndarray:

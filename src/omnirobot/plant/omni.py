@@ -160,7 +160,19 @@ def omni_accel(phi, xd, yd, phid, u1, u2, u3, a1, a2, a3, b1, b2):
     return fx + gx, fy + gy, fphi + gphi
 
 
-# -- the registered functions: flat float64 arrays, p = (a1, a2, a3, b1, b2) -----------
+def omni_wheel_speeds(phi, xd, yd, phid, r, L):
+    """Wheel angular speeds ``omega_i = (-sin(phi+delta_i) xd + cos(phi+delta_i) yd +
+    L phid) / r`` (rad/s), the rolling constraint of docs/conventions.md §1."""
+    s1, c1, s2, c2, s3, c3 = wheel_directions(phi)
+    w = L * phid
+    inv_r = 1.0 / r
+    w1 = (-s1 * xd + c1 * yd + w) * inv_r
+    w2 = (-s2 * xd + c2 * yd + w) * inv_r
+    w3 = (-s3 * xd + c3 * yd + w) * inv_r
+    return w1, w2, w3
+
+
+# -- the registered functions: flat float64 arrays, p = (a1, a2, a3, b1, b2, r, L) -----
 
 
 def accel(q, dq, u, p, out):
@@ -178,6 +190,14 @@ def drift(q, dq, p, out):
     out[0] = fx
     out[1] = fy
     out[2] = fphi
+
+
+def wheel_speeds(q, dq, p, out):
+    """``out <- omega`` (rad/s), the wheel speeds of the rolling constraint."""
+    w1, w2, w3 = omni_wheel_speeds(q[2], dq[0], dq[1], dq[2], p[5], p[6])
+    out[0] = w1
+    out[1] = w2
+    out[2] = w3
 
 
 def solve_input(q, a, p, u):
@@ -211,7 +231,9 @@ class OmniRobot(Plant):
     Params = RobotParams
 
     def pack(self, params: RobotParams) -> np.ndarray:
-        return np.array(params.coefficients(), dtype=np.float64)
+        """``(a1, a2, a3, b1, b2, r, L)``: eq. (1)'s coefficients, then the geometry of
+        the wheel speeds."""
+        return np.array(params.coefficients() + (params.r, params.L), dtype=np.float64)
 
     # -- eq. (1) -----------------------------------------------------------------
     @property
@@ -299,5 +321,6 @@ OmniRobot.spec = SPEC = register(
         input_names=("u1", "u2", "u3"),
         input_unit="V",
         description="three-wheeled omnidirectional robot, eq. (1) of the paper",
+        wheel_speeds=wheel_speeds,
     )
 )
