@@ -15,8 +15,14 @@ pure NumPy.  The indicators are:
   the control input.
 * :func:`reaching_time` -- first time a sliding variable reaches zero.
 * :func:`compute_metrics` -- all of the above per axis, as a JSON-ready dict.
+* :func:`physical_figures` -- what the run asks of a real machine: peak and RMS
+  voltage, peak current, peak wheel and body speed, time saturated, electrical
+  energy, and the checks against the limit and a plausible supply
+  (``docs/metrics.md`` §7).
 
-All integrals use the trapezoid rule on the sample grid.
+All integrals of :func:`compute_metrics` use the trapezoid rule on the sample grid;
+those of :func:`physical_figures` integrate the held (piecewise-constant) input
+exactly (docs/metrics.md §7).
 """
 
 from __future__ import annotations
@@ -35,6 +41,9 @@ __all__ = [
     "control_energy",
     "error_integrals",
     "error_transient",
+    "PHYSICAL_FLAGS",
+    "PHYSICAL_KEYS",
+    "physical_figures",
     "reaching_time",
     "step_info",
     "tracking_indicators",
@@ -608,4 +617,169 @@ def compute_metrics(
             "max_abs": [_json_float(v) for v in np.max(np.abs(uu), axis=0)],
             "rms": [_json_float(math.sqrt(v / duration)) for v in np.atleast_1d(sq)],
         }
+    return out
+
+
+# ---------------------------------------------------------------------------
+# physical figures (docs/metrics.md §7)
+# ---------------------------------------------------------------------------
+
+#: the numeric physical figures of a run (docs/metrics.md §7), in the order of tables
+PHYSICAL_KEYS = (
+    "u_peak",
+    "u_cmd_peak",
+    "u_rms",
+    "current_peak",
+    "wheel_speed_peak",
+    "speed_peak",
+    "saturated_time",
+    "energy",
+    "energy_regenerated",
+    "over_supply_time",
+)
+#: the checks of docs/metrics.md §7.3 (True, False, or None when not applicable)
+PHYSICAL_FLAGS = ("over_limit", "over_supply")
+
+
+def _optional_matrix(x: ArrayLike | None, n: int, name: str) -> NDArray[np.float64] | None:
+    return None if x is None else _as_matrix(x, n, name)
+
+
+def _limit(value: float | None, name: str) -> float | None:
+    """``None`` or a finite positive number (``0`` counts as "none": no check)."""
+    if value is None:
+        return None
+    v = float(value)
+    if math.isnan(v) or v < 0:
+        raise ValueError(f"{name} must be > 0, 0 or None, got {value!r}")
+    return None if v == 0 else v
+
+
+def physical_figures(
+    t: ArrayLike,
+    u: ArrayLike,
+    u_cmd: ArrayLike | None = None,
+    *,
+    velocity: ArrayLike | None = None,
+    wheel_speed: ArrayLike | None = None,
+    current: ArrayLike | None = None,
+    u_max: float | None = None,
+    supply_check: float | None = None,
+) -> dict[str, Any]:
+    """What a run asks of a real robot: voltages, current, speeds, energy, saturation.
+
+    Definitions: docs/metrics.md §7.  Row ``k`` of ``u`` and ``u_cmd`` is the input
+    held over ``[t[k], t[k+1])`` (zero-order hold, docs/conventions.md §3); the last
+    row is never applied, so the input figures use the rows ``0..N-1`` and integrate
+    the held input exactly (rectangle sums).  The state figures (speeds, current)
+    use every row ``0..N``.
+
+    Parameters
+    ----------
+    t : array_like, shape (N+1,)
+        Sample times, strictly increasing.
+    u : array_like, shape (N+1, m)
+        Applied (saturated) inputs, V.
+    u_cmd : array_like, shape (N+1, m), optional
+        Commanded inputs before the limit (default: ``u``).
+    velocity : array_like, shape (N+1, 2), optional
+        ``(xdot, ydot)`` of the true state, m/s (``None``: a plant without a planar
+        position; ``speed_peak`` is then ``None``).
+    wheel_speed : array_like, shape (N+1, m_w), optional
+        Wheel angular speeds, rad/s (``None``: a plant without wheels).
+    current : array_like, shape (N+1, m), optional
+        Armature currents, A (``None``: no motor model; ``current_peak``, ``energy``
+        and ``energy_regenerated`` are then ``None``).
+    u_max : float, optional
+        The plant's input limit, V (``None``: an ideal actuator).
+    supply_check : float, optional
+        A plausible supply voltage to check the applied voltage against, V
+        (``None`` or 0: no check).
+
+    Returns
+    -------
+    dict
+        Plain floats, bools and ``None`` (non-finite numbers become ``None``):
+
+        ``u_peak``, ``u_cmd_peak``
+            ``max_{k<N, i} |u_{k,i}|`` of the applied and of the commanded input.
+        ``u_rms``
+            ``sqrt(sum_{k<N} (t_{k+1} - t_k) mean_i u_{k,i}^2 / (t_N - t_0))``.
+        ``current_peak``
+            ``max_{k<=N, i} |i_{k,i}|``.
+        ``wheel_speed_peak``
+            ``max_{k<=N, i} |omega_{k,i}|``.
+        ``speed_peak``
+            ``max_{k<=N} sqrt(xdot_k^2 + ydot_k^2)``.
+        ``saturated_time``
+            ``sum_{k<N} (t_{k+1} - t_k) [max_i |u_cmd_{k,i}| > u_max]`` (``None``
+            without a limit).
+        ``energy``, ``energy_regenerated``
+            ``sum_{k<N} (t_{k+1} - t_k) P_k`` and ``sum_{k<N} (t_{k+1} - t_k)
+            max(0, -P_k)`` with ``P_k = sum_i u_{k,i} (i_{k,i} + i_{k+1,i}) / 2``.
+        ``over_supply_time``
+            ``sum_{k<N} (t_{k+1} - t_k) [max_i |u_{k,i}| > supply_check]`` (``None``
+            without a check).
+        ``u_max``, ``supply_check``
+            The limit and the supply checked against (``None``: none).
+        ``over_limit``
+            ``u_cmd_peak > u_max``: the controller asked for more than the actuator
+            has (``None`` without a limit).
+        ``over_supply``
+            ``u_peak > supply_check``: the run applied a voltage beyond the supply
+            checked against (``None`` without a check).
+    """
+    tt = _as_time(t)
+    n = tt.size
+    uu = _as_matrix(u, n, "u")
+    uc = uu if u_cmd is None else _as_matrix(u_cmd, n, "u_cmd", ncols=uu.shape[1])
+    vel = _optional_matrix(velocity, n, "velocity")
+    if vel is not None and vel.shape[1] != 2:
+        raise ValueError(f"velocity must have shape ({n}, 2) to match t, got shape {vel.shape}")
+    ws = _optional_matrix(wheel_speed, n, "wheel_speed")
+    cur = None if current is None else _as_matrix(current, n, "current", ncols=uu.shape[1])
+    limit = _limit(u_max, "u_max")
+    supply = _limit(supply_check, "supply_check")
+
+    dt = np.diff(tt)  # period k: [t_k, t_{k+1}), input row k held
+    duration = float(tt[-1] - tt[0])
+    held, held_cmd = uu[:-1], uc[:-1]
+    peak_held = np.max(np.abs(held), axis=1)  # per period, over the inputs
+    peak_cmd = np.max(np.abs(held_cmd), axis=1)
+    u_peak = float(peak_held.max())
+    u_cmd_peak = float(peak_cmd.max())
+    mean_sq = np.mean(held * held, axis=1)
+    u_rms = math.sqrt(float(np.sum(dt * mean_sq)) / duration)
+
+    out: dict[str, Any] = {
+        "u_peak": _json_float(u_peak),
+        "u_cmd_peak": _json_float(u_cmd_peak),
+        "u_rms": _json_float(u_rms),
+        "current_peak": None,
+        "wheel_speed_peak": None,
+        "speed_peak": None,
+        "saturated_time": None,
+        "energy": None,
+        "energy_regenerated": None,
+        "over_supply_time": None,
+        "u_max": limit,
+        "supply_check": supply,
+        "over_limit": None,
+        "over_supply": None,
+    }
+    if cur is not None:
+        out["current_peak"] = _json_float(np.max(np.abs(cur)))
+        power = np.sum(held * (0.5 * (cur[:-1] + cur[1:])), axis=1)  # P_k, W
+        out["energy"] = _json_float(np.sum(dt * power))
+        out["energy_regenerated"] = _json_float(np.sum(dt * np.maximum(0.0, -power)))
+    if ws is not None:
+        out["wheel_speed_peak"] = _json_float(np.max(np.abs(ws)))
+    if vel is not None:
+        out["speed_peak"] = _json_float(np.max(np.hypot(vel[:, 0], vel[:, 1])))
+    if limit is not None:
+        out["saturated_time"] = _json_float(np.sum(dt[peak_cmd > limit]))
+        out["over_limit"] = bool(u_cmd_peak > limit)
+    if supply is not None:
+        out["over_supply_time"] = _json_float(np.sum(dt[peak_held > supply]))
+        out["over_supply"] = bool(u_peak > supply)
     return out

@@ -37,7 +37,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ValidationError, create_model, model_validator
+from pydantic import (
+    BaseModel,
+    ValidationError,
+    create_model,
+    field_validator,
+    model_validator,
+)
 
 from omnirobot import registry
 from omnirobot.errors import ConfigError
@@ -600,6 +606,24 @@ class MetricsConfig(Table):
         gt=0,
         le=1,
     )
+    supply_check: float = setting(
+        24.0,
+        doc="Supply voltage the physical figures check every run against "
+        "(docs/metrics.md §7.3): a run whose applied voltage exceeds it is flagged in "
+        "the report, the CLI and compare. 24 V is the supply of a typical 24 V "
+        "gear-motor drive (docs/conventions.md §7). Applies to plants whose inputs are "
+        "voltages. 0 or none: no check.",
+        unit="V",
+        allowed=">= 0 (0 or none: no check)",
+        ge=0,
+    )
+
+    @field_validator("supply_check", mode="before")
+    @classmethod
+    def _none_is_zero(cls, value: Any) -> Any:
+        # none disables the check; stored as 0 so that the TOML form (which has no
+        # null) reads back the same
+        return 0.0 if value is None else value
 
 
 # ---------------------------------------------------------------------------

@@ -66,6 +66,7 @@ from omnirobot.sim.result import (
     divergence_message,
     run_record,
 )
+from omnirobot.sim.wheels import wheel_speeds_of
 
 __all__ = [
     "ENGINES",
@@ -715,6 +716,7 @@ def assemble(prep: Prepared, outputs, config: dict | None = None) -> SimulationR
         config=record,
         coordinate_names=names,
         input_names=inputs,
+        wheel_speed=wheel_speeds_of(plant, prep.t, Q, QD),
     )
 
 

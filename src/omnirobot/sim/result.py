@@ -66,6 +66,8 @@ class SimulationResult:
     s : (N+1, n) sliding variables (zeros for controllers without a surface)
     z : (N+1, nz) controller states (RBF weights, super-twisting integrals),
         ``state_labels`` names them
+    wheel_speed : (N+1, m) wheel angular speeds (rad/s) of the true state, or None for
+        a plant without wheels (:func:`omnirobot.sim.wheels.wheel_speeds_of`)
     config : dict, the fully resolved description of the run
     coordinate_names, input_names : names of the coordinates and inputs
     """
@@ -87,19 +89,27 @@ class SimulationResult:
     config: dict[str, Any] = field(default_factory=dict)
     coordinate_names: tuple[str, ...] = ("x", "y", "phi")
     input_names: tuple[str, ...] = ("u1", "u2", "u3")
+    wheel_speed: np.ndarray | None = None
 
     @property
     def e(self) -> np.ndarray:
         """Tracking error ``beta - beta_d`` on the true state, (N+1, 3)."""
         return self.q - self.q_ref
 
-    def metrics(self, band: float | None = None, ss_fraction: float | None = None) -> dict:
-        """Quality indicators of docs/conventions.md §5 per axis, plus the extra figures.
+    def metrics(
+        self,
+        band: float | None = None,
+        ss_fraction: float | None = None,
+        supply_check: float | None = None,
+    ) -> dict:
+        """Quality indicators of docs/conventions.md §5 per axis, plus the extra figures,
+        and the physical figures under ``"physical"`` (:meth:`physical`).
 
         ``band`` (settling band, fraction of the amplitude) and ``ss_fraction`` (window
         of e_ss, fraction of the run) default to the run's configuration
         (``config["config"]["metrics"]``, present for runs made from a
-        :class:`~omnirobot.experiments.config.RunConfig`), else 0.02 and 0.1.
+        :class:`~omnirobot.experiments.config.RunConfig`), else 0.02 and 0.1;
+        ``supply_check`` as in :meth:`physical`.
         """
         from omnirobot.analysis.metrics import compute_metrics
 
@@ -109,7 +119,7 @@ class SimulationResult:
         if ss_fraction is None:
             ss_fraction = float(configured.get("ss_fraction", 0.1))
 
-        return compute_metrics(
+        out = compute_metrics(
             self.t,
             self.q,
             self.q_ref,
@@ -118,6 +128,42 @@ class SimulationResult:
             axes=tuple(self.coordinate_names),
             band=band,
             ss_fraction=ss_fraction,
+        )
+        out["physical"] = self.physical(supply_check)
+        return out
+
+    def physical(self, supply_check: float | None = None) -> dict:
+        """The physical figures of the run (docs/metrics.md §7): peak and RMS voltage,
+        peak current, peak wheel and body speed, time saturated, energy, and the checks
+        against the limit and the supply.
+
+        The limit is the plant's ``u_max`` as recorded (``config["plant"]["u_max"]``;
+        none if the plant's description records none).  ``supply_check`` (V; 0: no
+        check) defaults to the run's configuration (``[metrics] supply_check``), else
+        no check.  The currents are ``self.currents`` when the result has them (a plant
+        with a motor model), else the current and energy figures are ``None``.
+        """
+        from omnirobot.analysis.metrics import physical_figures
+
+        plant = self.config.get("plant")
+        plant = plant if isinstance(plant, dict) else {}
+        if supply_check is None and _input_unit(plant.get("type")) == "V":
+            configured = (self.config.get("config") or {}).get("metrics") or {}
+            supply_check = configured.get("supply_check")
+        u_max = plant.get("u_max")
+        names = list(self.coordinate_names)
+        velocity = None
+        if "x" in names and "y" in names:
+            velocity = self.qd[:, [names.index("x"), names.index("y")]]
+        return physical_figures(
+            self.t,
+            self.u,
+            self.u_cmd,
+            velocity=velocity,
+            wheel_speed=self.wheel_speed,
+            current=getattr(self, "currents", None),
+            u_max=u_max,
+            supply_check=supply_check,
         )
 
     def columns(self) -> dict[str, np.ndarray]:
@@ -159,6 +205,16 @@ class SimulationResult:
         from omnirobot.figures.plotting import plot_result
 
         return plot_result(self, **kwargs)
+
+
+def _input_unit(plant_type: Any) -> str | None:
+    """The input unit of a registered plant type (None: not a registered plant)."""
+    from omnirobot import registry
+
+    if not isinstance(plant_type, str):
+        return None
+    spec = registry.plants().get(plant_type)
+    return None if spec is None else spec.input_unit
 
 
 def check_vector(name: str, value, n: int = 3) -> np.ndarray:
