@@ -436,7 +436,10 @@ def test_two_invocations_give_identical_tables(tmp_path):
     assert rb.exit_code == 0, rb.stderr
     ta, tb = _table_bytes(a), _table_bytes(b)
     assert "tables/summary.csv" in ta
-    assert len([k for k in ta if k.endswith(".md")]) == 3 * 2
+    assert "tables/physical.csv" in ta
+    # Tables I-IV of 3 conditions x 2 references, and one physical table per condition
+    assert len([k for k in ta if k.endswith(".md") and "/table_" in k]) == 3 * 2
+    assert len([k for k in ta if k.endswith("/physical.md")]) == 3
     assert ta == tb
     assert (a / "report.md").read_bytes() == (b / "report.md").read_bytes()
     for run in load_experiment(str(path)).runs:

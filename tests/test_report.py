@@ -238,7 +238,13 @@ def test_summary_csv_has_one_row_per_run_and_axis(small):
 def test_report_contains_every_table(small):
     report = (small / "report.md").read_text()
     tables = sorted((small / "tables").rglob("*.md"))
-    assert len(tables) == 6
+    # 3 conditions x 2 references of Tables I-IV, and one physical table per condition
+    assert len([t for t in tables if t.name.startswith("table_")]) == 6
+    assert sorted(t.parent.name for t in tables if t.name == "physical.md") == [
+        "model-error",
+        "noise",
+        "nominal",
+    ]
     for t in tables:
         assert t.read_text().strip() in report, t
 

@@ -11,11 +11,18 @@ Both take a claim's id, wording and place in the paper from :data:`CLAIMS` (thro
 :func:`paper_claim`), give only the verdicts in :data:`VERDICTS`, and grade a count
 against its thresholds with :func:`grade`, so that the two cannot word a claim or a
 verdict differently.
+
+The physical check of a run (docs/metrics.md §7.3) is worded here too,
+:func:`physical_flag`, for the report, ``omnirobot compare`` and ``omnirobot run``: a
+result that needs a voltage no robot has is not a win, and every place that shows it
+says so in the same words.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from omnirobot.experiments.paper import TABLE_NUMBERS
 
@@ -27,8 +34,11 @@ __all__ = [
     "REPRODUCED",
     "VERDICTS",
     "PaperClaim",
+    "format_volts",
     "grade",
     "paper_claim",
+    "physical_consequence",
+    "physical_flag",
 ]
 
 REPRODUCED = "reproduced"
@@ -118,3 +128,89 @@ def grade(score: float, reproduced_at: float, partly_at: float) -> str:
     if score >= reproduced_at:
         return REPRODUCED
     return PARTLY if score >= partly_at else NOT_REPRODUCED
+
+
+def format_volts(value: float) -> str:
+    """``1638.8`` -> ``"1.64 kV"``, ``132.1`` -> ``"132 V"`` (3 significant digits)."""
+    if abs(value) >= 1000:
+        return f"{value / 1000:.3g} kV"
+    return f"{value:.3g} V"
+
+
+Runs = Mapping[str, Any] | Sequence[Mapping[str, Any]]
+
+
+def _runs(runs: Runs) -> list[Mapping[str, Any]]:
+    return [runs] if isinstance(runs, Mapping) else list(runs)
+
+
+def _volts_range(values: Sequence[float]) -> str:
+    lo, hi = min(values), max(values)
+    return format_volts(lo) if lo == hi else f"{format_volts(lo)} to {format_volts(hi)}"
+
+
+def physical_flag(runs: Runs, brief: bool = False) -> str | None:
+    """The words of the physical check of one run or of several (docs/metrics.md §7.3),
+    or ``None`` if every run passes (or nothing was checked).
+
+    ``runs`` is the ``"physical"`` table of a run's metrics
+    (:func:`omnirobot.analysis.metrics.physical_figures`) or a sequence of them.  Two
+    checks: ``over_limit`` (the commanded voltage exceeded the plant's limit ``u_max``:
+    the controller asked for more than it had; ``saturated_time`` says how long) and
+    ``over_supply`` (the applied voltage exceeded the supply checked against,
+    ``[metrics] supply_check``; ``over_supply_time`` says how long).  Over several
+    runs, each check's figures are the largest among the runs it flags ("up to").
+    ``brief``: without the times.
+    """
+    rows = _runs(runs)
+    parts = []
+    limited = [r for r in rows if r.get("over_limit") and r.get("u_cmd_peak") is not None]
+    if limited:
+        upto = "up to " if len(limited) > 1 else ""
+        peak = max(r["u_cmd_peak"] for r in limited)
+        limits = [r["u_max"] for r in limited if r.get("u_max") is not None]
+        if not limits:
+            at = "its limit"
+        elif min(limits) == max(limits):
+            at = f"its {format_volts(limits[0])} limit"
+        else:
+            at = f"limits of {_volts_range(limits)}"
+        text = f"asks for {upto}{format_volts(peak)} at {at}"
+        times = [r["saturated_time"] for r in limited if r.get("saturated_time") is not None]
+        if times and not brief:
+            text += f" (saturated {upto}{max(times):.3g} s)"
+        parts.append(text)
+    over = [r for r in rows if r.get("over_supply") and r.get("u_peak") is not None]
+    if over:
+        upto = "up to " if len(over) > 1 else ""
+        peak = max(r["u_peak"] for r in over)
+        supplies = [r["supply_check"] for r in over if r.get("supply_check") is not None]
+        supply = f"a {_volts_range(supplies)} supply" if supplies else "the supply"
+        text = f"needs {upto}{format_volts(peak)}, beyond {supply}"
+        times = [r["over_supply_time"] for r in over if r.get("over_supply_time") is not None]
+        if times and not brief:
+            text += f" (above it {upto}{max(times):.3g} s)"
+        parts.append(text)
+    return "; ".join(parts) if parts else None
+
+
+#: what a flagged run means (docs/metrics.md §7.3), after :func:`physical_flag`
+OVER_SUPPLY_MEANS = "no robot with that supply gives this result"
+OVER_LIMIT_MEANS = (
+    "the controller asks for more than the actuator has (the result is that of the "
+    "saturated actuator)"
+)
+
+
+def physical_consequence(runs: Runs) -> str | None:
+    """What the flags of :func:`physical_flag` mean for the result, one sentence per kind
+    (over the supply: not one a real robot gives; over the limit only: the saturated
+    actuator's, the controller was not designed for it); ``None`` if nothing is
+    flagged."""
+    rows = _runs(runs)
+    kinds = []
+    if any(r.get("over_supply") for r in rows):
+        kinds.append(OVER_SUPPLY_MEANS)
+    if any(r.get("over_limit") for r in rows):
+        kinds.append(OVER_LIMIT_MEANS)
+    return "; ".join(kinds) if kinds else None

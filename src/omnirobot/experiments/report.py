@@ -10,6 +10,10 @@ Everything here is computed from the runs of one invocation
   paper's layout (POT %, e_ss, t_ss for x_w, y_w and phi_w; one column group per
   controller; ours and the paper's printed value side by side);
 * :func:`summary_csv` -- one row per run and axis;
+* :func:`physical_csv`, :func:`physical_table` -- the physical figures of every run
+  (docs/metrics.md §7) and, per condition, a compact table of them; the runs whose
+  voltage exceeds the supply they claim are flagged there, beside Tables I-IV in the
+  report and next to every verdict that rests on them (:func:`physical_flags`);
 * :func:`evaluate_claims` -- a verdict (reproduced / partly / not reproduced) per claim
   of the paper, each by an explicit rule stated next to it;
 * :func:`assumptions` -- every setting the paper does not fix, read from the resolved
@@ -36,10 +40,13 @@ from omnirobot.analysis.claims import (
     NOT_REPRODUCED,
     PARTLY,
     REPRODUCED,
+    format_volts,
     grade,
     paper_claim,
+    physical_consequence,
+    physical_flag,
 )
-from omnirobot.analysis.metrics import LATE_FRACTION
+from omnirobot.analysis.metrics import LATE_FRACTION, PHYSICAL_FLAGS, PHYSICAL_KEYS
 from omnirobot.experiments.paper import PAPER_TABLES, TABLE_NUMBERS, paper_value
 from omnirobot.markdown import markdown_to_html, md_table
 from omnirobot.schema import AXES
@@ -56,6 +63,9 @@ __all__ = [
     "embeddable_png",
     "evaluate_claims",
     "markdown_to_html",
+    "physical_csv",
+    "physical_flags",
+    "physical_table",
     "render_markdown",
     "summary_csv",
     "table_csv",
@@ -100,6 +110,11 @@ class Cell:
     errors: list[str]
     axes: dict[str, dict[str, Any]] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
+    #: the physical figures (docs/metrics.md §7), the worst over the seeds: the largest
+    #: value of each figure, a check True if it is True for any seed
+    physical: dict[str, Any] = field(default_factory=dict)
+    #: the physical figures of every seed that finished (the flags are worded from them)
+    physical_runs: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -143,7 +158,29 @@ def aggregate(records: Iterable[RunRecord]) -> dict[tuple[str, str, str], Cell]:
             cell.extra["e0"] = ok[0].extra.get("e0")
             chat = [r.metrics.get("control", {}).get("chattering_index") for r in ok]
             cell.extra["chattering"] = _mean([math.fsum(c) / len(c) if c else None for c in chat])
+            cell.physical_runs = [r.metrics.get("physical") or {} for r in ok]
+            cell.physical = _worst(cell.physical_runs)
         out[key] = cell
+    return out
+
+
+def _fixed3(value: float | None) -> str:
+    """3 significant digits without an exponent (``1638.8`` -> ``1639``); n/a for None."""
+    if value is None:
+        return "n/a"
+    return f"{value:.0f}" if abs(value) >= 1000 else f"{value:.3g}"
+
+
+def _worst(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The physical figures of several seeds: per figure the largest value (None if no
+    seed has one), per check True if any seed's is True (None if none has one)."""
+    out: dict[str, Any] = {}
+    for key in (*PHYSICAL_KEYS, "u_max", "supply_check"):
+        vals = [row.get(key) for row in rows if row.get(key) is not None]
+        out[key] = max(vals) if vals else None
+    for key in PHYSICAL_FLAGS:
+        vals = [row.get(key) for row in rows if row.get(key) is not None]
+        out[key] = any(vals) if vals else None
     return out
 
 
@@ -397,6 +434,249 @@ def summary_csv(records: Iterable[RunRecord]) -> str:
 
 
 # ---------------------------------------------------------------------------
+# physical figures (docs/metrics.md §7)
+# ---------------------------------------------------------------------------
+
+#: columns of tables/physical.csv after the run's identification
+PHYSICAL_CSV_COLUMNS = (*PHYSICAL_KEYS, "u_max", "supply_check", *PHYSICAL_FLAGS)
+#: (figure, heading, format) of the compact table per condition; current and energy
+#: only when some run has them (a plant with a motor model)
+_PHYSICAL_SHOWN = (
+    ("u_peak", "peak u (V)", ".3g"),
+    ("u_rms", "RMS u (V)", ".3g"),
+    ("speed_peak", "peak speed (m/s)", ".3g"),
+    ("wheel_speed_peak", "peak wheel speed (rad/s)", ".3g"),
+    ("saturated_time", "saturated (s)", ".3g"),
+    ("current_peak", "peak current (A)", ".3g"),
+    ("energy", "energy (J)", ".3g"),
+)
+_MOTOR_ONLY = ("current_peak", "energy")
+
+
+def physical_csv(records: Iterable[RunRecord]) -> str:
+    """``tables/physical.csv``: one row per run, the physical figures (docs/metrics.md
+    §7) at full precision; empty where a figure does not apply (no limit, no wheels, no
+    motor model) or the run failed."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    head = ("condition", "reference", "controller", "label", "seed", "status")
+    writer.writerow([*head, *PHYSICAL_CSV_COLUMNS, "run_dir"])
+    for rec in records:
+        spec = rec.spec
+        phys = (rec.metrics or {}).get("physical") or {}
+        writer.writerow(
+            [
+                spec.condition.name,
+                spec.reference,
+                spec.controller.name,
+                spec.controller.label,
+                spec.seed,
+                "ok" if rec.ok else "failed",
+                *(_csv_value(phys.get(k)) for k in PHYSICAL_CSV_COLUMNS),
+                spec.folder,
+            ]
+        )
+    return buf.getvalue()
+
+
+def _check_text(cell: Cell) -> str:
+    if not cell.ok:
+        return FAILED
+    flag = physical_flag(cell.physical_runs)
+    if flag is not None:
+        return f"**over**: {flag}"
+    checked = [
+        f"limit {format_volts(cell.physical['u_max'])}"
+        if cell.physical.get("u_max") is not None
+        else None,
+        f"supply {format_volts(cell.physical['supply_check'])}"
+        if cell.physical.get("supply_check") is not None
+        else None,
+    ]
+    checked = [c for c in checked if c]
+    return f"ok ({', '.join(checked)})" if checked else "not checked"
+
+
+def physical_table(result: ExperimentResult, condition: str) -> tuple[str, str]:
+    """``(markdown, csv)``: the physical figures of one condition, one row per
+    (reference, controller), the worst over the seeds; the check column flags the runs
+    whose voltage exceeds the limit or the supply (docs/metrics.md §7.3)."""
+    exp = result.experiment.config
+    agg = aggregate(result.records)
+    cond = exp.condition(condition)
+    cells = [
+        (ref, ctrl, agg[(condition, ref, ctrl.name)])
+        for ref in exp.references
+        for ctrl in exp.controllers
+    ]
+    motor = any(c.physical.get(k) is not None for _, _, c in cells for k in _MOTOR_ONLY)
+    shown = [f for f in _PHYSICAL_SHOWN if motor or f[0] not in _MOTOR_ONLY]
+    header = ["reference", "controller", *(h for _, h, _ in shown), "check"]
+    body = []
+    for ref, ctrl, cell in cells:
+        values = [FAILED if not cell.ok else _fixed3(cell.physical.get(k)) for k, _, _ in shown]
+        body.append([ref, ctrl.label or ctrl.name, *values, _check_text(cell)])
+    legend = [
+        "u: the applied wheel voltage over the held periods (peak over the run and the "
+        "wheels; RMS over time of the mean over the wheels of u^2); speed: "
+        "sqrt(xdot^2 + ydot^2) of the true state; saturated: time with a commanded "
+        "voltage beyond the limit (n/a: no limit); definitions in docs/metrics.md §7.",
+        "**over** flags a run that asks for more than its limit (the controller had less; "
+        "the result is that of the saturated actuator) or applies more than the supply "
+        "checked against ([metrics] supply_check; no robot with that supply gives such a "
+        "result).",
+    ]
+    if len(exp.seeds) > 1:
+        legend.append(f"The worst of {len(exp.seeds)} seeds.")
+    title = f"**Physical figures: condition {cond.label or condition!r}**"
+    md = f"{title}\n\n{md_table(header, body, 'll' + 'r' * len(shown) + 'l')}\n\n"
+    md += " ".join(legend) + "\n"
+
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(["reference", "controller", *PHYSICAL_CSV_COLUMNS])
+    for ref, ctrl, cell in cells:
+        if not cell.ok:
+            writer.writerow([ref, ctrl.name, *([FAILED] * len(PHYSICAL_CSV_COLUMNS))])
+            continue
+        writer.writerow(
+            [ref, ctrl.name, *(_csv_value(cell.physical.get(k)) for k in PHYSICAL_CSV_COLUMNS)]
+        )
+    return md, buf.getvalue()
+
+
+def _where(items: Sequence[tuple[str, str]], keys: Sequence[tuple[str, str, str]]) -> str:
+    """The (condition, reference) pairs ``items`` in words: per condition its references,
+    or "every reference" when all of that condition's among ``keys`` are there."""
+    conds = list(dict.fromkeys(c for c, _ in items))
+    several = len({k[0] for k in keys}) > 1
+    full, parts = [], []
+    for cond in conds:
+        refs = list(dict.fromkeys(r for c, r in items if c == cond))
+        every = list(dict.fromkeys(k[1] for k in keys if k[0] == cond))
+        if len(every) > 1 and set(refs) == set(every):
+            full.append(cond)
+        else:
+            parts.append(f"{', '.join(refs)} ({cond})" if several else ", ".join(refs))
+    if full:
+        parts.insert(0, f"every reference of {', '.join(full)}" if several else "every reference")
+    return "; ".join(parts)
+
+
+def physical_flags(
+    agg: dict[tuple[str, str, str], Cell], keys: Iterable[tuple[str, str, str]]
+) -> dict[str, tuple[str, str, str, int, int]]:
+    """The flagged runs among the cells ``keys`` (condition, reference, controller): per
+    controller name, ``(where, phrase, brief, flagged, cells)``, e.g. ``("circle,
+    rose", "needs up to 1.64 kV, beyond a 24 V supply (above it ...)", "needs up to
+    1.64 kV, beyond a 24 V supply", 2, 4)``: where, the worst of its figures
+    (docs/metrics.md §7.3) with and without the times, and how many of its cells are
+    flagged; controllers without a flagged run are left out."""
+    keys = list(keys)
+    by_ctrl: dict[str, list[tuple[str, str, Cell]]] = {}
+    for key in keys:
+        cell = agg.get(key)
+        if cell is None or not cell.ok or physical_flag(cell.physical_runs) is None:
+            continue
+        by_ctrl.setdefault(key[2], []).append((key[0], key[1], cell))
+    out = {}
+    for ctrl, items in by_ctrl.items():
+        mine = [k for k in keys if k[2] == ctrl]
+        where = _where([(c, r) for c, r, _ in items], mine)
+        runs = [run for _, _, c in items for run in c.physical_runs]
+        phrase = physical_flag(runs) or ""
+        brief = physical_flag(runs, brief=True) or ""
+        out[ctrl] = (where, phrase, brief, len(items), len(mine))
+    return out
+
+
+def _short_flags(flags: dict[str, tuple[str, str, str, int, int]], labels: dict[str, str]) -> str:
+    """The flags of a verdict for the table of verdicts: "SMC: 8 of 8 runs over (needs
+    up to 169 V, beyond a 24 V supply)"."""
+    parts = []
+    for ctrl, (_, _, brief, n, total) in flags.items():
+        runs = f"{n} of {total} runs" if total > 1 else "its run"
+        parts.append(f"{labels.get(ctrl, ctrl)}: {runs} over ({brief})")
+    return "; ".join(parts)
+
+
+def _meaning(agg: dict[tuple[str, str, str], Cell], keys: Iterable[tuple[str, str, str]]) -> str:
+    """What the flagged runs among ``keys`` mean, one sentence per kind of flag."""
+    runs = []
+    for key in keys:
+        cell = agg.get(key)
+        if cell is not None and cell.ok:
+            runs += cell.physical_runs
+    means = physical_consequence(runs)
+    return f"{means[0].upper()}{means[1:]}." if means else ""
+
+
+def _claim_cells(cid: str, r: _Roles, refs: Sequence[str]) -> list[tuple[str, str, str]]:
+    """The (condition, reference, controller) cells the verdict of claim ``cid`` rests
+    on (the runs its rule reads; context rows left out)."""
+    both = (r.smc.name, r.asmc.name)
+    paper_conds = [c.name for c in (r.nominal, r.noise) if c is not None]
+    nominal = r.nominal.name
+    if cid == "1":
+        return [(c, ref, x) for c in paper_conds for ref in refs for x in both]
+    if cid == "2":
+        return [(nominal, ref, r.asmc.name) for ref in refs]
+    if cid.startswith("3-"):
+        return [(nominal, cid[2:], x) for x in both]
+    if cid == "4" and r.noise is not None:
+        return [(r.noise.name, "rose", x) for x in both]
+    if cid == "5":
+        return [(nominal, "astroid", x) for x in both]
+    if cid == "6":
+        return [(c.name, ref, x) for c in r.beyond for ref in refs for x in both]
+    if cid == "7":
+        return [(c, ref, r.asmc.name) for c in paper_conds for ref in refs]
+    return []
+
+
+def _attach_physical(
+    claims: list[Claim], agg: dict[tuple[str, str, str], Cell], r: _Roles, refs: Sequence[str]
+) -> list[Claim]:
+    """Set ``Claim.physical`` of every claim whose runs are flagged (docs/metrics.md
+    §7.3): a verdict for a controller that needs a voltage no robot has says so."""
+    labels = {r.smc.name: r.smc.label, r.asmc.name: r.asmc.label}
+    for claim in claims:
+        if claim.verdict == NOT_EVALUATED:
+            continue
+        keys = [k for k in _claim_cells(claim.id, r, refs) if k in agg]
+        flags = physical_flags(agg, keys)
+        if not flags:
+            continue
+        claim.physical_short = _short_flags(flags, labels)
+        named = {
+            ctrl: f"{labels.get(ctrl, ctrl)} on {where} {phrase}"
+            for ctrl, (where, phrase, _, _, _) in flags.items()
+        }
+        if (
+            claim.id.startswith("3-")
+            and claim.verdict in (REPRODUCED, PARTLY)
+            and (r.asmc.name in flags)
+        ):
+            ref = claim.id[2:]
+            wins = "wins" if claim.verdict == REPRODUCED else "partly wins"
+            means = physical_consequence(agg[(r.nominal.name, ref, r.asmc.name)].physical_runs)
+            text = f"{r.asmc.label} {wins} the {ref}, but {flags[r.asmc.name][1]}: {means}."
+            others = [v for k, v in named.items() if k != r.asmc.name]
+            if others:
+                text += " Also " + "; ".join(others) + "."
+        else:
+            rests = "rests on" if claim.verdict in (REPRODUCED, PARTLY) else "was judged on"
+            text = (
+                f"The verdict {rests} runs over their limit or supply: "
+                + "; ".join(named.values())
+                + ". "
+                + _meaning(agg, keys)
+            )
+        claim.physical = text.strip()
+    return claims
+
+
+# ---------------------------------------------------------------------------
 # claims
 # ---------------------------------------------------------------------------
 
@@ -412,6 +692,11 @@ class Claim:
     verdict: str
     summary: str
     evidence: str = ""
+    #: the physical check of the runs the verdict rests on (docs/metrics.md §7.3):
+    #: empty if none is flagged
+    physical: str = ""
+    #: the same in a few words, for the table of verdicts
+    physical_short: str = ""
 
 
 @dataclass
@@ -814,7 +1099,7 @@ def evaluate_claims(result: ExperimentResult) -> list[Claim]:
             md_table(["condition", "reference", "t_ss x_w (s)", "t_ss y_w (s)"], rows, "llrr"),
         )
     )
-    return claims
+    return _attach_physical(claims, agg, r, refs)
 
 
 def _evidence(indicator: str, value: float | None) -> str:
@@ -922,7 +1207,16 @@ def assumptions(result: ExperimentResult) -> list[str]:
         "(not the noisy measurement).",
         "**Actuators**: no voltage limit unless a condition sets `plant.u_max`; the "
         "paper's laws are unbounded. Divergence limit of a run: "
-        f"{base.simulation.divergence_limit:g} (m, m/s, rad, rad/s).",
+        f"{base.simulation.divergence_limit:g} (m, m/s, rad, rad/s). "
+        + (
+            f"Every run's applied voltage is checked against a {met.supply_check:g} V "
+            "supply (`[metrics] supply_check`, a typical 24 V gear-motor drive; "
+            "docs/metrics.md §7), every limited run's commanded voltage against its "
+            "limit; the runs over them are flagged."
+            if met.supply_check > 0
+            else "No supply check (`[metrics] supply_check = 0`); limited runs are "
+            "checked against their limit."
+        ),
     ]
     differs = [
         "The paper's reference sizes and speeds are unknown: its e_ss of 0.001-0.023 m "
@@ -986,6 +1280,8 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
         f"{len(result.records)} runs"
     )
     n_failed = len(result.failed)
+    agg = aggregate(result.records)
+    labels = {c.name: c.label or c.name for c in exp.controllers}
     out: list[str] = [f"# Reproduction report: {exp.name}", ""]
     if exp.description:
         out += [exp.description, ""]
@@ -1012,12 +1308,21 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
     out += ["", "## Verdicts", ""]
     out.append(
         md_table(
-            ["#", "claim of the paper", "verdict", "numbers"],
-            [[c.id, c.claim, f"**{c.verdict}**", c.summary] for c in claims],
-            "llll",
+            ["#", "claim of the paper", "verdict", "numbers", "physical check"],
+            [
+                [c.id, c.claim, f"**{c.verdict}**", c.summary, c.physical_short or "-"]
+                for c in claims
+            ],
+            "lllll",
         )
     )
-    out += ["", "Rules and evidence: [Claims](#claims). ", ""]
+    out += [
+        "",
+        "Rules and evidence: [Claims](#claims). Physical check: the runs a verdict rests "
+        "on whose voltage exceeds the limit they have or the supply checked against "
+        "([physical figures](#physical-figures), docs/metrics.md §7).",
+        "",
+    ]
 
     out += ["## Assumptions", ""]
     out += ["The paper does not fix these; they are read from the resolved configuration.", ""]
@@ -1051,6 +1356,26 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
         for t in tables:
             if t.condition == cond.name:
                 out += [table_markdown(t)]
+                keys = [(cond.name, t.reference, c.name) for c in exp.controllers]
+                flags = physical_flags(agg, keys)
+                if flags:
+                    named = "; ".join(
+                        f"{labels[ctrl]} {phrase}" for ctrl, (_, phrase, _, _, _) in flags.items()
+                    )
+                    out += [
+                        f"**Physical check:** {named} (docs/metrics.md §7). " + _meaning(agg, keys),
+                        "",
+                    ]
+
+    out += ["", "## Physical figures", ""]
+    out.append(
+        "What every run asks of a real robot (docs/metrics.md §7): wheel voltages, "
+        "speeds, time saturated; per condition, one row per reference and controller. "
+        "Every run in [tables/physical.csv](tables/physical.csv), each condition's table "
+        "in `tables/<condition>/physical.{md,csv}`."
+    )
+    for cond in exp.conditions:
+        out += ["", physical_table(result, cond.name)[0]]
 
     out += ["", "## Claims", ""]
     out.append(
@@ -1064,8 +1389,10 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
             f"- Where: {c.source}.",
             f"- Rule: {c.rule}",
             f"- **Verdict: {c.verdict}** ({c.summary})",
-            "",
         ]
+        if c.physical:
+            out.append(f"- **Physical check:** {c.physical}")
+        out += [""]
         if c.evidence:
             out += [c.evidence, ""]
 
@@ -1125,7 +1452,9 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
         "`config.json`, `run.toml`"
         + (", `run.mat`" if exp.outputs.mat else "")
         + " (a failed run: `failed.json`, `run.toml`).",
-        "- `tables/<condition>/table_<I..IV>_<reference>.{md,csv}`, `tables/summary.csv`.",
+        "- `tables/<condition>/table_<I..IV>_<reference>.{md,csv}`, "
+        "`tables/<condition>/physical.{md,csv}`, `tables/summary.csv`, "
+        "`tables/physical.csv`.",
         "- `figures/<condition>/<reference>/<figure>.{" + ",".join(exp.outputs.formats) + "}`.",
         "",
     ]
@@ -1186,6 +1515,11 @@ def write_report(result: ExperimentResult) -> list[str]:
         write(f"tables/{t.condition}/{t.stem}.md", table_markdown(t))
         write(f"tables/{t.condition}/{t.stem}.csv", table_csv(t))
     write("tables/summary.csv", summary_csv(result.records))
+    for cond in exp.config.conditions:
+        md, text = physical_table(result, cond.name)
+        write(f"tables/{cond.name}/physical.md", md)
+        write(f"tables/{cond.name}/physical.csv", text)
+    write("tables/physical.csv", physical_csv(result.records))
     claims = evaluate_claims(result)
     md = render_markdown(result, tables, claims)
     write("report.md", md)
