@@ -46,7 +46,10 @@ def runs(tmp_path_factory):
 def test_run_writes_the_three_files(runs):
     proc, folder = runs["a"]
     assert proc.returncode == 0, proc.stderr
-    assert proc.stderr == ""
+    # the paper's SMC asks for about 140 V with the sign law (docs/metrics.md §7): the
+    # only line on stderr is the warning about the 24 V supply checked against
+    assert proc.stderr.count("\n") == 1, proc.stderr
+    assert proc.stderr.startswith("warning: smc needs 1") and "24 V supply" in proc.stderr
     names = sorted(p.name for p in folder.iterdir())
     assert names == ["config.json", "metrics.json", "timeseries.csv"]  # no temporary files left
     header = (folder / "timeseries.csv").read_text().splitlines()[0].split(",")

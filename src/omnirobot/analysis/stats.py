@@ -16,6 +16,13 @@ zero and the p-value is below it; otherwise there is *no significant difference*
 Pairs in which either run failed are left out (and counted); a ``t_ss`` that never
 settled (``inf`` in the table) counts as the run's duration (a censored value).
 
+The physical figures of every row (docs/metrics.md §7: peak voltage, speeds, time
+saturated, ...) are compared when asked for (``metrics=["u_peak"]``), and always
+summarised per group and controller (:attr:`Comparison.physical`): how many runs
+exceed their limit or the supply checked against.  A paper's claim judged in favour of
+a controller whose runs are flagged says so (``claim["physical"]``), as the report of an
+experiment does: a result that needs a voltage no robot has is not a win.
+
 :func:`write_comparison` writes ``comparison.md``, ``comparison.csv``, ``cells.csv``
 (the same per cell of the heat-map axes) and the figures: distributions of each metric
 per controller and reference (box plots) and heat maps of a metric over two varied
@@ -34,7 +41,15 @@ from typing import Any
 
 import numpy as np
 
-from omnirobot.analysis.claims import NOT_EVALUATED, grade, paper_claim
+from omnirobot.analysis.claims import (
+    NOT_EVALUATED,
+    PARTLY,
+    REPRODUCED,
+    grade,
+    paper_claim,
+    physical_consequence,
+    physical_flag,
+)
 from omnirobot.errors import ConfigError
 from omnirobot.markdown import md_table
 
@@ -181,6 +196,8 @@ def _unit(metric: str) -> str:
         if base == "itae":
             return f"{pos} s^2"
         return pos
+    if metric in _PHYSICAL_UNITS:
+        return _PHYSICAL_UNITS[metric]
     if metric == "energy":
         return "V^2 s"
     if metric.startswith("chattering_index"):
@@ -188,6 +205,23 @@ def _unit(metric: str) -> str:
     if metric.startswith(("max_abs", "rms")):
         return "V"
     return ""
+
+
+#: units of the physical columns of a study (docs/metrics.md §7)
+_PHYSICAL_UNITS = {
+    "u_peak": "V",
+    "u_cmd_peak": "V",
+    "u_rms": "V",
+    "current_peak": "A",
+    "wheel_speed_peak": "rad/s",
+    "speed_peak": "m/s",
+    "saturated_time": "s",
+    "energy_J": "J",
+    "energy_regenerated": "J",
+    "over_supply_time": "s",
+}
+#: columns of a study row that are physical figures but not metrics to compare
+_PHYSICAL_OTHER = ("u_max", "supply_check", "over_limit", "over_supply")
 
 
 def _label(metric: str) -> str:
@@ -229,6 +263,10 @@ class Comparison:
     confidence: float
     sentences: list[str] = field(default_factory=list)
     claims: list[dict[str, Any]] = field(default_factory=list)
+    #: per group and controller: runs, runs over the limit / the supply, the worst
+    #: figures and the words of the flag (docs/metrics.md §7.3); empty for a study
+    #: stored before the physical columns
+    physical: list[dict[str, Any]] = field(default_factory=list)
 
     def to_csv(self) -> str:
         return self.table.to_csv(index=False, lineterminator="\n")
@@ -278,15 +316,24 @@ def _sentence(lb: str, la: str, metric: str, where: str, r: dict[str, Any]) -> s
     return f"{what}: no, no significant difference ({mean}, {ci}; {tail})."
 
 
-def _resolve_metrics(metrics: Sequence[str] | None, df, keep: list[str]) -> list[str]:
+def _resolve_metrics(
+    metrics: Sequence[str] | None, df, keep: list[str], physical: Sequence[str] = ()
+) -> list[str]:
+    """The metric columns to compare: the kept ones by default; named ones among the kept
+    and the physical columns."""
     if not metrics:
         chosen = [m for m in keep if m in df.columns and df[m].notna().any()]
         return chosen
     out = []
+    allowed = [*keep, *physical]
     for m in metrics:
-        cols = [c for c in keep if c == m or re.fullmatch(re.escape(m) + r"_(x|y|phi|u[123])", c)]
+        cols = [
+            c for c in allowed if c == m or re.fullmatch(re.escape(m) + r"_(x|y|phi|u[123])", c)
+        ]
         if not cols:
-            raise ConfigError(f"--metric: {m!r} is not kept by the study; kept: {', '.join(keep)}")
+            raise ConfigError(
+                f"--metric: {m!r} is not kept by the study; kept: {', '.join(allowed)}"
+            )
         out += [c for c in cols if c not in out and df[c].notna().any()]
     return out
 
@@ -431,8 +478,10 @@ def compare(
         if k not in axes or k == ctrl:
             allowed = ", ".join(x for x in axes if x != ctrl) or "none"
             raise ConfigError(f"--by: {k!r} is not an axis of the study; axes: {allowed}")
-    keep = [c for c in meta["columns"] if c not in _meta_columns(meta)]
-    metrics = _resolve_metrics(metrics, df, keep)
+    columns = [c for c in meta["columns"] if c not in _meta_columns(meta)]
+    physical = [c for c in columns if c in _PHYSICAL_UNITS]
+    keep = [c for c in columns if c not in _PHYSICAL_UNITS and c not in _PHYSICAL_OTHER]
+    metrics = _resolve_metrics(metrics, df, keep, physical)
     if not metrics:
         raise ConfigError(f"{out_dir}: no metric with values to compare")
     df = _prepare(df, meta, metrics)
@@ -477,8 +526,95 @@ def compare(
         confidence=confidence,
         sentences=sentences,
     )
+    cmp.physical = physical_summary(df, ctrl, (a, b), by, {a: la, b: lb})
     cmp.claims = paper_claims(cmp)
+    _flag_claims(cmp)
     return cmp
+
+
+def physical_summary(
+    df, ctrl: str, controllers: Sequence[str], by: Sequence[str], labels: dict[str, str]
+) -> list[dict[str, Any]]:
+    """Per group of ``by`` and controller: the finished runs, how many exceed their
+    limit (``over_limit``) and the supply checked against (``over_supply``), the worst
+    figures, and the words of the flag (docs/metrics.md §7.3); ``[]`` for a study
+    without the physical columns."""
+    if "over_supply" not in df.columns:
+        return []
+    ok = df[df["status"] == "ok"]
+    groups = [((), ok)] if not by else ok.groupby(list(by), sort=False, dropna=False)
+    out = []
+    for values, sub in groups:
+        values = values if isinstance(values, tuple) else (values,)
+        for c in controllers:
+            runs = sub[sub[ctrl] == c]
+            if runs.empty:
+                continue
+            records = _physical_records(runs)
+            over_limit = (runs["over_limit"] == True).to_numpy(bool)  # noqa: E712 - nullable
+            over_supply = (runs["over_supply"] == True).to_numpy(bool)  # noqa: E712
+            n_limit, n_supply = int(over_limit.sum()), int(over_supply.sum())
+            row = dict(zip(by, values, strict=True))
+            row.update(
+                controller=c,
+                label=labels.get(c, c),
+                runs=int(len(runs)),
+                over_limit=n_limit,
+                over_supply=n_supply,
+                flagged=int((over_limit | over_supply).sum()),
+                u_peak_median=float(runs["u_peak"].median()),
+                **{f"{k}_max": _max(runs[k]) for k in ("u_peak", "u_cmd_peak", "speed_peak")},
+                flag=physical_flag(records),
+                means=physical_consequence(records),
+            )
+            out.append(row)
+    return out
+
+
+def _max(values) -> float | None:
+    values = values.dropna()
+    return float(values.max()) if len(values) else None
+
+
+def _physical_records(runs) -> list[dict[str, Any]]:
+    """The rows of a study as the ``"physical"`` tables of their runs' metrics (the
+    column ``energy_J`` is the key ``energy``; nulls are None)."""
+    cols = [c for c in (*_PHYSICAL_UNITS, *_PHYSICAL_OTHER) if c in runs.columns]
+    out = []
+    for rec in runs[cols].to_dict("records"):
+        row = {}
+        for col, value in rec.items():
+            missing = value is None or (isinstance(value, float) and math.isnan(value))
+            row["energy" if col == "energy_J" else col] = None if missing else value
+        out.append(row)
+    return out
+
+
+def _flag_claims(cmp: Comparison) -> None:
+    """``claim["physical"]``: the flagged runs of the references a claim is judged on
+    (docs/metrics.md §7.3), for claims judged reproduced or partly."""
+    ref_col = cmp.meta.get("reference_column")
+    if not cmp.physical or not ref_col or cmp.by != [ref_col]:
+        return
+    refs = list(dict.fromkeys(r[ref_col] for r in cmp.physical))
+    on = {"4": ["rose"], "5": ["astroid"], "6": refs}
+    for claim in cmp.claims:
+        if claim["verdict"] not in (REPRODUCED, PARTLY):
+            continue
+        cid = claim["id"]
+        where = [cid[2:]] if cid.startswith("3-") else on.get(cid, [])
+        rows = [r for r in cmp.physical if r[ref_col] in where and r["flag"]]
+        if not rows:
+            continue
+        parts = [
+            f"{r['label']} on the {r[ref_col]}: {r['flagged']} of {r['runs']} runs over "
+            f"({r['flag']})"
+            for r in rows
+        ]
+        means = list(dict.fromkeys(r["means"] for r in rows if r["means"]))
+        claim["physical"] = (
+            "; ".join(parts) + ". " + " ".join(f"{m[0].upper()}{m[1:]}." for m in means)
+        ).strip()
 
 
 def _meta_columns(meta: dict[str, Any]) -> set[str]:
@@ -635,14 +771,42 @@ def _markdown(cmp: Comparison, figures: Sequence[str]) -> str:
     if cmp.claims:
         lines += ["## The paper's claims", ""]
         lines += _table(
-            ["#", "claim", "rule", "verdict", "evidence"],
+            ["#", "claim", "rule", "verdict", "evidence", "physical check"],
             [
-                [c["id"], c["claim"], c["rule"], f"**{c['verdict']}**", c["evidence"]]
+                [
+                    c["id"],
+                    c["claim"],
+                    c["rule"],
+                    f"**{c['verdict']}**",
+                    c["evidence"],
+                    c.get("physical") or "-",
+                ]
                 for c in cmp.claims
             ],
         )
         lines.append("")
     lines += ["## Sentences", ""] + [f"- {s}" for s in cmp.sentences] + [""]
+    if cmp.physical:
+        lines += ["## Physical figures", ""]
+        lines.append(
+            "Per group and controller, over the finished runs (docs/metrics.md §7): the "
+            "peak applied wheel voltage (median and largest), the largest commanded one, "
+            "the peak body speed, and how many runs exceed their limit (plant.u_max: the "
+            "controller asked for more than it had) or the supply checked against "
+            "([metrics] supply_check: no robot with that supply gives such a result)."
+        )
+        lines.append("")
+        head = [*cmp.by, "controller", "runs", "median peak u (V)", "max peak u (V)",
+                "max commanded u (V)", "max speed (m/s)", "over limit", "over supply",
+                "check"]  # fmt: skip
+        rows = [
+            [*(_fmt_value(r[k]) for k in cmp.by), r["label"], r["runs"],
+             _sig3(r["u_peak_median"]), _sig3(r["u_peak_max"]), _sig3(r["u_cmd_peak_max"]),
+             _sig3(r["speed_peak_max"]), r["over_limit"], r["over_supply"],
+             f"**over**: {r['flag']}" if r["flag"] else "ok"]
+            for r in cmp.physical
+        ]  # fmt: skip
+        lines += _table(head, rows) + [""]
     lines += ["## Table", ""]
     head = [*cmp.by, "metric", "n", f"mean {cmp.label_a}", f"mean {cmp.label_b}",
             "mean d", "median d", f"{conf} CI", "Wilcoxon p", f"{cmp.label_b} lower",

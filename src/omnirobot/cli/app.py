@@ -146,6 +146,57 @@ def _metrics_table(metrics: dict[str, Any], title: str):
     return table
 
 
+def _physical_line(phys: dict[str, Any], record: dict[str, Any]) -> str:
+    """One line of the physical figures of a run (docs/metrics.md §7)."""
+    from omnirobot.analysis.claims import format_volts
+
+    volts = _input_unit(record) == "V"
+
+    def u(key: str) -> str:
+        value = phys.get(key)
+        if value is None:
+            return "n/a"
+        return format_volts(value) if volts else format(value, ".3g")
+
+    parts = [
+        f"peak u {u('u_peak')} (commanded {u('u_cmd_peak')})",
+        f"RMS u {u('u_rms')}",
+        f"peak speed {_fmt(phys.get('speed_peak'), '.3g')} m/s",
+        f"peak wheel speed {_fmt(phys.get('wheel_speed_peak'), '.3g')} rad/s",
+    ]
+    if phys.get("u_max") is None:
+        parts.append("saturated n/a (no limit)")
+    else:
+        parts.append(f"saturated {_fmt(phys.get('saturated_time'), '.3g')} s")
+    if phys.get("current_peak") is not None:
+        parts.append(f"peak current {_fmt(phys.get('current_peak'), '.3g')} A")
+        parts.append(f"energy {_fmt(phys.get('energy'), '.3g')} J")
+    return "physical: " + ", ".join(parts)
+
+
+def _input_unit(record: dict[str, Any]) -> str | None:
+    from omnirobot import registry
+
+    plant = record.get("plant")
+    kind = plant.get("type") if isinstance(plant, dict) else None
+    spec = registry.plants().get(kind) if isinstance(kind, str) else None
+    return None if spec is None else spec.input_unit
+
+
+def _physical_warning(phys: dict[str, Any], controller: str) -> str | None:
+    """The one warning line of a run over its limit or the supply (docs/metrics.md §7.3),
+    or None."""
+    from omnirobot.analysis.claims import physical_consequence, physical_flag
+
+    flag = physical_flag(phys)
+    if flag is None:
+        return None
+    return (
+        f"warning: {controller} {flag}: {physical_consequence(phys)} ([metrics] "
+        "supply_check, plant.u_max; docs/metrics.md §7)"
+    )
+
+
 def _console(min_width: int = 80):
     from rich.console import Console
 
@@ -344,8 +395,11 @@ def run(
     metrics = result.metrics(band=cfg.metrics.band, ss_fraction=cfg.metrics.ss_fraction)
     if out_dir is not None:
         _write_or_fail(result, out_dir, metrics)
+    warning = _physical_warning(metrics.get("physical") or {}, cfg.controller.type)
     if json_output:
         sys.stdout.write(json.dumps(metrics, indent=2) + "\n")
+        if warning:
+            typer.echo(warning, err=True)
         return
     console = _console()
     sim = cfg.simulation
@@ -354,6 +408,9 @@ def run(
         f"dt {sim.dt:g} s, seed {sim.seed}"
     )
     console.print(_metrics_table(metrics, title))
+    console.print(_physical_line(metrics.get("physical") or {}, result.config))
+    if warning:
+        typer.echo(warning, err=True)
     if out_dir is not None:
         console.print(f"wrote timeseries.csv, metrics.json, config.json to {out_dir}")
 
@@ -681,9 +738,9 @@ def reproduce(
     Runs = conditions x references x controllers x seeds; each run's configuration is
     the experiment's base + the condition's settings + the reference + the controller's
     settings + the seed. Writes, under --out: experiment.toml, runs/.../{timeseries.csv,
-    metrics.json, config.json, run.toml[, run.mat]}, tables/ (Tables I-IV per
-    condition, Markdown and CSV, and summary.csv), figures/, report.md, report.html and
-    provenance.json.
+    metrics.json, config.json, run.toml[, run.mat]}, tables/ (Tables I-IV and the
+    physical figures per condition, Markdown and CSV, summary.csv and physical.csv),
+    figures/, report.md, report.html and provenance.json.
 
     Everything is validated before anything is written. Exit codes: 0 done (runs that
     diverge are reported as failed in the report), 1 files could not be written, 2 bad
@@ -735,6 +792,19 @@ def reproduce(
     )
     if n_failed:
         typer.echo(f"warning: {n_failed} of {n_runs} runs failed; see the report", err=True)
+    over = [r for r in result.records if r.ok and _over(r.metrics)]
+    if over:
+        typer.echo(
+            f"warning: {len(over)} of {n_runs} runs exceed their voltage limit or the supply "
+            "checked against (docs/metrics.md §7); see 'Physical figures' and the physical "
+            "check of every verdict in the report",
+            err=True,
+        )
+
+
+def _over(metrics: dict[str, Any] | None) -> bool:
+    phys = (metrics or {}).get("physical") or {}
+    return bool(phys.get("over_limit") or phys.get("over_supply"))
 
 
 def _run_with_progress(run_experiment, exp, out_dir: Path, workers: int | None):
@@ -1082,8 +1152,24 @@ def compare(
         raise _fail(f"cannot write to {out_dir}: {exc.strerror or exc}", code=1) from None
     for claim in cmp.claims:
         typer.echo(f"claim {claim['id']}: {claim['verdict']}: {claim['evidence']}")
+        if claim.get("physical"):
+            typer.echo(f"warning: claim {claim['id']}: {claim['physical']}", err=True)
     for sentence in cmp.sentences:
         typer.echo(sentence)
+    flagged = [r for r in cmp.physical if r["flag"]]
+    if flagged:
+        worst = "; ".join(
+            f"{r['label']}"
+            + (" on " + ", ".join(str(r[k]) for k in cmp.by) if cmp.by else "")
+            + f": {r['flagged']} of {r['runs']} runs"
+            for r in flagged[:4]
+        )
+        more = f"; ... {len(flagged) - 4} more groups" if len(flagged) > 4 else ""
+        typer.echo(
+            f"warning: runs over their limit or supply (docs/metrics.md §7): {worst}{more}; "
+            "see 'Physical figures' in comparison.md",
+            err=True,
+        )
     typer.echo(f"wrote {len(files)} files to {out_dir} ({out_dir / 'comparison.md'})")
 
 

@@ -59,9 +59,17 @@ selection).  :func:`run_study` writes::
 A row holds ``run_id``, ``index`` (position in the design), every varied value (one
 column per axis, named by its key), ``seed``, ``status`` (``ok`` or ``failed``),
 ``reason`` (why a run failed, e.g. the divergence message) and the kept metrics
-(``e_ss_x``, ``e_ss_y``, ``e_ss_phi``, ..., ``energy``, ``chattering_index_u1``, ...).
-A metric that is undefined is empty (null), e.g. ``POT_phi`` and ``t_ss_phi`` of a
-constant heading (zero amplitude); a ``t_ss`` that never settles is ``inf``.
+(``e_ss_x``, ``e_ss_y``, ``e_ss_phi``, ..., ``energy``, ``chattering_index_u1``, ...),
+then, in every study, the physical figures of docs/metrics.md §7 (``u_peak``,
+``u_cmd_peak``, ``u_rms``, ``current_peak``, ``wheel_speed_peak``, ``speed_peak``,
+``saturated_time``, ``energy_J``, ``energy_regenerated``, ``over_supply_time``, the
+limit ``u_max`` and the supply ``supply_check`` checked against; the checks
+``over_limit`` and ``over_supply`` as booleans).  A metric that is undefined is
+empty (null), e.g. ``POT_phi`` and ``t_ss_phi`` of a constant heading (zero amplitude),
+``current_peak`` without a motor model; a ``t_ss`` that never settles is ``inf``.
+
+Store format 2 (the physical columns) replaced format 1: a folder written before
+holds another study (its hash differs) and is refused; run it again with ``--fresh``.
 
 A killed study keeps every finished chunk; running it again on the same folder skips
 the runs already in ``rows/`` and runs the rest.  A folder that holds a different
@@ -92,6 +100,7 @@ from pathlib import Path
 from typing import Any
 
 from omnirobot._version import __version__
+from omnirobot.analysis.metrics import PHYSICAL_FLAGS, PHYSICAL_KEYS
 from omnirobot.errors import ConfigError, format_number, one_line
 from omnirobot.experiments.config import (
     load_config_data,
@@ -126,7 +135,8 @@ __all__ = [
     "shipped_studies",
 ]
 
-STORE_FORMAT = 1
+#: 2: the physical columns (docs/metrics.md §7) in every row
+STORE_FORMAT = 2
 #: shorthand axis keys -> what they set
 AXIS_SHORTHANDS = {
     "reference": "reference.type",
@@ -162,6 +172,15 @@ AXIS_METRICS = (
 #: metrics of the control input: name -> number of channels (None: a single value)
 CONTROL_METRICS = {"energy": None, "chattering_index": 3, "max_abs": 3, "rms": 3}
 DEFAULT_KEEP = ("POT", "e_ss", "t_ss", "rmse")
+#: the physical figures (docs/metrics.md §7), stored in every row after the kept
+#: metrics; ``energy`` is named ``energy_J`` here, since ``energy`` is the control
+#: energy (V^2 s) of CONTROL_METRICS
+PHYSICAL_COLUMNS = {
+    **{("energy_J" if k == "energy" else k): k for k in PHYSICAL_KEYS},
+    "u_max": "u_max",
+    "supply_check": "supply_check",
+}
+PHYSICAL_FLAG_COLUMNS = PHYSICAL_FLAGS
 BASE_COLUMNS = ("run_id", "index")
 RUN_COLUMNS = ("seed", "status", "reason")
 _TOP_KEYS = (
@@ -256,7 +275,8 @@ class Study:
     def columns(self) -> list[str]:
         """Columns of the result table, in order."""
         axes = [a.column for a in self.axes]
-        return [*BASE_COLUMNS, *axes, *RUN_COLUMNS, *self.keep]
+        return [*BASE_COLUMNS, *axes, *RUN_COLUMNS, *self.keep, *PHYSICAL_COLUMNS,
+                *PHYSICAL_FLAG_COLUMNS]  # fmt: skip
 
     def resolved(self) -> dict[str, Any]:
         """Everything that determines the runs and the table (hashed)."""
@@ -285,6 +305,8 @@ class Study:
             pa.field("reason", pa.string()),
         ]
         fields += [pa.field(c, pa.float64()) for c in self.keep]
+        fields += [pa.field(c, pa.float64()) for c in PHYSICAL_COLUMNS]
+        fields += [pa.field(c, pa.bool_()) for c in PHYSICAL_FLAG_COLUMNS]
         return pa.schema(fields)
 
     def axis(self, column: str) -> Axis | None:
@@ -558,11 +580,14 @@ def _parse_keep(keep: Any) -> tuple[list[str], list[str]]:
     for i, name in enumerate(keep):
         if not isinstance(name, str):
             raise ConfigError(f"keep[{i}]: must be a metric name (got {format_number(name)})")
+        if name in PHYSICAL_COLUMNS or name in PHYSICAL_FLAG_COLUMNS:
+            continue  # stored in every row anyway
         cols = _metric_columns(name)
         if cols is None:
             raise ConfigError(
                 f"keep[{i}]: unknown metric {name!r}; allowed: {', '.join(allowed)} "
-                f"(per axis, or one axis as e.g. e_ss_x)"
+                f"(per axis, or one axis as e.g. e_ss_x); the physical figures "
+                f"({', '.join(PHYSICAL_COLUMNS)}) are in every row"
             )
         columns += [c for c in cols if c not in columns]
     return columns, list(keep)
@@ -980,6 +1005,13 @@ def _row_metrics(metrics: dict[str, Any] | None, keep: Sequence[str]) -> dict[st
                 else:
                     value = control.get(col)
         out[col] = None if value is None else float(value)
+    physical = (metrics or {}).get("physical") or {}
+    for col, key in PHYSICAL_COLUMNS.items():
+        value = physical.get(key)
+        out[col] = None if value is None else float(value)
+    for col in PHYSICAL_FLAG_COLUMNS:
+        value = physical.get(col)
+        out[col] = None if value is None else bool(value)
     return out
 
 
