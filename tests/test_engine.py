@@ -52,6 +52,12 @@ def assert_same(a: om.SimulationResult, b: om.SimulationResult, sign: bool = Fal
             pytest.skip("NumPy sin/cos differ from libm here: sign switching can flip")
         else:
             np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-9, err_msg=name)
+    # the wheel speeds, computed after the loop from the true state, and the physical
+    # figures of docs/metrics.md §7 (equal whenever the states are)
+    assert (a.wheel_speed is None) == (b.wheel_speed is None)
+    if a.wheel_speed is not None and LIBM_EXACT:
+        np.testing.assert_array_equal(a.wheel_speed, b.wheel_speed)
+        assert a.physical(supply_check=24.0) == b.physical(supply_check=24.0)
 
 
 def both(**kwargs):

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from omnirobot.analysis.claims import format_volts
 from omnirobot.cli.app import app
 from omnirobot.experiments.config import run_config, validate_config
 from omnirobot.experiments.paper import PAPER_TABLES
@@ -402,3 +403,141 @@ def test_embeddable_png_is_a_smaller_png(tmp_path):
     data = base64.b64decode(uri.removeprefix("data:image/png;base64,"))
     with Image.open(io.BytesIO(data)) as im:
         assert im.size == (800, 400)
+
+
+# ---------------------------------------------------------------------------
+# physical figures and the physical check (docs/metrics.md §7)
+# ---------------------------------------------------------------------------
+
+LABELS = {"smc": "SMC", "asmc-rbf": "GD-ASMC-RBF"}
+CONDITIONS = ("nominal", "noise", "model-error")
+
+
+def _flagged(m: dict) -> bool:
+    return bool(m["physical"]["over_limit"] or m["physical"]["over_supply"])
+
+
+def test_physical_csv_equals_the_runs_metrics(small):
+    rows = _read_csv(small / "tables" / "physical.csv")
+    assert len(rows) == 3 * 2 * 2  # one row per run
+    for row in rows:
+        phys = _metrics(small, row["condition"], row["reference"], row["controller"])["physical"]
+        for key in ("u_peak", "u_cmd_peak", "u_rms", "speed_peak", "wheel_speed_peak"):
+            assert float(row[key]) == phys[key]  # full precision
+        # the paper's plant has no limit and no motor model: empty cells
+        for key in ("saturated_time", "current_peak", "energy", "u_max", "over_limit"):
+            assert row[key] == "" and phys[key] is None
+        assert float(row["supply_check"]) == 24.0
+        assert row["over_supply"] == str(phys["over_supply"]).lower()
+
+
+@pytest.mark.parametrize("cond", CONDITIONS)
+def test_physical_table_of_each_condition(small, cond):
+    text = (small / "tables" / cond / "physical.md").read_text()
+    header, rows = _md_rows(text)
+    assert header[:4] == ["reference", "controller", "peak u (V)", "RMS u (V)"]
+    assert "peak current (A)" not in header  # no motor model: no current or energy
+    assert len(rows) == 2 * 2 and text.strip() in (small / "report.md").read_text()
+    for row in rows:
+        ctrl = next(c for c, lab in LABELS.items() if lab == row[1])
+        m = _metrics(small, cond, row[0], ctrl)
+        assert row[2] == f"{m['physical']['u_peak']:.3g}" or row[2] == (
+            f"{m['physical']['u_peak']:.0f}"
+        )
+        assert row[-1].startswith("**over**") == _flagged(m)
+
+
+def test_every_verdict_on_flagged_runs_says_so(small):
+    report = (small / "report.md").read_text()
+    # the cells each claim's rule reads (experiments/report.py, _claim_cells)
+    cells = {
+        "1": [(c, r, x) for c in ("nominal", "noise") for r in ("rose", "astroid") for x in LABELS],
+        "2": [("nominal", r, "asmc-rbf") for r in ("rose", "astroid")],
+        "3-rose": [("nominal", "rose", x) for x in LABELS],
+        "3-astroid": [("nominal", "astroid", x) for x in LABELS],
+        "4": [("noise", "rose", x) for x in LABELS],
+        "5": [("nominal", "astroid", x) for x in LABELS],
+        "6": [("model-error", r, x) for r in ("rose", "astroid") for x in LABELS],
+        "7": [(c, r, "asmc-rbf") for c in ("nominal", "noise") for r in ("rose", "astroid")],
+    }
+    n_flagged = 0
+    for cid, keys in cells.items():
+        body = report.split(f"### Claim {cid}:", 1)[1].split("### ", 1)[0]
+        flagged = [k for k in keys if _flagged(_metrics(small, *k))]
+        assert ("- **Physical check:**" in body) == bool(flagged), cid
+        for *_, ctrl in flagged:
+            assert LABELS[ctrl] in body.split("- **Physical check:**", 1)[1], (cid, ctrl)
+        n_flagged += bool(flagged)
+        if cid.startswith("3-") and flagged:
+            peak = _metrics(small, "nominal", cid[2:], "asmc-rbf")["physical"]["u_peak"]
+            assert format_volts(peak) in body
+    assert n_flagged > 0  # the sign-law controllers need more than 24 V here
+
+
+def test_tables_I_IV_files_are_not_flagged_but_the_report_is(small):
+    table = (small / "tables" / "nominal" / "table_II_rose.md").read_text()
+    assert "Physical check" not in table and "supply" not in table
+    report = (small / "report.md").read_text()
+    after = report.split(table.strip(), 1)[1].split("**Table", 1)[0]
+    rose = [_metrics(small, "nominal", "rose", c) for c in LABELS]
+    assert ("**Physical check:**" in after) == any(_flagged(m) for m in rose)
+
+
+TINY = """\
+name = "tiny"
+references = ["circle"]
+
+[outputs]
+figures = false
+
+[[controllers]]
+name = "smc"
+label = "SMC"
+paper = "smc"
+set = { "controller.type" = "smc" }
+
+[[controllers]]
+name = "asmc-rbf"
+label = "GD-ASMC-RBF"
+paper = "asmc-rbf"
+set = { "controller.type" = "asmc-rbf" }
+
+[[conditions]]
+name = "nominal"
+paper = "nominal"
+
+[[conditions]]
+name = "limited"
+set = { "plant.u_max" = 24.0 }
+
+[base.simulation]
+duration = 0.5
+"""
+
+
+def test_a_supply_nothing_exceeds_and_a_limit_that_is(tmp_path):
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY, encoding="utf-8")
+    out = tmp_path / "out"
+    result = CliRunner().invoke(
+        app, ["reproduce", str(path), "--out", str(out), "--jobs", "1",
+              "--set", "metrics.supply_check=100000"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.stderr
+    _, nominal = _md_rows((out / "tables" / "nominal" / "physical.md").read_text())
+    assert [r[-1] for r in nominal] == ["ok (supply 100 kV)"] * 2
+    _, limited = _md_rows((out / "tables" / "limited" / "physical.md").read_text())
+    for row in limited:
+        ctrl = next(c for c, lab in LABELS.items() if lab == row[1])
+        phys = _metrics(out, "limited", "circle", ctrl)["physical"]
+        assert phys["over_limit"] is True and phys["u_peak"] == 24.0
+        assert row[-1] == (
+            f"**over**: asks for {format_volts(phys['u_cmd_peak'])} at its 24 V limit "
+            f"(saturated {phys['saturated_time']:.3g} s)"
+        )
+    report = (out / "report.md").read_text()
+    # nominal runs are within the (huge) supply: no claim on the nominal runs alone is
+    # flagged; claim 6 reads the limited condition
+    assert report.count("- **Physical check:**") == 1
+    assert "the result is that of the saturated actuator" in report
+    assert "runs exceed their voltage limit" in result.stderr

@@ -404,6 +404,45 @@ def test_results_equal_single_runs(reference):
     row = df[df["run_id"] == run.run_id].iloc[0]
     assert row["e_ss_x"] == m["x"]["e_ss"] and row["rmse_y"] == m["y"]["rmse"]
     assert row["energy"] == m["control"]["energy"]
+    # the physical figures of docs/metrics.md §7, in every row whatever `keep` says
+    phys = m["physical"]
+    for col in ("u_peak", "u_cmd_peak", "u_rms", "speed_peak", "wheel_speed_peak"):
+        assert row[col] == phys[col], col
+    assert row["supply_check"] == 24.0 and bool(row["over_supply"]) is phys["over_supply"]
+    for col in ("saturated_time", "energy_J", "current_peak", "u_max", "over_limit"):
+        assert pd.isna(row[col]), col  # no limit, no motor model
+
+
+def test_physical_columns_of_every_row(reference):
+    out, _ = reference
+    df = table(out)
+    meta = json.loads((out / "study.json").read_text())
+    assert meta["format"] == 2
+    assert meta["columns"][-4:] == ["u_max", "supply_check", "over_limit", "over_supply"]
+    ok = df[df["status"] == "ok"]
+    # the sign-law controllers apply more than 24 V (docs/metrics.md §7): every finished
+    # run is over the supply, and its peak is above it
+    assert ok["over_supply"].astype(bool).all() and (ok["u_peak"] > 24.0).all()
+    failed = df[df["status"] == "failed"]
+    assert failed["u_peak"].isna().all() and failed["over_supply"].isna().all()
+    # a physical name in keep is accepted, and stored once
+    study = small_study(keep=["e_ss", "u_peak", "over_supply"])
+    assert study.keep == [f"e_ss_{a}" for a in ("x", "y", "phi")]
+    assert study.columns.count("u_peak") == 1
+
+
+def test_a_folder_of_store_format_1_is_refused(reference, tmp_path):
+    out = tmp_path / "old"
+    run_study(small_study(), out, chunk_size=8, max_chunks=1)
+    meta = json.loads((out / "study.json").read_text())
+    meta["study"]["format"] = 1  # as written before the physical columns
+    meta["hash"] = "0123456789abcdef"
+    (out / "study.json").write_text(json.dumps(meta))
+    with pytest.raises(ConfigError) as info:
+        run_study(small_study(), out)
+    msg = str(info.value)
+    assert "holds a different study" in msg and "format: 1 -> 2" in msg
+    assert msg.endswith("use --fresh or another --out")
 
 
 def test_timeseries_of_the_selected_runs(reference):
@@ -626,6 +665,42 @@ def test_compare_writes_markdown_csv_and_figures(reference, tmp_path):
     assert "simulation diverged" in md
     csv = pd.read_csv(tmp_path / "cmp" / "comparison.csv")
     assert len(csv) == 2 * 3 and {"ci_low", "ci_high", "p_value", "verdict"} <= set(csv.columns)
+
+
+def test_compare_physical_figures_and_their_flags(reference):
+    from omnirobot.analysis.stats import _flag_claims
+
+    out, _ = reference
+    cmp = compare(out, metrics=["u_peak", "speed_peak"], n_boot=500)
+    assert cmp.metrics == ["u_peak", "speed_peak"]
+    df, _ = read_results(out)
+    for ref in ("circle", "rose"):
+        row = cmp.table[(cmp.table["reference"] == ref) & (cmp.table["metric"] == "u_peak")]
+        row = row.iloc[0]
+        assert row["unit"] == "V"
+        ok = df[(df["reference"] == ref) & (df["status"] == "ok")]
+        # paired over the runs where both finished (here: the same ones)
+        mean_a = ok[ok["controller"] == "smc"]["u_peak"].mean()
+        assert row["mean_a"] == pytest.approx(mean_a, rel=1e-12)  # a mean of 6 runs
+    # the summary per reference and controller counts the flagged rows of the table
+    assert len(cmp.physical) == 2 * 2
+    for r in cmp.physical:
+        rows = df[(df["reference"] == r["reference"]) & (df["controller"] == r["controller"])]
+        rows = rows[rows["status"] == "ok"]
+        assert r["runs"] == len(rows) == 6
+        assert r["over_supply"] == int(rows["over_supply"].astype(bool).sum())
+        assert r["u_peak_max"] == rows["u_peak"].max()
+        assert r["flag"].startswith("needs up to ") and "beyond a 24 V supply" in r["flag"]
+    # a claim judged in favour of flagged runs says so (here no claim is: force one)
+    cmp.claims = [
+        {"id": "3-rose", "claim": "c", "rule": "r", "verdict": "reproduced", "evidence": "e"}
+    ]
+    _flag_claims(cmp)
+    text = cmp.claims[0]["physical"]
+    assert "GD-ASMC-RBF on the rose: 6 of 6 runs over" in text
+    assert text.endswith("No robot with that supply gives this result.")
+    md = cmp.to_markdown()
+    assert "## Physical figures" in md and "| rose | GD-ASMC-RBF | 6 |" in md
 
 
 def test_compare_bad_input(reference, tmp_path):

@@ -716,7 +716,7 @@ def assemble(prep: Prepared, outputs, config: dict | None = None) -> SimulationR
         config=record,
         coordinate_names=names,
         input_names=inputs,
-        wheel_speed=wheel_speeds_of(plant, prep.t, Q, QD),
+        wheel_speed=wheel_speeds_of(plant, prep.t, Q, QD, prep.dt),
     )
 
 

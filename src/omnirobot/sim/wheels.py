@@ -2,8 +2,10 @@
 
 A registered plant with wheels brings ``wheel_speeds(q, dq, p, out)``
 (:class:`~omnirobot.registry.PlantSpec`); :func:`wheel_speeds_of` applies it to every
-row of a run, with the parameter vector in force at that row's time (the last
-parameter change at or before ``t_k``, :meth:`~omnirobot.plant.base.Plant.params_at`).
+row of a run, with the parameter vector in force at that row's time: the last
+parameter change with ``t_change <= t_k``, up to ``1e-9 Ts`` of round-off in ``k Ts``,
+the rule of the loop (``sim.loop.params_index``), so row ``k`` uses the parameters of
+period ``k``.
 
 The rows are mapped by a small compiled loop (Numba, the engine's compiler: the
 spec's function and its callees compiled as the loop's are, cached on disk), because a
@@ -79,7 +81,9 @@ def _row_map(spec) -> Any:
         return fn
 
 
-def wheel_speeds_of(plant: Any, t: np.ndarray, q: np.ndarray, qd: np.ndarray) -> np.ndarray | None:
+def wheel_speeds_of(
+    plant: Any, t: np.ndarray, q: np.ndarray, qd: np.ndarray, dt: float | None = None
+) -> np.ndarray | None:
     """The wheel angular speeds (rad/s) of the rows of a run, shape ``(N+1, m)``.
 
     Parameters
@@ -93,6 +97,9 @@ def wheel_speeds_of(plant: Any, t: np.ndarray, q: np.ndarray, qd: np.ndarray) ->
         Times of the rows.
     q, qd : ndarray, shape (N+1, n)
         True pose and velocity.
+    dt : float, optional
+        The controller period (default ``t[1] - t[0]``), for the round-off slack of the
+        change times.
 
     Returns
     -------
@@ -113,8 +120,12 @@ def wheel_speeds_of(plant: Any, t: np.ndarray, q: np.ndarray, qd: np.ndarray) ->
     qd = np.ascontiguousarray(qd, dtype=np.float64)
     out = np.empty((q.shape[0], plant.m), dtype=np.float64)
     rows = _row_map(spec)
-    # segments of constant parameters: row k uses the last change with t_change <= t_k
-    starts = [0] + [int(np.searchsorted(t, ch.t, side="left")) for ch in plant.changes]
+    # segments of constant parameters: row k uses the last change with
+    # t_change <= t_k + 1e-9 dt (sim.loop.params_index)
+    if dt is None:
+        dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
+    tc = np.asarray(t, dtype=np.float64) + 1e-9 * dt
+    starts = [0] + [int(np.searchsorted(tc, ch.t, side="left")) for ch in plant.changes]
     params = [plant.params] + [ch.params for ch in plant.changes]
     bounds = starts[1:] + [q.shape[0]]
     for start, stop, par in zip(starts, bounds, params, strict=True):
