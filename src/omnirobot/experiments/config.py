@@ -43,6 +43,7 @@ from omnirobot import registry
 from omnirobot.errors import ConfigError
 from omnirobot.errors import format_number as _num
 from omnirobot.errors import one_line as _one_line
+from omnirobot.plant.motor import MotorConfig
 from omnirobot.schema import (
     ACCEL_UNITS,
     AXES,
@@ -267,6 +268,15 @@ def _plant_table(spec: registry.PlantSpec) -> type[Table]:
                 unit=spec.input_unit or "units of the inputs",
                 allowed="> 0, or none",
                 gt=0,
+            ),
+        ),
+        "motor": (
+            MotorConfig,
+            setting(
+                factory=MotorConfig,
+                doc="The wheels' gear-motors (docs/motors.md); 'paper': eq. (1)'s actuator.",
+                unit="see the table",
+                allowed="a [plant.motor] table",
             ),
         ),
         "disturbance": (
@@ -679,14 +689,21 @@ class _RunConfigBase(Table):
             for ch in sorted(self.plant.changes, key=lambda c: c.t):
                 params = params.replace(**ch.values())
                 changes.append(ParameterChange(ch.t, params))
+            section = "plant.motor"
+            motor = self.plant.motor.build()
+            section = "plant"
             plant = spec.cls.from_config(
                 true_params,
                 disturbance=self.plant.disturbance.build(),
                 changes=changes,
                 u_max=self.plant.u_max,
+                motor=motor,
             )
             section = "model_error"
-            nominal = spec.cls.from_config(true_params.scaled(**self.model_error.model_dump()))
+            # with a motor, the nominal model is eq. (1) of its L = 0, tau_c = 0 limit
+            # (docs/motors.md §2)
+            known = true_params if motor is None else motor.equivalent(true_params)
+            nominal = spec.cls.from_config(known.scaled(**self.model_error.model_dump()))
             section = "controller"
             cspec = registry.controller_spec(self.controller.type)
             controller = cspec.cls.from_config(self.controller, nominal)
@@ -706,6 +723,8 @@ class _RunConfigBase(Table):
                 "qd0": list(sim.qd0),
                 "divergence_limit": sim.divergence_limit,
             }
+            if motor is not None:
+                motor.check_step(sim.dt, sim.substeps)
         except ConfigError:
             raise
         except ValueError as exc:

@@ -211,6 +211,11 @@ class Plant(SecondOrderPlant):
         Step changes of the parameters during a run ("payload on", "friction up").
     u_max : float, optional
         Input limit: each input is clipped to ``[-u_max, u_max]``.
+    motor : Motor, optional
+        DC gear-motors driving the wheels (docs/motors.md): the inputs are then their
+        voltages, limited to the motor's supply (and to ``u_max`` if lower); ``None``
+        is the plant's own actuator (eq. (1) for the omni robot).  Needs a plant with
+        ``wheel_speeds`` and the parameters ``Iw``, ``k``, ``c``.
     """
 
     Params: ClassVar[type[PhysicalParams]]
@@ -222,6 +227,7 @@ class Plant(SecondOrderPlant):
         disturbance: Disturbance | None = None,
         changes: Sequence[ParameterChange] = (),
         u_max: float | None = None,
+        motor: Any = None,
     ) -> None:
         self.params = params if params is not None else self.Params()
         if not isinstance(self.params, self.Params):
@@ -234,6 +240,21 @@ class Plant(SecondOrderPlant):
         if u_max is not None and not (math.isfinite(u_max) and u_max > 0):
             raise ValueError(f"{type(self).__name__}.u_max: must be > 0 or None, got {u_max!r}")
         self.u_max = None if u_max is None else float(u_max)
+        self.motor = motor
+        if motor is not None:
+            missing = [f for f in ("Iw", "k", "c") if f not in type(self.params).model_fields]
+            if self.spec.wheel_speeds is None or missing:
+                raise ValueError(
+                    f"plant.motor: plant {self.spec.name!r} cannot take a motor (it needs "
+                    "wheel_speeds and the parameters Iw, k, c)"
+                )
+            if self.u_max is not None and self.u_max > motor.supply:
+                raise ValueError(
+                    f"plant.u_max: must be <= plant.motor.supply = {motor.supply:g} V with a "
+                    f"motor, got {self.u_max:g}"
+                )
+            if self.u_max is None:
+                self.u_max = motor.supply
 
     # the registered dimensions
     @property
@@ -342,4 +363,5 @@ class Plant(SecondOrderPlant):
             "disturbance": self.disturbance.describe(),
             "changes": [{"t": ch.t, "params": ch.params.to_dict()} for ch in self.changes],
             "u_max": self.u_max,
+            "motor": None if self.motor is None else self.motor.describe(),
         }

@@ -54,6 +54,7 @@ import numpy as np
 
 from omnirobot import registry
 from omnirobot.plant import disturbances as _dist
+from omnirobot.plant import motor as _motor
 from omnirobot.plant.base import Plant
 from omnirobot.plant.references import ReferenceSample
 from omnirobot.sim import loop as _loop
@@ -148,7 +149,7 @@ def unsupported_reason(plant, controller) -> str | None:
         return f"nominal model {type(nominal).__name__} is not a registered plant"
     if int(nominal.n) != int(plant.n):
         return f"nominal model has {nominal.n} coordinates, the plant {plant.n}"
-    failed = _FAILED.get(_key(pspec, cspec, nspec))
+    failed = _FAILED.get(_key(pspec, cspec, nspec, actuator_of(plant)))
     if failed is not None:
         return (
             f"the kernel of ({pspec.name}, {cspec.name}, {nspec.name}) failed to compile: {failed}"
@@ -315,22 +316,57 @@ def _compile_error(exc: BaseException) -> str | None:
     return None
 
 
-def _key(pspec, cspec, nspec) -> tuple:
-    return (pspec.name, cspec.name, nspec.name, cspec.uses_drift)
+#: the actuator of a true plant: its own (eq. (1)), a motor with algebraic currents
+#: (``L = 0``), a motor with current states
+ACTUATORS = ("own", "motor", "motor-L")
+
+
+def actuator_of(plant) -> str:
+    """Which of :data:`ACTUATORS` drives ``plant``."""
+    motor = getattr(plant, "motor", None)
+    if motor is None:
+        return "own"
+    return "motor-L" if motor.inductive else "motor"
+
+
+def extra_states(plant) -> int:
+    """The true plant's extra first-order states (currents, energy; 0 without a motor)."""
+    motor = getattr(plant, "motor", None)
+    return 0 if motor is None else motor.n_states(_inputs_of(plant))
+
+
+def _key(pspec, cspec, nspec, actuator: str = "own") -> tuple:
+    return (pspec.name, cspec.name, nspec.name, cspec.uses_drift, actuator)
+
+
+def _rates_function(pspec: registry.PlantSpec, actuator: str, jit):
+    """The plant's rates ``(q, dq, x, u, p, acc, xdot, tmp)`` with its functions bound
+    (``jit``: compile them, or identity for the Python path)."""
+    if actuator == "own":
+        return jit(_loop.plain_rates, {"_accel": jit(pspec.accel)})
+    bindings = {"_accel": jit(pspec.accel), "_wheel_speeds": jit(pspec.wheel_speeds),
+                "_M": int(pspec.m), "_INDUCTIVE": actuator == "motor-L"}  # fmt: skip
+    return jit(_motor.motor_rates, bindings)
 
 
 def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
-               nspec: registry.PlantSpec):  # fmt: skip
-    """The compiled loop of a (plant, controller, nominal model) triple (built on first
-    use; compiled, or loaded from Numba's on-disk cache, on its first call)."""
-    key = _key(pspec, cspec, nspec)
+               nspec: registry.PlantSpec, actuator: str = "own"):  # fmt: skip
+    """The compiled loop of a (plant, controller, nominal model) triple and the plant's
+    actuator (:data:`ACTUATORS`), built on first use; compiled, or loaded from Numba's
+    on-disk cache, on its first call."""
+    key = _key(pspec, cspec, nspec, actuator)
     with _KERNEL_LOCK:
         kernel = _KERNELS.get(key)
         if kernel is not None:
             return kernel
-        functions = _tree([_loop.run_loop, _loop.control_step, cspec.law, pspec.accel,
-                           nspec.drift, nspec.solve_input])  # fmt: skip
+        roots = [_loop.run_loop, _loop.control_step, cspec.law, pspec.accel, nspec.drift,
+                 nspec.solve_input]  # fmt: skip
+        if actuator != "own":
+            roots += [_motor.motor_rates, pspec.wheel_speeds]
+        functions = _tree(roots)
         tag = f"{pspec.name}_{cspec.name}_{nspec.name}_{int(cspec.uses_drift)}"
+        if actuator != "own":
+            tag = f"{tag}_{actuator}"
         tag = "".join(ch if ch.isalnum() else "_" for ch in tag)
         # this module's source too: the bindings and the stack workspace are made here
         tag = f"{tag}_{_source_hash(functions + [_stack_workspace])}"
@@ -340,14 +376,21 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
              "_solve": _COMPILER.jit(nspec.solve_input), "_USES_DRIFT": bool(cspec.uses_drift)},
             qualname=f"control_step_{tag}",
         )  # fmt: skip
-        dims = {"_N": int(pspec.n), "_M": int(pspec.m)}
-        accel = _COMPILER.jit(_loop.accel_with_disturbance,
-                              {"_accel": _COMPILER.jit(pspec.accel), **dims},
+        nx = _actuator_states(actuator, int(pspec.m))
+        dims = {"_N": int(pspec.n), "_M": int(pspec.m), "_NX": nx}
+
+        def jit(fn, bindings=None):
+            if bindings is None:
+                return _COMPILER.jit(fn)
+            return _COMPILER.jit(fn, bindings, qualname=f"{fn.__name__}_{tag}")
+
+        rates = _rates_function(pspec, actuator, jit)
+        accel = _COMPILER.jit(_loop.accel_with_disturbance, {"_rates": rates, **dims},
                               qualname=f"accel_with_disturbance_{tag}")  # fmt: skip
         rk4 = _COMPILER.jit(_loop.rk4_period, {"accel_with_disturbance": accel, **dims},
                             qualname=f"rk4_period_{tag}")  # fmt: skip
         saturate = _COMPILER.jit(_loop.saturate, dims, qualname=f"saturate_{tag}")
-        size = _loop.work_size(int(pspec.n), int(pspec.m))
+        size = _loop.work_size(int(pspec.n), int(pspec.m), nx)
         workspace = (_stack_workspace(size) if size <= _STACK_WORK_MAX
                      else _COMPILER.jit(_loop.python_workspace))  # fmt: skip
         kernel = _COMPILER.jit(_loop.run_loop, {"_control": step, "rk4_period": rk4,
@@ -358,11 +401,25 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
         return kernel
 
 
-def _python_loop(accel, control, n: int, m: int, disturbance=None):
-    """``run_loop`` as plain Python with ``_accel``, ``_control`` and the dimensions bound;
-    a user-defined ``disturbance`` (not built in) is evaluated by calling it, ``d(t, k)``."""
-    ns = {**vars(_loop), "_N": n, "_M": m}
-    bound = {**ns, "_accel": accel}
+def _actuator_states(actuator: str, m: int) -> int:
+    return {"own": 0, "motor": 1, "motor-L": m + 1}[actuator]
+
+
+def _python_rates(accel, actuator: str, wheel_speeds, m: int):
+    """The plant's rates on the Python path (as :func:`_rates_function`)."""
+    if actuator == "own":
+        return _copy(_loop.plain_rates, {**vars(_loop), "_accel": accel})
+    return _copy(_motor.motor_rates, {**vars(_motor), "_accel": accel,
+                                      "_wheel_speeds": wheel_speeds, "_M": m,
+                                      "_INDUCTIVE": actuator == "motor-L"})  # fmt: skip
+
+
+def _python_loop(rates, control, n: int, m: int, nx: int = 0, disturbance=None):
+    """``run_loop`` as plain Python with ``_rates``, ``_control`` and the dimensions
+    bound; a user-defined ``disturbance`` (not built in) is evaluated by calling it,
+    ``d(t, k)``."""
+    ns = {**vars(_loop), "_N": n, "_M": m, "_NX": nx}
+    bound = {**ns, "_rates": rates}
     top = dict(ns)
     if disturbance is not None:
 
@@ -480,6 +537,7 @@ class Prepared:
     n: int
     m: int
     nz: int
+    nx: int  # extra plant states (motor currents, energy)
     compiled: bool
     args: tuple  # arguments of run_loop before the outputs
     kernel: Any  # the loop to call
@@ -500,9 +558,16 @@ def _inputs_of(plant) -> int:
 
 def _plant_arrays(plant):
     """``(pset, change_t)``: the parameter vectors of the initial parameters and after
-    each change, and the change times."""
+    each change, and the change times.  With a motor each vector is the motor's part,
+    then the plant's vector of its torque-input parameters (docs/motors.md)."""
     if isinstance(plant, Plant):
-        sets = [plant.pack(plant.params)] + [plant.pack(ch.params) for ch in plant.changes]
+        motor = getattr(plant, "motor", None)
+        params = [plant.params] + [ch.params for ch in plant.changes]
+        if motor is None:
+            sets = [plant.pack(p) for p in params]
+        else:
+            sets = [np.concatenate([motor.vector(), plant.pack(motor.torque_params(p))])
+                    for p in params]  # fmt: skip
         pset = np.ascontiguousarray(np.stack([np.asarray(s, float) for s in sets]))
     else:
         if getattr(plant, "changes", ()):
@@ -623,32 +688,39 @@ def prepare(
         accel_disturbance = disturbance
     noise_arr = noise_samples if noise_samples is not None else np.zeros((1, 2 * n))
     x0 = np.concatenate([q0, qd0])
+    actuator = actuator_of(plant)
+    nx = extra_states(plant)
+    if actuator != "own":
+        plant.motor.check_step(float(dt), int(substeps))
+    xe0 = np.zeros(nx)
 
     if compiled:
         pspec = _registered_plant(plant)
         cspec = _registered_controller(controller)
         nspec = _registered_plant(controller.model)
-        kernel = kernel_for(pspec, cspec, nspec)
+        kernel = kernel_for(pspec, cspec, nspec, actuator)
         lp, lw, nom = controller.law_params(), controller.law_work(), controller.model.packed()
     else:
         step, lp, lw, nom = _python_controller_step(controller)
         pspec = _registered_plant(plant)
         accel = pspec.accel if pspec is not None else _object_accel(plant)
-        kernel = _python_loop(accel, step, n, m, accel_disturbance)
+        wheels = pspec.wheel_speeds if pspec is not None else None
+        rates = _python_rates(accel, actuator, wheels, m)
+        kernel = _python_loop(rates, step, n, m, nx, accel_disturbance)
     args = (
         t_k, rq, rqd, rqdd, noise_arr, use_noise, float(dt), int(substeps),
         float(divergence_limit), pset, change_t, 0.0 if u_max is None else float(u_max),
-        has_umax, dkind, dpar, drand, dridx, dsum, nom, lp, lw, x0, z,
+        has_umax, dkind, dpar, drand, dridx, dsum, nom, lp, lw, x0, xe0, z,
     )  # fmt: skip
     return Prepared(
         plant, controller, reference, n_periods, t_out, ref, noise_samples, noise, q0, qd0,
         seed, float(duration), float(dt), int(substeps), float(divergence_limit), n, m,
-        z.size, compiled, args, kernel,
+        z.size, nx, compiled, args, kernel,
     )  # fmt: skip
 
 
 def execute(prep: Prepared):
-    """Run the loop; returns the output arrays ``(Q, QD, U, UC, S, Z)``.
+    """Run the loop; returns the output arrays ``(Q, QD, U, UC, S, Z, X)``.
 
     Raises :class:`~omnirobot.sim.result.SimulationDiverged` naming the time and the cause.
     """
@@ -660,12 +732,13 @@ def execute(prep: Prepared):
     UC = np.empty((rows, m))
     S = np.empty((rows, n))
     Z = np.empty((rows, nz))
+    X = np.empty((rows, prep.nx))
     fail = np.empty(2 * n + m)
-    work = np.zeros(_loop.work_size(n, m))  # (a compiled loop uses its stack instead)
+    work = np.zeros(_loop.work_size(n, m, prep.nx))  # (a compiled loop uses its stack)
     zdot = np.zeros(nz)
     args = list(prep.args)
-    args[22] = args[22].copy()  # z: updated in place
-    status, k = prep.kernel(*args, Q, QD, U, UC, S, Z, fail, work, zdot)
+    args[23] = args[23].copy()  # z: updated in place
+    status, k = prep.kernel(*args, Q, QD, U, UC, S, Z, X, fail, work, zdot)
     if status != 0:
         labels = list(prep.plant.coordinate_names) + [
             f"{c}dot" for c in prep.plant.coordinate_names
@@ -673,12 +746,12 @@ def execute(prep: Prepared):
         msg = divergence_message(float(prep.t[k + 1]), fail[: 2 * n], fail[2 * n :], prep.limit,
                                  labels)  # fmt: skip
         raise SimulationDiverged(msg)
-    return Q, QD, U, UC, S, Z
+    return Q, QD, U, UC, S, Z, X
 
 
 def assemble(prep: Prepared, outputs, config: dict | None = None) -> SimulationResult:
     """The :class:`~omnirobot.sim.result.SimulationResult` of a run."""
-    Q, QD, U, UC, S, Z = outputs
+    Q, QD, U, UC, S, Z, X = outputs
     plant, controller = prep.plant, prep.controller
     record = run_record(
         plant, controller, prep.reference, prep.seed, prep.duration, prep.dt, prep.substeps,
@@ -715,7 +788,27 @@ def assemble(prep: Prepared, outputs, config: dict | None = None) -> SimulationR
         config=record,
         coordinate_names=names,
         input_names=inputs,
+        x=X,
+        x_names=_state_names(plant, prep.m),
+        currents=_currents(plant, Q, QD, U, X, prep.m),
     )
+
+
+def _state_names(plant, m: int) -> tuple[str, ...]:
+    motor = getattr(plant, "motor", None)
+    return () if motor is None else motor.state_names(m)
+
+
+def _currents(plant, Q, QD, U, X, m: int):
+    """Armature currents at every ``t_k`` (the states if ``L > 0``, else the resistive
+    currents of the applied voltages at the true wheel speeds); ``None`` without a
+    motor."""
+    motor = getattr(plant, "motor", None)
+    if motor is None:
+        return None
+    if motor.inductive:
+        return X[:, :m].copy()
+    return motor.currents(U, plant.wheel_speeds(Q, QD))
 
 
 def run(plant, controller, reference, duration=10.0, dt=1e-3, substeps=1, noise=None, seed=0,
@@ -738,7 +831,7 @@ def run(plant, controller, reference, duration=10.0, dt=1e-3, substeps=1, noise=
         if message is None:
             raise
         key = _key(_registered_plant(plant), _registered_controller(controller),
-                   _registered_plant(controller.model))  # fmt: skip
+                   _registered_plant(controller.model), actuator_of(plant))  # fmt: skip
         _FAILED[key] = message
         names = f"({key[0]}, {key[1]}, {key[2]})"
         if engine == "compiled":
@@ -780,7 +873,7 @@ def ensure_compiled(pairs) -> None:
         if unsupported_reason(plant, controller) is not None:
             continue
         key = _key(_registered_plant(plant), _registered_controller(controller),
-                   _registered_plant(controller.model))  # fmt: skip
+                   _registered_plant(controller.model), actuator_of(plant))  # fmt: skip
         if key in seen:
             continue
         seen.add(key)

@@ -40,6 +40,7 @@ from omnirobot.plant.disturbances import disturbance_at
 
 # Bound per specialisation (see the module docstring); these placeholders say so.
 _accel = None
+_rates = None
 _control = None
 _drift = None
 _solve = None
@@ -49,6 +50,8 @@ _USES_DRIFT = True
 # its loops over coordinates unroll)
 _N = 0
 _M = 0
+# the plant's extra first-order states (e.g. armature currents), 0 for most plants
+_NX = 0
 
 
 def python_workspace(work):
@@ -60,15 +63,21 @@ def python_workspace(work):
 
 _workspace = python_workspace
 
-#: rows of ``_N`` floats in the work buffer (then two rows of ``_M``), see
-#: :func:`work_size`
+#: rows of ``_N`` floats in the work buffer (then five rows of ``_M`` and six of
+#: ``_NX``), see :func:`work_size`
 WORK_ROWS = 17
 
 
-def work_size(n, m):
-    """Length of the flat work buffer of :func:`run_loop` for ``n`` coordinates and
-    ``m`` inputs."""
-    return WORK_ROWS * n + 2 * m
+def work_size(n, m, nx=0):
+    """Length of the flat work buffer of :func:`run_loop` for ``n`` coordinates, ``m``
+    inputs and ``nx`` extra plant states."""
+    return WORK_ROWS * n + 5 * m + 6 * nx
+
+
+def plain_rates(q, dq, x, u, p, acc, xdot, tmp):
+    """The plant rates of a plant without extra states: ``acc <- accel(q, dq, u, p)``
+    (``x``, ``xdot`` and ``tmp`` are empty or unused)."""
+    _accel(q, dq, u, p, acc)
 
 
 def params_index(change_t, tk, dt):
@@ -107,53 +116,64 @@ def control_step(t, q, dq, r, dr, ddr, z, nom, lp, lw, fn, a, s, zdot, uc):
     _solve(q, a, nom, uc)
 
 
-def accel_with_disturbance(tt, k, q, dq, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
-                           acc):  # fmt: skip
-    """``acc <- f(q, dq) + G(q) u + d(tt)`` of the true plant; ``dist`` false: no parts,
-    ``d`` keeps the zeros the loop put there."""
+def accel_with_disturbance(tt, k, q, dq, x, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
+                           acc, xdot, tmp):  # fmt: skip
+    """``acc <- f(q, dq) + G(q) u + d(tt)`` of the true plant and ``xdot`` the rates of
+    its extra states; ``dist`` false: no parts, ``d`` keeps the zeros the loop put
+    there."""
     if dist:
         disturbance_at(tt, k, dkind, dpar, drand, dridx, dsum, d)
-    _accel(q, dq, u, p, acc)
+    _rates(q, dq, x, u, p, acc, xdot, tmp)
     for i in range(_N):
         acc[i] = acc[i] + d[i]
 
 
-def rk4_period(tk, k, h, substeps, q, dq, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
-               qs, v2, v3, v4, a1, a2, a3, a4):  # fmt: skip
-    """Step 5: ``substeps`` classic RK4 steps of ``h`` over period ``k``, input held."""
+def rk4_period(tk, k, h, substeps, q, dq, x, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
+               qs, v2, v3, v4, a1, a2, a3, a4, xs, r1, r2, r3, r4, tmp):  # fmt: skip
+    """Step 5: ``substeps`` classic RK4 steps of ``h`` over period ``k``, input held;
+    the extra states ``x`` (rates ``r1..r4``) advance with the same stages."""
     hs = 0.5 * h
     h6 = h / 6.0
     for m in range(substeps):
         ts = tk + m * h
         th = ts + 0.5 * h
-        accel_with_disturbance(ts, k, q, dq, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
-                               a1)  # fmt: skip
+        accel_with_disturbance(ts, k, q, dq, x, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
+                               a1, r1, tmp)  # fmt: skip
         for i in range(_N):
             qs[i] = q[i] + hs * dq[i]
             v2[i] = dq[i] + hs * a1[i]
-        accel_with_disturbance(th, k, qs, v2, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
-                               a2)  # fmt: skip
+        for j in range(_NX):
+            xs[j] = x[j] + hs * r1[j]
+        accel_with_disturbance(th, k, qs, v2, xs, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
+                               a2, r2, tmp)  # fmt: skip
         for i in range(_N):
             qs[i] = q[i] + hs * v2[i]
             v3[i] = dq[i] + hs * a2[i]
-        accel_with_disturbance(th, k, qs, v3, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
-                               a3)  # fmt: skip
+        for j in range(_NX):
+            xs[j] = x[j] + hs * r2[j]
+        accel_with_disturbance(th, k, qs, v3, xs, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
+                               a3, r3, tmp)  # fmt: skip
         for i in range(_N):
             qs[i] = q[i] + h * v3[i]
             v4[i] = dq[i] + h * a3[i]
-        accel_with_disturbance(ts + h, k, qs, v4, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
-                               a4)  # fmt: skip
+        for j in range(_NX):
+            xs[j] = x[j] + h * r3[j]
+        accel_with_disturbance(ts + h, k, qs, v4, xs, u, p, dist, dkind, dpar, drand, dridx,
+                               dsum, d, a4, r4, tmp)  # fmt: skip
         for i in range(_N):
             q[i] = q[i] + h6 * (((dq[i] + 2.0 * v2[i]) + 2.0 * v3[i]) + v4[i])
             dq[i] = dq[i] + h6 * (((a1[i] + 2.0 * a2[i]) + 2.0 * a3[i]) + a4[i])
+        for j in range(_NX):
+            x[j] = x[j] + h6 * (((r1[j] + 2.0 * r2[j]) + 2.0 * r3[j]) + r4[j])
 
 
 def run_loop(t, rq, rqd, rqdd, noise, use_noise, dt, substeps, limit,
              pset, change_t, u_max, has_umax, dkind, dpar, drand, dridx, dsum,
-             nom, lp, lw, x0, z, Q, QD, U, UC, S, Z, fail, work, zdot):  # fmt: skip
-    """The loop of the module docstring for one run; fills ``Q .. Z`` row by row.
+             nom, lp, lw, x0, xe0, z, Q, QD, U, UC, S, Z, X, fail, work, zdot):  # fmt: skip
+    """The loop of the module docstring for one run; fills ``Q .. X`` row by row.
 
-    ``x0`` (2n,) is the initial state, ``z`` (nz,) the controller's initial states
+    ``x0`` (2n,) is the initial state, ``xe0`` (nx,) the initial extra states of the
+    plant (``X`` records them), ``z`` (nz,) the controller's initial states
     (updated in place), ``pset`` the plant's parameter vectors (initial, then after
     each change).  Work arrays: ``work`` (:func:`work_size` floats), ``zdot`` (nz,).
     Returns ``(0, N)`` on success, ``(1, k)`` if the state left the bounded region
@@ -164,6 +184,7 @@ def run_loop(t, rq, rqd, rqdd, noise, use_noise, dt, substeps, limit,
     n_periods = rows - 1
     n = _N
     m = _M
+    nx = _NX
     nz = z.shape[0]
     h = dt / substeps
     dist = has_disturbance(dkind)
@@ -188,6 +209,14 @@ def run_loop(t, rq, rqd, rqdd, noise, use_noise, dt, substeps, limit,
     a2 = buf[16 * n : 17 * n]
     uc = buf[17 * n : 17 * n + m]
     u = buf[17 * n + m : 17 * n + 2 * m]
+    tmp = buf[17 * n + 2 * m : 17 * n + 5 * m]
+    o = 17 * n + 5 * m
+    x = buf[o : o + nx]
+    xs = buf[o + nx : o + 2 * nx]
+    r1 = buf[o + 2 * nx : o + 3 * nx]
+    r2 = buf[o + 3 * nx : o + 4 * nx]
+    r3 = buf[o + 4 * nx : o + 5 * nx]
+    r4 = buf[o + 5 * nx : o + 6 * nx]
     a3 = fn  # fn and a are free while the plant is integrated
     a4 = a
     for i in range(n):
@@ -195,6 +224,8 @@ def run_loop(t, rq, rqd, rqdd, noise, use_noise, dt, substeps, limit,
         dq[i] = x0[n + i]
         s[i] = 0.0
         d[i] = 0.0
+    for j in range(nx):
+        x[j] = xe0[j]
     p = pset[0]
     current = 0
     for k in range(rows):
@@ -202,6 +233,8 @@ def run_loop(t, rq, rqd, rqdd, noise, use_noise, dt, substeps, limit,
         for i in range(n):
             Q[k, i] = q[i]
             QD[k, i] = dq[i]
+        for j in range(nx):
+            X[k, j] = x[j]
         # 1. measure (with noise)
         if use_noise:
             for i in range(n):
@@ -238,8 +271,8 @@ def run_loop(t, rq, rqd, rqdd, noise, use_noise, dt, substeps, limit,
                 current = idx
                 p = pset[idx]
         # 5. hold u_k, RK4 over the period
-        rk4_period(tk, k, h, substeps, q, dq, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
-                   qs, v2, v3, v4, a1, a2, a3, a4)  # fmt: skip
+        rk4_period(tk, k, h, substeps, q, dq, x, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
+                   qs, v2, v3, v4, a1, a2, a3, a4, xs, r1, r2, r3, r4, tmp)  # fmt: skip
         # divergence: a state not finite or beyond the limit, or an input not finite
         bad = False
         for i in range(n):

@@ -68,6 +68,10 @@ class SimulationResult:
         ``state_labels`` names them
     config : dict, the fully resolved description of the run
     coordinate_names, input_names : names of the coordinates and inputs
+    x : (N+1, nx) the true plant's extra states (with a motor: the armature currents
+        if ``L > 0``, then the electrical energy drawn, J), ``x_names`` names them
+    currents : (N+1, m) armature currents (A) at every ``t_k``, ``None`` without a
+        motor model (docs/motors.md)
     """
 
     t: np.ndarray
@@ -87,6 +91,18 @@ class SimulationResult:
     config: dict[str, Any] = field(default_factory=dict)
     coordinate_names: tuple[str, ...] = ("x", "y", "phi")
     input_names: tuple[str, ...] = ("u1", "u2", "u3")
+    x: np.ndarray | None = None
+    x_names: tuple[str, ...] = ()
+    currents: np.ndarray | None = None
+
+    @property
+    def energy(self) -> np.ndarray | None:
+        """Electrical energy drawn from the supply since ``t_0`` (J) at every ``t_k``
+        (negative when the motors regenerate more than they draw); ``None`` without a
+        motor model."""
+        if self.x is None or "energy" not in self.x_names:
+            return None
+        return self.x[:, self.x_names.index("energy")]
 
     @property
     def e(self) -> np.ndarray:
@@ -146,6 +162,12 @@ class SimulationResult:
             cols[f"s_{n}"] = self.s[:, j]
         for j, label in enumerate(self.state_labels):
             cols[label] = self.z[:, j]
+        if self.currents is not None:
+            for j, n in enumerate(self.input_names):
+                cols[f"i_{n}"] = self.currents[:, j]
+        energy = self.energy
+        if energy is not None:
+            cols["energy"] = energy
         return cols
 
     def to_pandas(self):
