@@ -216,6 +216,13 @@ class ExperimentCondition(_SetMixin):
         "values are shown beside ours); 'noise': the paper's runs with noise (Figs. 4-7 "
         "only); 'none': beyond the paper.",
     )
+    world: Literal["ideal", "realistic"] = Field(
+        "ideal",
+        description="'ideal': the paper's world (eq. (1)'s actuator, exact measurements); "
+        "'realistic': a real actuator and real sensors. The report judges the paper's "
+        "claims once per world, each on the conditions of that world (their `paper` "
+        "roles).",
+    )
 
 
 class OutputsSpec(_Spec):

@@ -423,16 +423,24 @@ class _Roles:
     beyond: list[Any]
 
 
-def _roles(result: ExperimentResult) -> _Roles:
+def _roles(result: ExperimentResult, world: str = "ideal") -> _Roles:
     exp = result.experiment.config
     first = lambda items, pred: next((i for i in items if pred(i)), None)  # noqa: E731
+    conds = [c for c in exp.conditions if c.world == world]
     return _Roles(
         smc=first(exp.controllers, lambda c: c.paper == "smc"),
         asmc=first(exp.controllers, lambda c: c.paper == "asmc-rbf"),
-        nominal=first(exp.conditions, lambda c: c.paper == "nominal"),
-        noise=first(exp.conditions, lambda c: c.paper == "noise"),
-        beyond=[c for c in exp.conditions if c.paper == "none"],
+        nominal=first(conds, lambda c: c.paper == "nominal"),
+        noise=first(conds, lambda c: c.paper == "noise"),
+        beyond=[c for c in conds if c.paper == "none"],
     )
+
+
+def worlds(result: ExperimentResult) -> list[str]:
+    """The worlds of an experiment's conditions (``"ideal"`` first), each judged on its
+    own by :func:`evaluate_claims`."""
+    present = {c.world for c in result.experiment.config.conditions}
+    return [w for w in ("ideal", "realistic") if w in present]
 
 
 def _lower(a: float | None, b: float | None) -> bool:
@@ -459,11 +467,13 @@ def _not_evaluated(cid: str, why: str) -> Claim:
     return Claim(c.id, c.text, c.source, "-", NOT_EVALUATED, why)
 
 
-def evaluate_claims(result: ExperimentResult) -> list[Claim]:
-    """A verdict per claim of the paper, each computed by the rule stated with it."""
+def evaluate_claims(result: ExperimentResult, world: str = "ideal") -> list[Claim]:
+    """A verdict per claim of the paper, each computed by the rule stated with it, on
+    the conditions of ``world`` (``"ideal"``: the paper's; ``"realistic"``: a real
+    actuator and sensors, the conditions with ``world = "realistic"``)."""
     exp = result.experiment.config
     agg = aggregate(result.records)
-    r = _roles(result)
+    r = _roles(result, world)
     refs = list(exp.references)
     band = result.experiment.runs[0].config.metrics.band if result.experiment.runs else 0.02
     claims: list[Claim] = []
@@ -975,8 +985,19 @@ def _set_text(items: dict[str, Any]) -> str:
     return "; ".join(f"`{k} = {toml_value(v)}`" for k, v in items.items())
 
 
-def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[Claim]) -> str:
-    """``report.md``: assumptions, conditions, verdicts, tables, figures, failures."""
+def _real_world_note(result: ExperimentResult) -> str:
+    conds = [c.name for c in result.experiment.config.conditions if c.world == "realistic"]
+    return (
+        "The same claims, judged by the same rules on the conditions of the realistic "
+        f"world ({', '.join(f'`{c}`' for c in conds)}): a real actuator and real sensors "
+        "instead of eq. (1)'s unlimited voltage and exact measurements."
+    )
+
+
+def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[Claim],
+                    real_claims: list[Claim] | None = None) -> str:  # fmt: skip
+    """``report.md``: assumptions, conditions, verdicts (per world: ``claims`` in the
+    ideal one, ``real_claims`` on the realistic conditions), tables, figures, failures."""
     exp = result.experiment.config
     prov = result.provenance
     roles = _roles(result)
@@ -1017,6 +1038,15 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
             "llll",
         )
     )
+    if real_claims:
+        out += ["", "### Verdicts on a real actuator", "", _real_world_note(result), ""]
+        out.append(
+            md_table(
+                ["#", "claim of the paper", "verdict", "numbers"],
+                [[c.id, c.claim, f"**{c.verdict}**", c.summary] for c in real_claims],
+                "llll",
+            )
+        )
     out += ["", "Rules and evidence: [Claims](#claims). ", ""]
 
     out += ["## Assumptions", ""]
@@ -1029,6 +1059,8 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
         role = {"nominal": "paper (Tables I-IV)", "noise": "paper (Figs. 4-7)"}.get(
             c.paper, "beyond the paper"
         )
+        if c.world != "ideal":
+            role = f"{role}, {c.world} world"
         rows.append([c.name, c.label, role, c.description, _set_text(c.set)])
     out.append(
         md_table(["name", "label", "in the paper", "description", "settings"], rows, "lllll")
@@ -1068,6 +1100,17 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
         ]
         if c.evidence:
             out += [c.evidence, ""]
+    if real_claims:
+        out += ["## Claims on a real actuator", "", _real_world_note(result)]
+        for c in real_claims:
+            out += ["", f"### Claim {c.id} on a real actuator: {c.claim}", ""]
+            out += [
+                f"- Rule: {c.rule}",
+                f"- **Verdict: {c.verdict}** ({c.summary})",
+                "",
+            ]
+            if c.evidence:
+                out += [c.evidence, ""]
 
     out += ["## Figures", ""]
     if not result.figures:
@@ -1187,7 +1230,8 @@ def write_report(result: ExperimentResult) -> list[str]:
         write(f"tables/{t.condition}/{t.stem}.csv", table_csv(t))
     write("tables/summary.csv", summary_csv(result.records))
     claims = evaluate_claims(result)
-    md = render_markdown(result, tables, claims)
+    real = evaluate_claims(result, "realistic") if "realistic" in worlds(result) else None
+    md = render_markdown(result, tables, claims, real)
     write("report.md", md)
     write(
         "report.html",
