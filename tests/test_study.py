@@ -346,8 +346,13 @@ def test_bad_study_one_line(change, message):
 
 def test_shipped_study():
     s = load_study("paper-robustness")
-    assert len(s.runs) == 4 * 2 * 3 * 3 * 30 == 2160
-    assert [a.key for a in s.axes] == ["reference", "controller", "model_error.M", "model_error.c"]
+    assert len(s.runs) == 4 * 2 * 3 * 3 * 2 * 30 == 4320
+    assert [a.key for a in s.axes] == ["reference", "controller", "model_error.M", "model_error.c",
+                                       "plant.motor.type", "simulation.substeps"]  # fmt: skip
+    # the actuator's axes are zipped: the motor always with its 2 substeps
+    pairs = {(r.config["plant"]["motor"]["type"], r.config["simulation"]["substeps"])
+             for r in s.runs}  # fmt: skip
+    assert pairs == {("paper", 1), ("pololu-37d-10", 2)}
     assert s.seeds == list(range(30))
     cfg = s.runs[0].config
     assert cfg["simulation"]["noise"] == {"position_std": 0.01, "velocity_std": 0.01}
@@ -723,4 +728,4 @@ def test_cli_study_resume_and_compare(tmp_path):
     bad = cli("compare", str(out), "--a", "pid")
     assert bad.returncode == 2 and bad.stderr.startswith("error: --a: no controller 'pid'")
     dry = cli("study", "paper-robustness", "--dry-run")
-    assert dry.returncode == 0 and "runs: 2160" in dry.stdout
+    assert dry.returncode == 0 and "runs: 4320" in dry.stdout

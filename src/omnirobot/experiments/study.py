@@ -800,12 +800,18 @@ def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Study:
     if seed_axis:
         axes = [a for a in axes if a.key not in ("seed", "simulation.seed")]
 
-    # every key and every value on its own: errors name the axis and the value
+    # every key and every value on its own (with the values zipped to it in its group,
+    # which go together into every run): errors name the axis and the value
     for i, axis in enumerate(axes):
+        partners = [a for a in axes if a is not axis and a.group is not None
+                    and a.group == axis.group]  # fmt: skip
         for j, value in enumerate(axis.values):
             trial = copy.deepcopy(base)
             where = f"axes[{i}].values[{j}]" if axis.kind == "grid" else f"axes[{i}] (draw {j})"
             try:
+                for other in partners:
+                    if j < len(other.values):
+                        _apply_axis(trial, other.key, other.values[j], ctx)
                 _apply_axis(trial, axis.key, value, ctx)
             except ConfigError as exc:
                 msg = str(exc)
