@@ -330,3 +330,44 @@ def test_run_prints_the_physical_line_and_one_warning(tmp_path):
     bad = _run("--set", "metrics.supply_check=-3")
     assert bad.exit_code == 2
     assert bad.stderr.strip() == "error: metrics.supply_check: must be >= 0 V (got -3)"
+
+
+# ---------------------------------------------------------------------------
+# with a motor model (docs/motors.md): currents and the energy state
+# ---------------------------------------------------------------------------
+
+
+def test_energy_from_a_cumulative_energy_state():
+    # E(t) = t^2 - t on the grid T: E = 0, -0.09, -0.21, -0.24, 0, 0.75 J, increments
+    # -0.09, -0.12, -0.03, 0.24, 0.75 J: net 0.75 J, regenerated 0.09 + 0.12 + 0.03 =
+    # 0.24 J (the period [0.3, 0.6] falls then rises: only its net counts); 1e-14:
+    # roundings of 5 terms
+    e = T * T - T
+    out = physical_figures(T, np.zeros((T.size, 3)), current=np.zeros((T.size, 3)), energy=e)
+    assert out["energy"] == pytest.approx(0.75, rel=1e-14)
+    assert out["energy_regenerated"] == pytest.approx(0.24, rel=1e-14)
+    assert out["current_peak"] == 0.0
+    # the energy state wins over the currents' trapezoid (which is 0 here)
+    assert physical_figures(T, np.zeros((T.size, 3)), energy=e)["current_peak"] is None
+
+
+def test_a_run_with_a_motor_has_its_currents_and_energy():
+    from omnirobot.plant.motor import MOTORS, Motor
+
+    mot = Motor(**MOTORS["pololu-37d-10"])
+    plant = om.OmniRobot(motor=mot)
+    ctrl = om.SlidingModeController(om.OmniRobot(mot.equivalent(om.RobotParams())))
+    res = om.simulate(plant, ctrl, CIRCLE, duration=0.5, substeps=2)
+    phys = res.physical(supply_check=24.0)
+    assert phys["current_peak"] == np.abs(res.currents).max()
+    assert phys["energy"] == res.energy[-1] - res.energy[0]
+    # the energy state integrates sum u i with the RK4 stages; the trapezoid of the
+    # recorded currents over the held voltage agrees to 1e-3 relative (the current
+    # relaxes with L/R = 0.92 ms, about one period: not linear within it)
+    trapezoid = np.sum(
+        np.diff(res.t) * np.sum(res.u[:-1] * 0.5 * (res.currents[:-1] + res.currents[1:]), 1)
+    )
+    assert phys["energy"] == pytest.approx(trapezoid, rel=1e-3)
+    # the motor's supply is the limit: the sign-law SMC asks for more than 12 V
+    assert phys["u_max"] == mot.supply == 12.0 and phys["over_limit"] is True
+    assert phys["u_peak"] == 12.0 and phys["over_supply"] is False

@@ -663,6 +663,7 @@ def physical_figures(
     velocity: ArrayLike | None = None,
     wheel_speed: ArrayLike | None = None,
     current: ArrayLike | None = None,
+    energy: ArrayLike | None = None,
     u_max: float | None = None,
     supply_check: float | None = None,
 ) -> dict[str, Any]:
@@ -690,6 +691,11 @@ def physical_figures(
     current : array_like, shape (N+1, m), optional
         Armature currents, A (``None``: no motor model; ``current_peak``, ``energy``
         and ``energy_regenerated`` are then ``None``).
+    energy : array_like, shape (N+1,), optional
+        The electrical energy drawn since ``t_0`` at every row, J, integrated by the
+        loop (a motor model's energy state): when given, ``energy`` and
+        ``energy_regenerated`` come from its increments per period instead of the
+        trapezoid of ``current``.
     u_max : float, optional
         The plant's input limit, V (``None``: an ideal actuator).
     supply_check : float, optional
@@ -715,8 +721,9 @@ def physical_figures(
             ``sum_{k<N} (t_{k+1} - t_k) [max_i |u_cmd_{k,i}| > u_max]`` (``None``
             without a limit).
         ``energy``, ``energy_regenerated``
-            ``sum_{k<N} (t_{k+1} - t_k) P_k`` and ``sum_{k<N} (t_{k+1} - t_k)
-            max(0, -P_k)`` with ``P_k = sum_i u_{k,i} (i_{k,i} + i_{k+1,i}) / 2``.
+            ``sum_{k<N} E_k`` and ``sum_{k<N} max(0, -E_k)``, ``E_k`` the energy drawn
+            in period ``k``: ``E(t_{k+1}) - E(t_k)`` of ``energy`` if given, else
+            ``(t_{k+1} - t_k) sum_i u_{k,i} (i_{k,i} + i_{k+1,i}) / 2``.
         ``over_supply_time``
             ``sum_{k<N} (t_{k+1} - t_k) [max_i |u_{k,i}| > supply_check]`` (``None``
             without a check).
@@ -769,9 +776,14 @@ def physical_figures(
     }
     if cur is not None:
         out["current_peak"] = _json_float(np.max(np.abs(cur)))
-        power = np.sum(held * (0.5 * (cur[:-1] + cur[1:])), axis=1)  # P_k, W
-        out["energy"] = _json_float(np.sum(dt * power))
-        out["energy_regenerated"] = _json_float(np.sum(dt * np.maximum(0.0, -power)))
+    per_period = None  # E_k, J
+    if energy is not None:
+        per_period = np.diff(_as_signal(energy, n, "energy"))
+    elif cur is not None:
+        per_period = dt * np.sum(held * (0.5 * (cur[:-1] + cur[1:])), axis=1)
+    if per_period is not None:
+        out["energy"] = _json_float(np.sum(per_period))
+        out["energy_regenerated"] = _json_float(np.sum(np.maximum(0.0, -per_period)))
     if ws is not None:
         out["wheel_speed_peak"] = _json_float(np.max(np.abs(ws)))
     if vel is not None:

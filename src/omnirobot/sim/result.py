@@ -70,6 +70,10 @@ class SimulationResult:
         a plant without wheels (:func:`omnirobot.sim.wheels.wheel_speeds_of`)
     config : dict, the fully resolved description of the run
     coordinate_names, input_names : names of the coordinates and inputs
+    x : (N+1, nx) the true plant's extra states (with a motor: the armature currents
+        if ``L > 0``, then the electrical energy drawn, J), ``x_names`` names them
+    currents : (N+1, m) armature currents (A) at every ``t_k``, ``None`` without a
+        motor model (docs/motors.md)
     """
 
     t: np.ndarray
@@ -89,7 +93,19 @@ class SimulationResult:
     config: dict[str, Any] = field(default_factory=dict)
     coordinate_names: tuple[str, ...] = ("x", "y", "phi")
     input_names: tuple[str, ...] = ("u1", "u2", "u3")
+    x: np.ndarray | None = None
+    x_names: tuple[str, ...] = ()
+    currents: np.ndarray | None = None
     wheel_speed: np.ndarray | None = None
+
+    @property
+    def energy(self) -> np.ndarray | None:
+        """Electrical energy drawn from the supply since ``t_0`` (J) at every ``t_k``
+        (negative when the motors regenerate more than they draw); ``None`` without a
+        motor model."""
+        if self.x is None or "energy" not in self.x_names:
+            return None
+        return self.x[:, self.x_names.index("energy")]
 
     @property
     def e(self) -> np.ndarray:
@@ -139,9 +155,11 @@ class SimulationResult:
 
         The limit is the plant's ``u_max`` as recorded (``config["plant"]["u_max"]``;
         none if the plant's description records none).  ``supply_check`` (V; 0: no
-        check) defaults to the run's configuration (``[metrics] supply_check``), else
-        no check.  The currents are ``self.currents`` when the result has them (a plant
-        with a motor model), else the current and energy figures are ``None``.
+        check) defaults to the run's configuration (``[metrics] supply_check``) for a
+        registered plant whose inputs are voltages (input unit ``V``), else no check.
+        The currents and the energy drawn are ``self.currents`` and ``self.energy`` (a
+        plant with a motor model, docs/motors.md); without them the current and energy
+        figures are ``None``.
         """
         from omnirobot.analysis.metrics import physical_figures
 
@@ -161,7 +179,8 @@ class SimulationResult:
             self.u_cmd,
             velocity=velocity,
             wheel_speed=self.wheel_speed,
-            current=getattr(self, "currents", None),
+            current=self.currents,
+            energy=self.energy,
             u_max=u_max,
             supply_check=supply_check,
         )
@@ -192,6 +211,12 @@ class SimulationResult:
             cols[f"s_{n}"] = self.s[:, j]
         for j, label in enumerate(self.state_labels):
             cols[label] = self.z[:, j]
+        if self.currents is not None:
+            for j, n in enumerate(self.input_names):
+                cols[f"i_{n}"] = self.currents[:, j]
+        energy = self.energy
+        if energy is not None:
+            cols["energy"] = energy
         return cols
 
     def to_pandas(self):
