@@ -212,7 +212,9 @@ def test_wheel_speeds_of_a_run_follow_the_rolling_constraint():
     np.testing.assert_allclose(res.wheel_speed, expected, rtol=0, atol=1e-12)
     phys = res.physical()
     assert phys["wheel_speed_peak"] == pytest.approx(np.abs(expected).max(), abs=1e-12)
-    assert phys["speed_peak"] == np.hypot(res.qd[:, 0], res.qd[:, 1]).max()
+    # 1e-15 relative: hypot and sqrt(x^2 + y^2) may round differently by an ulp
+    assert phys["speed_peak"] == pytest.approx(np.hypot(res.qd[:, 0], res.qd[:, 1]).max(),
+                                               rel=1e-15)  # fmt: skip
 
 
 def test_wheel_speeds_use_the_parameters_in_force():

@@ -645,6 +645,23 @@ def _optional_matrix(x: ArrayLike | None, n: int, name: str) -> NDArray[np.float
     return None if x is None else _as_matrix(x, n, name)
 
 
+def _row_max_abs(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``max_i |x[:, i]|`` per row, column by column (a reduction along the short
+    axis of an (N, m) array is several times slower in NumPy)."""
+    out = np.abs(x[:, 0])
+    for j in range(1, x.shape[1]):
+        np.maximum(out, np.abs(x[:, j]), out=out)
+    return out
+
+
+def _row_mean_square(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``mean_i x[:, i]^2`` per row, column by column (see :func:`_row_max_abs`)."""
+    out = x[:, 0] * x[:, 0]
+    for j in range(1, x.shape[1]):
+        out += x[:, j] * x[:, j]
+    return out / x.shape[1]
+
+
 def _limit(value: float | None, name: str) -> float | None:
     """``None`` or a finite positive number (``0`` counts as "none": no check)."""
     if value is None:
@@ -751,11 +768,11 @@ def physical_figures(
     dt = np.diff(tt)  # period k: [t_k, t_{k+1}), input row k held
     duration = float(tt[-1] - tt[0])
     held, held_cmd = uu[:-1], uc[:-1]
-    peak_held = np.max(np.abs(held), axis=1)  # per period, over the inputs
-    peak_cmd = np.max(np.abs(held_cmd), axis=1)
+    peak_held = _row_max_abs(held)  # per period, over the inputs
+    peak_cmd = peak_held if uc is uu else _row_max_abs(held_cmd)
     u_peak = float(peak_held.max())
     u_cmd_peak = float(peak_cmd.max())
-    mean_sq = np.mean(held * held, axis=1)
+    mean_sq = _row_mean_square(held)
     u_rms = math.sqrt(float(np.sum(dt * mean_sq)) / duration)
 
     out: dict[str, Any] = {
@@ -775,7 +792,7 @@ def physical_figures(
         "over_supply": None,
     }
     if cur is not None:
-        out["current_peak"] = _json_float(np.max(np.abs(cur)))
+        out["current_peak"] = _json_float(np.abs(cur).max())
     per_period = None  # E_k, J
     if energy is not None:
         per_period = np.diff(_as_signal(energy, n, "energy"))
@@ -785,9 +802,9 @@ def physical_figures(
         out["energy"] = _json_float(np.sum(per_period))
         out["energy_regenerated"] = _json_float(np.sum(np.maximum(0.0, -per_period)))
     if ws is not None:
-        out["wheel_speed_peak"] = _json_float(np.max(np.abs(ws)))
+        out["wheel_speed_peak"] = _json_float(np.abs(ws).max())
     if vel is not None:
-        out["speed_peak"] = _json_float(np.max(np.hypot(vel[:, 0], vel[:, 1])))
+        out["speed_peak"] = _json_float(np.sqrt(np.max(vel[:, 0] ** 2 + vel[:, 1] ** 2)))
     if limit is not None:
         out["saturated_time"] = _json_float(np.sum(dt[peak_cmd > limit]))
         out["over_limit"] = bool(u_cmd_peak > limit)
