@@ -95,6 +95,11 @@ class PlantSpec:
         wheel (rad/s, positive in the direction of a positive input), Numba-compilable;
         for wheeled robots (physical figures, encoders, motors).  ``None``: the plant
         has no wheels.
+    from_wheel_speeds : callable, optional
+        ``from_wheel_speeds(q, w, p, out)``: ``out`` (n,) <- the generalised velocity
+        whose wheel speeds are ``w`` (m,) at the pose ``q``: the inverse of
+        ``wheel_speeds`` (its least-squares inverse when ``m > n``), Numba-compilable;
+        what odometry integrates (docs/sensors.md §3).  ``None``: no odometry.
     """
 
     name: str
@@ -111,6 +116,7 @@ class PlantSpec:
     input_unit: str
     description: str = ""
     wheel_speeds: Callable | None = None
+    from_wheel_speeds: Callable | None = None
     source: str = field(default="built-in", compare=False)
 
     def __post_init__(self) -> None:

@@ -172,6 +172,25 @@ def omni_wheel_speeds(phi, xd, yd, phid, r, L):
     return w1, w2, w3
 
 
+def omni_body_velocity(phi, w1, w2, w3, r, L):
+    """The velocity ``(xd, yd, phid)`` whose wheel speeds are ``w`` (rad/s): the inverse
+    of :func:`omni_wheel_speeds`.
+
+    With ``P(phi)`` of the rolling constraint (rows ``[-sin(phi+delta_i),
+    cos(phi+delta_i), L]``, docs/conventions.md §1), the three wheels 2 pi/3 apart
+    give ``P^T P = diag(3/2, 3/2, 3 L^2)``, so ``qdot = diag(2/3, 2/3, 1/(3 L^2))
+    P^T r w``: ``xd = -(2r/3) sum sin(phi+delta_i) w_i``,
+    ``yd = (2r/3) sum cos(phi+delta_i) w_i``, ``phid = r sum w_i / (3 L)``
+    (docs/sensors.md §3).
+    """
+    s1, c1, s2, c2, s3, c3 = wheel_directions(phi)
+    g = 2.0 * r / 3.0
+    xd = -g * ((s1 * w1 + s2 * w2) + s3 * w3)
+    yd = g * ((c1 * w1 + c2 * w2) + c3 * w3)
+    phid = r * ((w1 + w2) + w3) / (3.0 * L)
+    return xd, yd, phid
+
+
 # -- the registered functions: flat float64 arrays, p = (a1, a2, a3, b1, b2, r, L) -----
 
 
@@ -198,6 +217,14 @@ def wheel_speeds(q, dq, p, out):
     out[0] = w1
     out[1] = w2
     out[2] = w3
+
+
+def from_wheel_speeds(q, w, p, out):
+    """``out <- qdot`` whose wheel speeds are ``w`` (rad/s) at the heading ``q[2]``."""
+    xd, yd, phid = omni_body_velocity(q[2], w[0], w[1], w[2], p[5], p[6])
+    out[0] = xd
+    out[1] = yd
+    out[2] = phid
 
 
 def solve_input(q, a, p, u):
@@ -322,5 +349,6 @@ OmniRobot.spec = SPEC = register(
         input_unit="V",
         description="three-wheeled omnidirectional robot, eq. (1) of the paper",
         wheel_speeds=wheel_speeds,
+        from_wheel_speeds=from_wheel_speeds,
     )
 )
