@@ -38,6 +38,7 @@ from omnirobot.sim.batch import (
     simulate_batch,
 )
 from omnirobot.sim.result import MeasurementNoise, SimulationDiverged, SimulationResult
+from omnirobot.sim.sensors import Encoder, Sensors, Tracker
 from omnirobot.sim.simulator import simulate
 
 __all__ = [
@@ -50,6 +51,7 @@ __all__ = [
     "Controller",
     "CurveReference",
     "Disturbance",
+    "Encoder",
     "Heading",
     "MeasurementNoise",
     "NoDisturbance",
@@ -61,6 +63,7 @@ __all__ = [
     "RobotParams",
     "Scenario",
     "SecondOrderPlant",
+    "Sensors",
     "SimulationDiverged",
     "SimulationResult",
     "SinusoidalDisturbance",
@@ -68,6 +71,7 @@ __all__ = [
     "SuperTwistingController",
     "SplineReference",
     "StepReference",
+    "Tracker",
     "__version__",
     "make_reference",
     "simulate",

@@ -56,6 +56,8 @@ from omnirobot.schema import (
     Vec3,
     setting,
 )
+from omnirobot.sim.sensors import Sensors
+from omnirobot.sim.sensors import plan as sensor_plan
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -634,6 +636,9 @@ class _RunConfigBase(Table):
         Reference trajectory.
     simulation : SimulationConfig
         Timing, initial state, seed and measurement noise.
+    sensors : Sensors
+        Encoders and odometry, tracker, measurement and computation delays
+        (docs/sensors.md; all off by default).
     metrics : MetricsConfig
         Parameters of the quality indicators.
     """
@@ -663,7 +668,7 @@ class _RunConfigBase(Table):
         sim_kwargs : dict
             Keyword arguments of :func:`omnirobot.sim.simulator.simulate`: ``duration``,
             ``dt``, ``substeps``, ``noise``, ``seed``, ``q0``, ``qd0``,
-            ``divergence_limit``.
+            ``divergence_limit``, ``sensors``.
 
         Raises
         ------
@@ -722,9 +727,12 @@ class _RunConfigBase(Table):
                 "q0": list(sim.q0),
                 "qd0": list(sim.qd0),
                 "divergence_limit": sim.divergence_limit,
+                "sensors": self.sensors,
             }
             if motor is not None:
                 motor.check_step(sim.dt, sim.substeps)
+            section = "sensors"
+            sensor_plan(self.sensors, plant, nominal, sim.dt, int(plant.n), int(plant.n_inputs))
         except ConfigError:
             raise
         except ValueError as exc:
@@ -801,6 +809,15 @@ def run_config_class(plant: str = "omni") -> type[_RunConfigBase]:
                 doc="Simulation options.",
                 unit="see the table",
                 allowed="a [simulation] table",
+            ),
+        ),
+        "sensors": (
+            Sensors,
+            setting(
+                factory=Sensors,
+                doc="Sensors: encoders and odometry, tracker, delays (docs/sensors.md).",
+                unit="see the table",
+                allowed="a [sensors] table",
             ),
         ),
         "metrics": (

@@ -58,6 +58,8 @@ from omnirobot.sim.result import (
     check_timing,
     check_vector,
 )
+from omnirobot.sim.sensors import Sensors
+from omnirobot.sim.sensors import plan as sensor_plan
 
 __all__ = [
     "BatchResult",
@@ -93,6 +95,7 @@ class Scenario:
     divergence_limit: float = 1e6
     config: dict | None = None
     name: str | None = None
+    sensors: Sensors | None = None
 
     def simulate_kwargs(self) -> dict[str, Any]:
         """The keyword arguments of :func:`omnirobot.simulate` for this scenario."""
@@ -253,6 +256,11 @@ def _validate(scn: Scenario, engine: str) -> str:
     check_vector("simulation.qd0", scn.qd0, int(plant.n))
     if scn.noise is not None and not isinstance(scn.noise, MeasurementNoise):
         raise ValueError(f"noise: must be a MeasurementNoise or None, got {scn.noise!r}")
+    if scn.sensors is not None:
+        if not isinstance(scn.sensors, Sensors):
+            raise ValueError(f"sensors: must be a Sensors or None, got {scn.sensors!r}")
+        sensor_plan(scn.sensors, plant, getattr(controller, "model", None), float(scn.dt),
+                    int(plant.n), _engine._inputs_of(plant))  # fmt: skip
     _check_seed(scn.seed)
     lim = scn.divergence_limit
     if isinstance(lim, bool) or not isinstance(lim, (int, float, np.floating)) or not lim > 0:
@@ -261,7 +269,7 @@ def _validate(scn: Scenario, engine: str) -> str:
         raise ValueError(f"config: must be a dict or None, got {type(scn.config).__name__}")
     if engine == "python":
         return "python"
-    reason = _engine.unsupported_reason(plant, controller)
+    reason = _engine.unsupported_reason(plant, controller, scn.sensors)
     if reason is None:
         return "compiled"
     if engine == "compiled":
@@ -505,7 +513,7 @@ def simulate_batch(
     n = len(resolved)
     # load (or compile) the kernels before threads or forked workers start
     _engine.ensure_compiled(
-        (scn.plant, scn.controller)
+        (scn.plant, scn.controller, scn.sensors)
         for scn, e in zip(resolved, engines, strict=True)
         if e == "compiled"
     )

@@ -58,6 +58,7 @@ from omnirobot.plant import motor as _motor
 from omnirobot.plant.base import Plant
 from omnirobot.plant.references import ReferenceSample
 from omnirobot.sim import loop as _loop
+from omnirobot.sim import sensors as _sensors
 from omnirobot.sim.result import (
     MeasurementNoise,
     SimulationDiverged,
@@ -111,12 +112,14 @@ def _instance_overrides(controller) -> list[str]:
     return sorted(k for k, v in vars(controller).items() if callable(v) and not k.startswith("_"))
 
 
-def unsupported_reason(plant, controller) -> str | None:
+def unsupported_reason(plant, controller, sensors=None) -> str | None:
     """Why the compiled engine cannot run this plant/controller pair (``None``: it can).
 
     It runs registered plants (class exactly a registered one: a subclass may override
     anything) with a built-in disturbance, and registered controllers with a
-    registered nominal model.
+    registered nominal model, with every option of ``sensors``
+    (:class:`~omnirobot.sim.sensors.Sensors`; only a kernel that failed to compile
+    depends on it).
     """
     if importlib.util.find_spec("numba") is None:
         return "numba is not installed"
@@ -149,7 +152,8 @@ def unsupported_reason(plant, controller) -> str | None:
         return f"nominal model {type(nominal).__name__} is not a registered plant"
     if int(nominal.n) != int(plant.n):
         return f"nominal model has {nominal.n} coordinates, the plant {plant.n}"
-    failed = _FAILED.get(_key(pspec, cspec, nspec, actuator_of(plant)))
+    failed = _FAILED.get(_key(pspec, cspec, nspec, actuator_of(plant),
+                              _sensors.sensing_kind(sensors)))  # fmt: skip
     if failed is not None:
         return (
             f"the kernel of ({pspec.name}, {cspec.name}, {nspec.name}) failed to compile: {failed}"
@@ -329,32 +333,67 @@ def actuator_of(plant) -> str:
     return "motor-L" if motor.inductive else "motor"
 
 
-def extra_states(plant) -> int:
-    """The true plant's extra first-order states (currents, energy; 0 without a motor)."""
+def state_blocks(plant, sensing: str = "ideal") -> tuple[tuple[str, int, tuple[str, ...]], ...]:
+    """The blocks of the true plant's extra first-order states, in their order in ``x``:
+    ``(name, size, state names)``.  The actuator's first (a motor: its currents if
+    ``L > 0``, then the energy drawn, docs/motors.md), then, with encoders
+    (``sensing == "encoders"``), the wheel angles ``theta1..thetam`` (rad, zero at
+    ``t_0``; docs/sensors.md §3).  Each block's rates come from its own function,
+    composed by :func:`_rates_function`; the RK4 stages advance them all alike."""
+    m = _inputs_of(plant)
+    blocks = []
     motor = getattr(plant, "motor", None)
-    return 0 if motor is None else motor.n_states(_inputs_of(plant))
+    if motor is not None:
+        blocks.append(("motor", motor.n_states(m), tuple(motor.state_names(m))))
+    if sensing == "encoders":
+        blocks.append(("encoders", m, tuple(f"theta{j + 1}" for j in range(m))))
+    return tuple(blocks)
 
 
-def _key(pspec, cspec, nspec, actuator: str = "own") -> tuple:
-    return (pspec.name, cspec.name, nspec.name, cspec.uses_drift, actuator)
+def extra_states(plant, sensing: str = "ideal") -> int:
+    """The true plant's extra first-order states: the sizes of its
+    :func:`state_blocks` (currents, energy, wheel angles; 0 for eq. (1) alone)."""
+    return sum(size for _, size, _ in state_blocks(plant, sensing))
 
 
-def _rates_function(pspec: registry.PlantSpec, actuator: str, jit):
+def _key(pspec, cspec, nspec, actuator: str = "own", sensing: str = "ideal") -> tuple:
+    return (pspec.name, cspec.name, nspec.name, cspec.uses_drift, actuator, sensing)
+
+
+def _rates_function(pspec: registry.PlantSpec, actuator: str, jit, sensing: str = "ideal",
+                    m: int | None = None):  # fmt: skip
     """The plant's rates ``(q, dq, x, u, p, acc, xdot, tmp)`` with its functions bound
-    (``jit``: compile them, or identity for the Python path)."""
+    (``jit``: compile them, or identity for the Python path): the actuator's block,
+    then, with encoders, the wheel angles' (:func:`state_blocks`)."""
+    m = int(pspec.m) if m is None else m
     if actuator == "own":
-        return jit(_loop.plain_rates, {"_accel": jit(pspec.accel)})
-    bindings = {"_accel": jit(pspec.accel), "_wheel_speeds": jit(pspec.wheel_speeds),
-                "_M": int(pspec.m), "_INDUCTIVE": actuator == "motor-L"}  # fmt: skip
-    return jit(_motor.motor_rates, bindings)
+        rates = jit(_loop.plain_rates, {"_accel": jit(pspec.accel)})
+    else:
+        bindings = {"_accel": jit(pspec.accel), "_wheel_speeds": jit(pspec.wheel_speeds),
+                    "_M": m, "_INDUCTIVE": actuator == "motor-L"}  # fmt: skip
+        rates = jit(_motor.motor_rates, bindings)
+    if sensing != "encoders":
+        return rates
+    bindings = {"_base_rates": rates, "_wheel_speeds": jit(pspec.wheel_speeds), "_M": m,
+                "_X0": _actuator_states(actuator, m),
+                "_P0": 0 if actuator == "own" else _motor.MOTOR_P}  # fmt: skip
+    return jit(_sensors.encoder_rates, bindings)
+
+
+def _measure_function(sensing: str):
+    """The sensors' sampling function of a kind of sensing (the ideal kernel never
+    calls it; it is bound so that both branches of the loop's step 1 compile)."""
+    return _sensors.measure_encoders if sensing == "encoders" else _sensors.measure_sampled
 
 
 def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
-               nspec: registry.PlantSpec, actuator: str = "own"):  # fmt: skip
-    """The compiled loop of a (plant, controller, nominal model) triple and the plant's
-    actuator (:data:`ACTUATORS`), built on first use; compiled, or loaded from Numba's
-    on-disk cache, on its first call."""
-    key = _key(pspec, cspec, nspec, actuator)
+               nspec: registry.PlantSpec, actuator: str = "own",
+               sensing: str = "ideal"):  # fmt: skip
+    """The compiled loop of a (plant, controller, nominal model) triple, the plant's
+    actuator (:data:`ACTUATORS`) and the kind of sensing
+    (:data:`~omnirobot.sim.sensors.SENSING`), built on first use; compiled, or loaded
+    from Numba's on-disk cache, on its first call."""
+    key = _key(pspec, cspec, nspec, actuator, sensing)
     with _KERNEL_LOCK:
         kernel = _KERNELS.get(key)
         if kernel is not None:
@@ -363,10 +402,16 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
                  nspec.solve_input]  # fmt: skip
         if actuator != "own":
             roots += [_motor.motor_rates, pspec.wheel_speeds]
+        measure = _measure_function(sensing)
+        roots.append(measure)
+        if sensing == "encoders":
+            roots += [_sensors.encoder_rates, pspec.wheel_speeds, nspec.from_wheel_speeds]
         functions = _tree(roots)
         tag = f"{pspec.name}_{cspec.name}_{nspec.name}_{int(cspec.uses_drift)}"
         if actuator != "own":
             tag = f"{tag}_{actuator}"
+        if sensing != "ideal":
+            tag = f"{tag}_{sensing}"
         tag = "".join(ch if ch.isalnum() else "_" for ch in tag)
         # this module's source too: the bindings and the stack workspace are made here
         tag = f"{tag}_{_source_hash(functions + [_stack_workspace])}"
@@ -377,6 +422,8 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
             qualname=f"control_step_{tag}",
         )  # fmt: skip
         nx = _actuator_states(actuator, int(pspec.m))
+        if sensing == "encoders":
+            nx += int(pspec.m)
         dims = {"_N": int(pspec.n), "_M": int(pspec.m), "_NX": nx}
 
         def jit(fn, bindings=None):
@@ -384,7 +431,12 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
                 return _COMPILER.jit(fn)
             return _COMPILER.jit(fn, bindings, qualname=f"{fn.__name__}_{tag}")
 
-        rates = _rates_function(pspec, actuator, jit)
+        rates = _rates_function(pspec, actuator, jit, sensing)
+        sense = {**dims, "_X0": _actuator_states(actuator, int(pspec.m))}
+        sense["track"] = jit(_sensors.track, sense)
+        if sensing == "encoders":
+            sense["_from_wheels"] = jit(nspec.from_wheel_speeds)
+        measure = jit(measure, sense)
         accel = _COMPILER.jit(_loop.accel_with_disturbance, {"_rates": rates, **dims},
                               qualname=f"accel_with_disturbance_{tag}")  # fmt: skip
         rk4 = _COMPILER.jit(_loop.rk4_period, {"accel_with_disturbance": accel, **dims},
@@ -395,7 +447,8 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
                      else _COMPILER.jit(_loop.python_workspace))  # fmt: skip
         kernel = _COMPILER.jit(_loop.run_loop, {"_control": step, "rk4_period": rk4,
                                                 "saturate": saturate, "_workspace": workspace,
-                                                **dims},
+                                                "_SENSING": sensing != "ideal",
+                                                "_measure": measure, **dims},
                                qualname=f"run_loop_{tag}", inline="never", cache=True)  # fmt: skip
         _KERNELS[key] = kernel
         return kernel
@@ -405,19 +458,34 @@ def _actuator_states(actuator: str, m: int) -> int:
     return {"own": 0, "motor": 1, "motor-L": m + 1}[actuator]
 
 
-def _python_rates(accel, actuator: str, wheel_speeds, m: int):
+def _python_rates(accel, actuator: str, wheel_speeds, m: int, sensing: str = "ideal"):
     """The plant's rates on the Python path (as :func:`_rates_function`)."""
     if actuator == "own":
-        return _copy(_loop.plain_rates, {**vars(_loop), "_accel": accel})
-    return _copy(_motor.motor_rates, {**vars(_motor), "_accel": accel,
-                                      "_wheel_speeds": wheel_speeds, "_M": m,
-                                      "_INDUCTIVE": actuator == "motor-L"})  # fmt: skip
+        rates = _copy(_loop.plain_rates, {**vars(_loop), "_accel": accel})
+    else:
+        rates = _copy(_motor.motor_rates, {**vars(_motor), "_accel": accel,
+                                           "_wheel_speeds": wheel_speeds, "_M": m,
+                                           "_INDUCTIVE": actuator == "motor-L"})  # fmt: skip
+    if sensing != "encoders":
+        return rates
+    bindings = {"_base_rates": rates, "_wheel_speeds": wheel_speeds, "_M": m,
+                "_X0": _actuator_states(actuator, m),
+                "_P0": 0 if actuator == "own" else _motor.MOTOR_P}  # fmt: skip
+    return _copy(_sensors.encoder_rates, {**vars(_sensors), **bindings})
 
 
-def _python_loop(rates, control, n: int, m: int, nx: int = 0, disturbance=None):
-    """``run_loop`` as plain Python with ``_rates``, ``_control`` and the dimensions
-    bound; a user-defined ``disturbance`` (not built in) is evaluated by calling it,
-    ``d(t, k)``."""
+def _python_measure(sensing: str, n: int, m: int, x0: int, from_wheels=None):
+    """The sensors' sampling function on the Python path (as in :func:`kernel_for`)."""
+    ns = {**vars(_sensors), "_N": n, "_M": m, "_X0": x0, "_from_wheels": from_wheels}
+    ns["track"] = _copy(_sensors.track, ns)
+    return _copy(_measure_function(sensing), ns)
+
+
+def _python_loop(rates, control, n: int, m: int, nx: int = 0, disturbance=None,
+                 sensing: str = "ideal", measure=None):  # fmt: skip
+    """``run_loop`` as plain Python with ``_rates``, ``_control``, the sensors
+    (``sensing``, ``measure``) and the dimensions bound; a user-defined
+    ``disturbance`` (not built in) is evaluated by calling it, ``d(t, k)``."""
     ns = {**vars(_loop), "_N": n, "_M": m, "_NX": nx}
     bound = {**ns, "_rates": rates}
     top = dict(ns)
@@ -431,7 +499,8 @@ def _python_loop(rates, control, n: int, m: int, nx: int = 0, disturbance=None):
     accel_d = _copy(_loop.accel_with_disturbance, bound)
     rk4 = _copy(_loop.rk4_period, {**ns, "accel_with_disturbance": accel_d})
     top["saturate"] = _copy(_loop.saturate, ns)
-    return _copy(_loop.run_loop, {**top, "_control": control, "rk4_period": rk4})
+    return _copy(_loop.run_loop, {**top, "_control": control, "rk4_period": rk4,
+                                  "_SENSING": sensing != "ideal", "_measure": measure})  # fmt: skip
 
 
 def _python_step(law, drift, solve, uses_drift: bool):
@@ -537,10 +606,12 @@ class Prepared:
     n: int
     m: int
     nz: int
-    nx: int  # extra plant states (motor currents, energy)
+    nx: int  # extra plant states (motor currents, energy, wheel angles)
     compiled: bool
     args: tuple  # arguments of run_loop before the outputs
     kernel: Any  # the loop to call
+    sensors: _sensors.Sensors | None = None
+    sensing: _sensors.SensingPlan | None = None
 
 
 def _inputs_of(plant) -> int:
@@ -622,15 +693,17 @@ def prepare(
     divergence_limit: float = 1e6,
     engine: str = "auto",
     ref_cache: dict | None = None,
+    sensors: _sensors.Sensors | None = None,
 ) -> Prepared:
-    """Validate a run and make its arrays (the module docstring); ``engine`` as in
-    :func:`omnirobot.simulate`.  ``ref_cache`` (a dict kept by a batch) shares the
-    reference arrays of runs with the same reference, period count and period."""
+    """Validate a run and make its arrays (the module docstring); ``engine`` and
+    ``sensors`` as in :func:`omnirobot.simulate`.  ``ref_cache`` (a dict kept by a
+    batch) shares the reference arrays of runs with the same reference, period count
+    and period."""
     if engine not in ENGINES:
         raise ValueError(f"engine: must be 'auto', 'compiled' or 'python', got {engine!r}")
     compiled = False
     if engine != "python":
-        reason = unsupported_reason(plant, controller)
+        reason = unsupported_reason(plant, controller, sensors)
         if reason is None:
             compiled = True
         elif engine == "compiled":
@@ -642,12 +715,20 @@ def prepare(
     q0 = check_vector("simulation.q0", q0, n)
     qd0 = check_vector("simulation.qd0", qd0, n)
     scales = noise.scales(n)
+    sensing = _sensors.plan(sensors, plant, getattr(controller, "model", None), float(dt), n, m)
+    tscales = sensing.tracker_scales
+    tracker_draws = tscales is not None and bool(np.any(tscales != 0.0))
     base_disturbance = getattr(plant, "disturbance", _dist.NoDisturbance())
-    if np.any(scales != 0.0) or _needs_rng_after_noise(base_disturbance):
+    tnoise = np.zeros((1, n))
+    if np.any(scales != 0.0) or _needs_rng_after_noise(base_disturbance) or tracker_draws:
+        # the draws in a fixed order, each made whatever the levels of the later ones:
+        # the state noise, the random disturbance, the tracker's noise (docs/sensors.md)
         rng = np.random.default_rng(seed)
         noise_samples = rng.standard_normal((n_periods + 1, 2 * n)) * scales
         disturbance = _realise(base_disturbance, rng, n_periods, dt, n)
         use_noise = 1
+        if tracker_draws:
+            tnoise = rng.standard_normal((n_periods + 1, n)) * tscales
     else:
         # zero noise and no random disturbance: the draws would be (signed) zeros and
         # nothing else uses the generator, so skip them (same values)
@@ -689,7 +770,8 @@ def prepare(
     noise_arr = noise_samples if noise_samples is not None else np.zeros((1, 2 * n))
     x0 = np.concatenate([q0, qd0])
     actuator = actuator_of(plant)
-    nx = extra_states(plant)
+    kind = sensing.kind
+    nx = extra_states(plant, kind)
     if actuator != "own":
         plant.motor.check_step(float(dt), int(substeps))
     xe0 = np.zeros(nx)
@@ -698,29 +780,36 @@ def prepare(
         pspec = _registered_plant(plant)
         cspec = _registered_controller(controller)
         nspec = _registered_plant(controller.model)
-        kernel = kernel_for(pspec, cspec, nspec, actuator)
+        kernel = kernel_for(pspec, cspec, nspec, actuator, kind)
         lp, lw, nom = controller.law_params(), controller.law_work(), controller.model.packed()
     else:
         step, lp, lw, nom = _python_controller_step(controller)
         pspec = _registered_plant(plant)
         accel = pspec.accel if pspec is not None else _object_accel(plant)
-        wheels = pspec.wheel_speeds if pspec is not None else None
-        rates = _python_rates(accel, actuator, wheels, m)
-        kernel = _python_loop(rates, step, n, m, nx, accel_disturbance)
+        # (encoders need the spec's wheel_speeds: a subclass of a registered plant has it)
+        own = pspec if pspec is not None else getattr(plant, "spec", None)
+        wheels = own.wheel_speeds if isinstance(own, registry.PlantSpec) else None
+        rates = _python_rates(accel, actuator, wheels, m, kind)
+        from_wheels = None
+        if kind == "encoders":
+            from_wheels = controller.model.spec.from_wheel_speeds
+        measure = _python_measure(kind, n, m, _actuator_states(actuator, m), from_wheels)
+        kernel = _python_loop(rates, step, n, m, nx, accel_disturbance, kind, measure)
     args = (
         t_k, rq, rqd, rqdd, noise_arr, use_noise, float(dt), int(substeps),
         float(divergence_limit), pset, change_t, 0.0 if u_max is None else float(u_max),
         has_umax, dkind, dpar, drand, dridx, dsum, nom, lp, lw, x0, xe0, z,
+        sensing.si, sensing.sf, tnoise,
     )  # fmt: skip
     return Prepared(
         plant, controller, reference, n_periods, t_out, ref, noise_samples, noise, q0, qd0,
         seed, float(duration), float(dt), int(substeps), float(divergence_limit), n, m,
-        z.size, nx, compiled, args, kernel,
+        z.size, nx, compiled, args, kernel, sensors, sensing,
     )  # fmt: skip
 
 
 def execute(prep: Prepared):
-    """Run the loop; returns the output arrays ``(Q, QD, U, UC, S, Z, X)``.
+    """Run the loop; returns the output arrays ``(Q, QD, U, UC, S, Z, X, QM, QDM, SR)``.
 
     Raises :class:`~omnirobot.sim.result.SimulationDiverged` naming the time and the cause.
     """
@@ -733,12 +822,19 @@ def execute(prep: Prepared):
     S = np.empty((rows, n))
     Z = np.empty((rows, nz))
     X = np.empty((rows, prep.nx))
+    QM = np.empty((rows, n))
+    QDM = np.empty((rows, n))
+    kind = prep.sensing.kind if prep.sensing is not None else "ideal"
+    # the sensors' samples and the encoders' record (not touched by the ideal loop)
+    SM = np.zeros((rows if kind != "ideal" else 1, 2 * n))
+    SR = np.zeros((rows, 2 * m) if kind == "encoders" else (1, 0))
     fail = np.empty(2 * n + m)
     work = np.zeros(_loop.work_size(n, m, prep.nx))  # (a compiled loop uses its stack)
     zdot = np.zeros(nz)
+    sw = np.zeros(_sensors.work_size(n, m))
     args = list(prep.args)
     args[23] = args[23].copy()  # z: updated in place
-    status, k = prep.kernel(*args, Q, QD, U, UC, S, Z, X, fail, work, zdot)
+    status, k = prep.kernel(*args, Q, QD, U, UC, S, Z, X, QM, QDM, SM, SR, fail, work, zdot, sw)
     if status != 0:
         labels = list(prep.plant.coordinate_names) + [
             f"{c}dot" for c in prep.plant.coordinate_names
@@ -746,24 +842,21 @@ def execute(prep: Prepared):
         msg = divergence_message(float(prep.t[k + 1]), fail[: 2 * n], fail[2 * n :], prep.limit,
                                  labels)  # fmt: skip
         raise SimulationDiverged(msg)
-    return Q, QD, U, UC, S, Z, X
+    return Q, QD, U, UC, S, Z, X, QM, QDM, SR
 
 
 def assemble(prep: Prepared, outputs, config: dict | None = None) -> SimulationResult:
     """The :class:`~omnirobot.sim.result.SimulationResult` of a run."""
-    Q, QD, U, UC, S, Z, X = outputs
+    Q, QD, U, UC, S, Z, X, QM, QDM, SR = outputs
     plant, controller = prep.plant, prep.controller
     record = run_record(
         plant, controller, prep.reference, prep.seed, prep.duration, prep.dt, prep.substeps,
-        prep.n_periods, prep.q0, prep.qd0, prep.noise, config,
+        prep.n_periods, prep.q0, prep.qd0, prep.noise, config, prep.sensors,
     )  # fmt: skip
-    n = prep.n
-    if prep.noise_samples is not None:
-        q_meas = Q + prep.noise_samples[:, :n]
-        qd_meas = QD + prep.noise_samples[:, n:]
-    else:
-        q_meas = Q + 0.0
-        qd_meas = QD + 0.0
+    kind = prep.sensing.kind if prep.sensing is not None else "ideal"
+    counts = speeds = None
+    if kind == "encoders":
+        counts, speeds = SR[:, : prep.m].copy(), SR[:, prep.m :].copy()
     names = tuple(getattr(plant, "coordinate_names", ("x", "y", "phi")))
     if hasattr(plant, "input_labels"):
         inputs = tuple(plant.input_labels)
@@ -774,8 +867,8 @@ def assemble(prep: Prepared, outputs, config: dict | None = None) -> SimulationR
         t=prep.t,
         q=Q,
         qd=QD,
-        q_meas=q_meas,
-        qd_meas=qd_meas,
+        q_meas=QM,
+        qd_meas=QDM,
         q_ref=ref.q,
         qd_ref=ref.qd,
         qdd_ref=ref.qdd,
@@ -789,14 +882,15 @@ def assemble(prep: Prepared, outputs, config: dict | None = None) -> SimulationR
         coordinate_names=names,
         input_names=inputs,
         x=X,
-        x_names=_state_names(plant, prep.m),
+        x_names=_state_names(plant, kind),
         currents=_currents(plant, Q, QD, U, X, prep.m),
+        encoder_counts=counts,
+        wheel_speed_meas=speeds,
     )
 
 
-def _state_names(plant, m: int) -> tuple[str, ...]:
-    motor = getattr(plant, "motor", None)
-    return () if motor is None else motor.state_names(m)
+def _state_names(plant, sensing: str = "ideal") -> tuple[str, ...]:
+    return tuple(name for _, _, names in state_blocks(plant, sensing) for name in names)
 
 
 def _currents(plant, Q, QD, U, X, m: int):
@@ -813,7 +907,7 @@ def _currents(plant, Q, QD, U, X, m: int):
 
 def run(plant, controller, reference, duration=10.0, dt=1e-3, substeps=1, noise=None, seed=0,
         q0=None, qd0=None, divergence_limit=1e6, config=None, engine="auto",
-        ref_cache=None) -> SimulationResult:  # fmt: skip
+        ref_cache=None, sensors=None) -> SimulationResult:  # fmt: skip
     """Prepare, execute and assemble one run (what :func:`omnirobot.simulate` does).
 
     A registered law or plant that Numba cannot compile (e.g. it calls a Python object)
@@ -824,14 +918,15 @@ def run(plant, controller, reference, duration=10.0, dt=1e-3, substeps=1, noise=
     args = (plant, controller, reference, duration, dt, substeps, noise, seed, q0, qd0,
             divergence_limit)  # fmt: skip
     try:
-        prep = prepare(*args, engine, ref_cache)
+        prep = prepare(*args, engine, ref_cache, sensors)
         outputs = execute(prep)
     except Exception as exc:
         message = _compile_error(exc)
         if message is None:
             raise
         key = _key(_registered_plant(plant), _registered_controller(controller),
-                   _registered_plant(controller.model), actuator_of(plant))  # fmt: skip
+                   _registered_plant(controller.model), actuator_of(plant),
+                   _sensors.sensing_kind(sensors))  # fmt: skip
         _FAILED[key] = message
         names = f"({key[0]}, {key[1]}, {key[2]})"
         if engine == "compiled":
@@ -840,7 +935,7 @@ def run(plant, controller, reference, duration=10.0, dt=1e-3, substeps=1, noise=
             ) from None
         warnings.warn(f"the kernel of {names} failed to compile ({message}); running it on "
                       "the Python path", RuntimeWarning, stacklevel=2)  # fmt: skip
-        prep = prepare(*args, "python", ref_cache)
+        prep = prepare(*args, "python", ref_cache, sensors)
         outputs = execute(prep)
     return assemble(prep, outputs, config)
 
@@ -866,14 +961,17 @@ def compile_engine(warm: bool = False) -> list:
 
 
 def ensure_compiled(pairs) -> None:
-    """Call the kernels of ``(plant, controller)`` pairs once (compile or load them from
-    the cache) before threads or forked workers start."""
+    """Call the kernels of ``(plant, controller)`` pairs, or ``(plant, controller,
+    sensors)`` triples, once (compile or load them from the cache) before threads or
+    forked workers start."""
     seen = set()
-    for plant, controller in pairs:
-        if unsupported_reason(plant, controller) is not None:
+    for plant, controller, *rest in pairs:
+        sensors = rest[0] if rest else None
+        if unsupported_reason(plant, controller, sensors) is not None:
             continue
+        kind = _sensors.sensing_kind(sensors)
         key = _key(_registered_plant(plant), _registered_controller(controller),
-                   _registered_plant(controller.model), actuator_of(plant))  # fmt: skip
+                   _registered_plant(controller.model), actuator_of(plant), kind)  # fmt: skip
         if key in seen:
             continue
         seen.add(key)
@@ -883,7 +981,15 @@ def ensure_compiled(pairs) -> None:
         ref = StepReference(target=zeros, start=zeros)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # reported when the run runs
-            run(plant, controller, ref, duration=1e-3, dt=1e-3, engine="auto")
+            # the kind of sensing picks the kernel; these sensors have it and run on any
+            # period (a tracker at the control rate)
+            encoder = _sensors.Encoder(counts=1)
+            probe = {"ideal": None, "sampled": _sensors.Sensors(delay=1),
+                     "encoders": _sensors.Sensors(encoder=encoder)}[kind]  # fmt: skip
+            try:
+                run(plant, controller, ref, duration=1e-3, dt=1e-3, engine="auto", sensors=probe)
+            except ValueError:  # e.g. a plant without wheels: reported when the run runs
+                continue
 
 
 def simulate_compiled(
@@ -900,10 +1006,12 @@ def simulate_compiled(
     divergence_limit=1e6,
     config=None,
     fallback: bool = False,
+    sensors=None,
 ) -> SimulationResult:
     """:func:`omnirobot.simulate` on the compiled engine (same arguments, same result);
     ``ValueError`` if the pair is not supported (:func:`unsupported_reason`) or its
     kernel does not compile, unless ``fallback`` (what ``engine="auto"`` does): then a
     kernel that does not compile runs on the Python path with a ``RuntimeWarning``."""
     return run(plant, controller, reference, duration, dt, substeps, noise, seed, q0, qd0,
-               divergence_limit, config, "auto" if fallback else "compiled")  # fmt: skip
+               divergence_limit, config, "auto" if fallback else "compiled",
+               sensors=sensors)  # fmt: skip

@@ -2,21 +2,26 @@
 
 At ``t_k = k Ts`` (``k = 0..N``, ``N = round(T / Ts)``):
 
-1. measure ``q(t_k)``, ``qdot(t_k)`` and add the noise sample ``n_k``;
+1. measure ``q(t_k)``, ``qdot(t_k)`` and add the noise sample ``n_k`` (with the
+   sensors of docs/sensors.md: their sample of ``t_k``, and the controller reads the
+   sample of ``t_{k-d}``, ``d`` the measurement delay);
 2. take the reference ``beta_d, beta_d', beta_d''`` at ``t_k`` (evaluated beforehand,
    analytically, at every ``t_k``);
 3. the control step: the nominal drift ``f_hat(q, qdot)``, the law (commanded
    generalised acceleration ``a``, sliding variables ``s``, state rates ``zdot``), the
-   input ``u_k = G_hat(q)^-1 a`` of the nominal model; then the input limit;
+   input ``u_k = G_hat(q)^-1 a`` of the nominal model; then the input limit (with a
+   computation delay of ``c`` periods, the input applied is the limited control of
+   ``t_{k-c}``, 0 while ``k < c``);
 4. update the controller's states by forward Euler, ``z_{k+1} = z_k + Ts zdot_k``;
 5. hold ``u_k`` over ``[t_k, t_{k+1})`` and integrate the plant with ``substeps``
    classic RK4 steps (the disturbance is evaluated at the RK4 stage times), with the
    parameters in force at ``t_k`` (a change at ``t_c`` applies from the first period
    with ``t_k >= t_c``, up to ``1e-9 Ts`` of round-off in ``k Ts``).
 
-Row ``k`` of a result holds the true and measured state at ``t_k``, the control ``u_k``
-applied over the period that starts there, the sliding variables and the states
-``z_k`` used to compute ``u_k``.  The last row (``k = N``) evaluates the controller
+Row ``k`` of a result holds the true state at ``t_k`` and the measurement the
+controller used there, the control ``u_k`` computed there and the input applied over
+the period that starts there, the sliding variables and the states ``z_k`` used to
+compute ``u_k``.  The last row (``k = N``) evaluates the controller
 once more for the record; its control is never applied.
 
 The functions here are plain Python over NumPy arrays and Numba-compilable.  The names
@@ -25,11 +30,13 @@ The functions here are plain Python over NumPy arrays and Numba-compilable.  The
 per (plant, controller, nominal model) by :mod:`omnirobot.sim.engine`: to the
 registered functions themselves for the readable Python path, to compiled copies of
 the same functions for the compiled engine.  So the two paths run the same
-arithmetic and agree to the bit by construction.  ``_N`` and ``_M`` (the plant's
-coordinates and inputs) and ``_workspace`` are bound too: a compiled loop has them as
-constants and keeps its work buffer on its stack, so its loops over coordinates unroll
-and the values stay in registers.  The loop allocates nothing: its work arrays come in
-as arguments.
+arithmetic and agree to the bit by construction.  ``_SENSING`` and ``_measure`` (the
+sensors, :mod:`omnirobot.sim.sensors`; with ``_SENSING`` false, the paper's
+measurement: the state plus noise), ``_N`` and ``_M`` (the plant's coordinates and
+inputs) and ``_workspace`` are bound too: a compiled loop has them as constants and
+keeps its work buffer on its stack, so its loops over coordinates unroll and the
+values stay in registers.  The loop allocates nothing: its work arrays come in as
+arguments.
 """
 
 from __future__ import annotations
@@ -37,6 +44,7 @@ from __future__ import annotations
 import math
 
 from omnirobot.plant.disturbances import disturbance_at
+from omnirobot.sim.sensors import SI_COMPUTE, SI_DELAY
 
 # Bound per specialisation (see the module docstring); these placeholders say so.
 _accel = None
@@ -46,6 +54,10 @@ _drift = None
 _solve = None
 _law = None
 _USES_DRIFT = True
+# the sensors (docs/sensors.md): False is the paper's measurement (state plus noise,
+# used at once, control applied at once); True reads the samples ``_measure`` takes
+_SENSING = False
+_measure = None
 # the plant's coordinates and inputs (compile-time constants of a compiled loop, so
 # its loops over coordinates unroll)
 _N = 0
@@ -169,13 +181,19 @@ def rk4_period(tk, k, h, substeps, q, dq, x, u, p, dist, dkind, dpar, drand, dri
 
 def run_loop(t, rq, rqd, rqdd, noise, use_noise, dt, substeps, limit,
              pset, change_t, u_max, has_umax, dkind, dpar, drand, dridx, dsum,
-             nom, lp, lw, x0, xe0, z, Q, QD, U, UC, S, Z, X, fail, work, zdot):  # fmt: skip
-    """The loop of the module docstring for one run; fills ``Q .. X`` row by row.
+             nom, lp, lw, x0, xe0, z, si, sf, tnoise,
+             Q, QD, U, UC, S, Z, X, QM, QDM, SM, SR, fail, work, zdot, sw):  # fmt: skip
+    """The loop of the module docstring for one run; fills ``Q .. SR`` row by row.
 
     ``x0`` (2n,) is the initial state, ``xe0`` (nx,) the initial extra states of the
     plant (``X`` records them), ``z`` (nz,) the controller's initial states
     (updated in place), ``pset`` the plant's parameter vectors (initial, then after
-    each change).  Work arrays: ``work`` (:func:`work_size` floats), ``zdot`` (nz,).
+    each change).  ``si``, ``sf``, ``tnoise``: the sensors' integer and float
+    parameters and the tracker's noise (:mod:`omnirobot.sim.sensors`).  ``QM``,
+    ``QDM`` record the measurement the controller used, ``SM`` (rows, 2n) the sensors'
+    samples before the delay and ``SR`` the encoders' counts and speeds (both used
+    only with ``_SENSING``).  Work arrays: ``work`` (:func:`work_size` floats),
+    ``zdot`` (nz,), ``sw`` (the sensors').
     Returns ``(0, N)`` on success, ``(1, k)`` if the state left the bounded region
     while integrating period ``k`` (``fail`` then holds the state and the applied
     input).
@@ -235,8 +253,16 @@ def run_loop(t, rq, rqd, rqdd, noise, use_noise, dt, substeps, limit,
             QD[k, i] = dq[i]
         for j in range(nx):
             X[k, j] = x[j]
-        # 1. measure (with noise)
-        if use_noise:
+        # 1. measure (with noise; with sensors, their sample, read after the delay)
+        if _SENSING:
+            _measure(k, q, dq, x, noise, use_noise, dt, si, sf, tnoise, nom, SM, SR, sw)
+            kd = k - si[SI_DELAY]
+            if kd < 0:
+                kd = 0
+            for i in range(n):
+                qm[i] = SM[kd, i]
+                dqm[i] = SM[kd, n + i]
+        elif use_noise:
             for i in range(n):
                 qm[i] = q[i] + noise[k, i]
                 dqm[i] = dq[i] + noise[k, n + i]
@@ -244,16 +270,29 @@ def run_loop(t, rq, rqd, rqdd, noise, use_noise, dt, substeps, limit,
             for i in range(n):
                 qm[i] = q[i]
                 dqm[i] = dq[i]
+        for i in range(n):
+            QM[k, i] = qm[i]
+            QDM[k, i] = dqm[i]
         # 2. reference at t_k
         for i in range(n):
             r[i] = rq[k, i]
             dr[i] = rqd[k, i]
             ddr[i] = rqdd[k, i]
-        # 3. control, then the input limit
+        # 3. control, then the input limit (with sensors: the control of t_{k-c}, c the
+        # computation delay, and 0 before the first arrives)
         _control(tk, qm, dqm, r, dr, ddr, z, nom, lp, lw, fn, a, s, zdot, uc)
-        saturate(uc, u_max, has_umax, u)
         for j in range(m):
             UC[k, j] = uc[j]
+        if _SENSING:
+            kc = k - si[SI_COMPUTE]
+            if kc >= 0:
+                saturate(UC[kc], u_max, has_umax, u)
+            else:
+                for j in range(m):
+                    u[j] = 0.0
+        else:
+            saturate(uc, u_max, has_umax, u)
+        for j in range(m):
             U[k, j] = u[j]
         for i in range(n):
             S[k, i] = s[i]

@@ -59,10 +59,13 @@ class SimulationResult:
     ----------
     t : (N+1,) time (s)
     q, qd : (N+1, n) true pose and velocity
-    q_meas, qd_meas : (N+1, n) measured pose and velocity (what the controller saw)
+    q_meas, qd_meas : (N+1, n) measured pose and velocity: what the controller used at
+        ``t_k`` (after the sensors and the measurement delay, docs/sensors.md)
     q_ref, qd_ref, qdd_ref : (N+1, n) reference and its derivatives
-    u : (N+1, m) applied (saturated) inputs (the omni robot: wheel voltages, V)
-    u_cmd : (N+1, m) commanded inputs before saturation
+    u : (N+1, m) inputs applied over ``[t_k, t_{k+1})`` (saturated; with a computation
+        delay ``c``, the limited ``u_cmd`` of row ``k - c``, 0 before; the omni robot:
+        wheel voltages, V)
+    u_cmd : (N+1, m) inputs commanded at ``t_k``, before saturation
     s : (N+1, n) sliding variables (zeros for controllers without a surface)
     z : (N+1, nz) controller states (RBF weights, super-twisting integrals),
         ``state_labels`` names them
@@ -72,6 +75,9 @@ class SimulationResult:
         if ``L > 0``, then the electrical energy drawn, J), ``x_names`` names them
     currents : (N+1, m) armature currents (A) at every ``t_k``, ``None`` without a
         motor model (docs/motors.md)
+    encoder_counts, wheel_speed_meas : (N+1, m) the encoders' counts and the wheel
+        speeds estimated from them (rad/s) at every ``t_k``; ``None`` without encoders
+        (docs/sensors.md §3)
     """
 
     t: np.ndarray
@@ -94,6 +100,8 @@ class SimulationResult:
     x: np.ndarray | None = None
     x_names: tuple[str, ...] = ()
     currents: np.ndarray | None = None
+    encoder_counts: np.ndarray | None = None
+    wheel_speed_meas: np.ndarray | None = None
 
     @property
     def energy(self) -> np.ndarray | None:
@@ -168,6 +176,13 @@ class SimulationResult:
         energy = self.energy
         if energy is not None:
             cols["energy"] = energy
+        if self.encoder_counts is not None:
+            for j, n in enumerate(self.input_names):
+                cols[f"theta_{n}"] = self.x[:, self.x_names.index(f"theta{j + 1}")]
+            for j, n in enumerate(self.input_names):
+                cols[f"counts_{n}"] = self.encoder_counts[:, j]
+            for j, n in enumerate(self.input_names):
+                cols[f"omega_{n}_meas"] = self.wheel_speed_meas[:, j]
         return cols
 
     def to_pandas(self):
@@ -203,11 +218,25 @@ def check_timing(duration: float, dt: float, substeps: int) -> int:
 
 
 def run_record(
-    plant, controller, reference, seed, duration, dt, substeps, n_periods, q0, qd0, noise, config
+    plant,
+    controller,
+    reference,
+    seed,
+    duration,
+    dt,
+    substeps,
+    n_periods,
+    q0,
+    qd0,
+    noise,
+    config,
+    sensors=None,
 ) -> dict:
     """What produced a run (``SimulationResult.config``): package version, seed, timing,
     initial state, noise, and the descriptions of plant, controller and reference;
-    ``config`` (e.g. the resolved configuration file) under the key ``"config"``."""
+    ``config`` (e.g. the resolved configuration file) under the key ``"config"``;
+    ``sensors`` (:class:`~omnirobot.sim.sensors.Sensors`) under ``"sensors"`` when
+    given."""
     record = {
         "omnirobot_version": __version__,
         "seed": seed,
@@ -222,6 +251,8 @@ def run_record(
         "controller": controller.describe(),
         "reference": reference.describe(),
     }
+    if sensors is not None:
+        record["sensors"] = sensors.describe()
     if config:
         record["config"] = config
     return record

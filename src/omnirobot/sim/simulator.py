@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from omnirobot.sim import engine as _engine
 from omnirobot.sim.result import MeasurementNoise, SimulationResult
+from omnirobot.sim.sensors import Sensors
 
 __all__ = ["simulate"]
 
@@ -30,6 +31,7 @@ def simulate(
     divergence_limit: float = 1e6,
     config: dict | None = None,
     engine: str = "auto",
+    sensors: Sensors | None = None,
 ) -> SimulationResult:
     """Simulate the sampled-data closed loop of docs/conventions.md §3.
 
@@ -65,6 +67,10 @@ def simulate(
         path otherwise (user-defined plants and controllers); both give the same
         result.  ``"compiled"`` insists (``ValueError`` if unsupported); ``"python"``
         forces the Python path.
+    sensors : Sensors, optional
+        How the controller measures (docs/sensors.md): wheel encoders and odometry, an
+        external tracker, the measurement and computation delays.  Default: none of
+        them, the paper's loop (the state plus ``noise`` at ``t_k``, used at once).
 
     Raises
     ------
@@ -73,10 +79,10 @@ def simulate(
     """
     if engine not in _engine.ENGINES:
         raise ValueError(f"engine: must be 'auto', 'compiled' or 'python', got {engine!r}")
-    if engine != "python" and _engine.unsupported_reason(plant, controller) is None:
+    if engine != "python" and _engine.unsupported_reason(plant, controller, sensors) is None:
         return _engine.simulate_compiled(
             plant, controller, reference, duration, dt, substeps, noise, seed, q0, qd0,
-            divergence_limit, config, engine == "auto",
+            divergence_limit, config, engine == "auto", sensors,
         )  # fmt: skip
     return _engine.run(plant, controller, reference, duration, dt, substeps, noise, seed, q0,
-                       qd0, divergence_limit, config, engine)  # fmt: skip
+                       qd0, divergence_limit, config, engine, sensors=sensors)  # fmt: skip
