@@ -39,6 +39,7 @@ from omnirobot.plant.references import (
     make_reference,
 )
 from omnirobot.sim.result import MeasurementNoise
+from omnirobot.sim.sensors import Sensors, sensing_kind
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -148,7 +149,10 @@ def test_default_config_builds_the_library_defaults(ctype, library):
         "q0": [0.0, 0.0, 0.0],
         "qd0": [0.0, 0.0, 0.0],
         "divergence_limit": 1e6,
+        "sensors": Sensors(),
     }
+    # the default sensors are the paper's loop (what simulate(sensors=None) runs)
+    assert sensing_kind(sim_kwargs["sensors"]) == sensing_kind(None) == "ideal"
 
 
 def test_every_field_documents_unit_and_allowed_range():
