@@ -792,7 +792,10 @@ def prepare(
         rates = _python_rates(accel, actuator, wheels, m, kind)
         from_wheels = None
         if kind == "encoders":
+            # odometry uses the nominal model's kinematics, also for a controller that
+            # is not registered (whose step does not read nom)
             from_wheels = controller.model.spec.from_wheel_speeds
+            nom = controller.model.packed()
         measure = _python_measure(kind, n, m, _actuator_states(actuator, m), from_wheels)
         kernel = _python_loop(rates, step, n, m, nx, accel_disturbance, kind, measure)
     args = (
@@ -981,15 +984,15 @@ def ensure_compiled(pairs) -> None:
         ref = StepReference(target=zeros, start=zeros)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # reported when the run runs
-            # the kind of sensing picks the kernel; these sensors have it and run on any
-            # period (a tracker at the control rate)
+            # the kind of sensing picks the kernel: the probe's sensors are of the same
+            # kind, and valid at any period
             encoder = _sensors.Encoder(counts=1)
             probe = {"ideal": None, "sampled": _sensors.Sensors(delay=1),
                      "encoders": _sensors.Sensors(encoder=encoder)}[kind]  # fmt: skip
             try:
                 run(plant, controller, ref, duration=1e-3, dt=1e-3, engine="auto", sensors=probe)
-            except ValueError:  # e.g. a plant without wheels: reported when the run runs
-                continue
+            except ValueError:  # the probe's own timing (e.g. a motor whose L/R needs
+                continue  # more substeps than 1 at 1 ms): the run itself reports it
 
 
 def simulate_compiled(
