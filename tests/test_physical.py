@@ -373,3 +373,19 @@ def test_a_run_with_a_motor_has_its_currents_and_energy():
     # the motor's supply is the limit: the sign-law SMC asks for more than 12 V
     assert phys["u_max"] == mot.supply == 12.0 and phys["over_limit"] is True
     assert phys["u_peak"] == 12.0 and phys["over_supply"] is False
+
+
+def test_saturated_time_with_a_computation_delay():
+    # with a computation delay of c periods the command of row j is held over period
+    # j + c (docs/sensors.md §5): the commands of rows 0..N-1-c are the ones applied
+    c = 3
+    plant = om.OmniRobot(u_max=24.0)
+    res = om.simulate(plant, om.SlidingModeController(), CIRCLE, duration=0.5,
+                      sensors=om.Sensors(compute_delay=c))  # fmt: skip
+    n = len(res.t) - 1
+    over = np.abs(res.u_cmd[: n - c]).max(axis=1) > 24.0
+    phys = res.physical()
+    # 1e-12 s: a sum of up to 500 periods of 1 ms
+    assert phys["saturated_time"] == pytest.approx(over.sum() * 1e-3, abs=1e-12)
+    assert phys["u_cmd_peak"] == np.abs(res.u_cmd[: n - c]).max()
+    assert np.all(res.u[:c] == 0.0) and phys["u_peak"] == 24.0

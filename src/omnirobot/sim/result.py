@@ -59,10 +59,13 @@ class SimulationResult:
     ----------
     t : (N+1,) time (s)
     q, qd : (N+1, n) true pose and velocity
-    q_meas, qd_meas : (N+1, n) measured pose and velocity (what the controller saw)
+    q_meas, qd_meas : (N+1, n) measured pose and velocity: what the controller used at
+        ``t_k`` (after the sensors and the measurement delay, docs/sensors.md)
     q_ref, qd_ref, qdd_ref : (N+1, n) reference and its derivatives
-    u : (N+1, m) applied (saturated) inputs (the omni robot: wheel voltages, V)
-    u_cmd : (N+1, m) commanded inputs before saturation
+    u : (N+1, m) inputs applied over ``[t_k, t_{k+1})`` (saturated; with a computation
+        delay ``c``, the limited ``u_cmd`` of row ``k - c``, 0 before; the omni robot:
+        wheel voltages, V)
+    u_cmd : (N+1, m) inputs commanded at ``t_k``, before saturation
     s : (N+1, n) sliding variables (zeros for controllers without a surface)
     z : (N+1, nz) controller states (RBF weights, super-twisting integrals),
         ``state_labels`` names them
@@ -74,6 +77,9 @@ class SimulationResult:
         if ``L > 0``, then the electrical energy drawn, J), ``x_names`` names them
     currents : (N+1, m) armature currents (A) at every ``t_k``, ``None`` without a
         motor model (docs/motors.md)
+    encoder_counts, wheel_speed_meas : (N+1, m) the encoders' counts and the wheel
+        speeds estimated from them (rad/s) at every ``t_k``; ``None`` without encoders
+        (docs/sensors.md §3)
     """
 
     t: np.ndarray
@@ -96,6 +102,8 @@ class SimulationResult:
     x: np.ndarray | None = None
     x_names: tuple[str, ...] = ()
     currents: np.ndarray | None = None
+    encoder_counts: np.ndarray | None = None
+    wheel_speed_meas: np.ndarray | None = None
     wheel_speed: np.ndarray | None = None
 
     @property
@@ -154,7 +162,9 @@ class SimulationResult:
         against the limit and the supply.
 
         The limit is the plant's ``u_max`` as recorded (``config["plant"]["u_max"]``;
-        none if the plant's description records none).  ``supply_check`` (V; 0: no
+        none if the plant's description records none).  With a computation delay of
+        ``c`` periods (``config["sensors"]["compute_delay"]``) the command held over
+        period ``k`` is ``u_cmd`` of row ``k - c``.  ``supply_check`` (V; 0: no
         check) defaults to the run's configuration (``[metrics] supply_check``) for a
         registered plant whose inputs are voltages (input unit ``V``), else no check.
         The currents and the energy drawn are ``self.currents`` and ``self.energy`` (a
@@ -169,6 +179,14 @@ class SimulationResult:
             configured = (self.config.get("config") or {}).get("metrics") or {}
             supply_check = configured.get("supply_check")
         u_max = plant.get("u_max")
+        # the command held over period k: that of row k - c with a computation delay of
+        # c periods (docs/sensors.md §5), none before the first arrives
+        sensors = self.config.get("sensors")
+        c = int(sensors.get("compute_delay") or 0) if isinstance(sensors, dict) else 0
+        held_cmd = self.u_cmd
+        if c > 0:
+            held_cmd = np.zeros_like(self.u_cmd)
+            held_cmd[c:] = self.u_cmd[: len(self.t) - c]
         names = list(self.coordinate_names)
         velocity = None
         if "x" in names and "y" in names:
@@ -176,7 +194,7 @@ class SimulationResult:
         return physical_figures(
             self.t,
             self.u,
-            self.u_cmd,
+            held_cmd,
             velocity=velocity,
             wheel_speed=self.wheel_speed,
             current=self.currents,
@@ -217,6 +235,13 @@ class SimulationResult:
         energy = self.energy
         if energy is not None:
             cols["energy"] = energy
+        if self.encoder_counts is not None:
+            for j, n in enumerate(self.input_names):
+                cols[f"theta_{n}"] = self.x[:, self.x_names.index(f"theta{j + 1}")]
+            for j, n in enumerate(self.input_names):
+                cols[f"counts_{n}"] = self.encoder_counts[:, j]
+            for j, n in enumerate(self.input_names):
+                cols[f"omega_{n}_meas"] = self.wheel_speed_meas[:, j]
         return cols
 
     def to_pandas(self):
@@ -262,11 +287,25 @@ def check_timing(duration: float, dt: float, substeps: int) -> int:
 
 
 def run_record(
-    plant, controller, reference, seed, duration, dt, substeps, n_periods, q0, qd0, noise, config
+    plant,
+    controller,
+    reference,
+    seed,
+    duration,
+    dt,
+    substeps,
+    n_periods,
+    q0,
+    qd0,
+    noise,
+    config,
+    sensors=None,
 ) -> dict:
     """What produced a run (``SimulationResult.config``): package version, seed, timing,
     initial state, noise, and the descriptions of plant, controller and reference;
-    ``config`` (e.g. the resolved configuration file) under the key ``"config"``."""
+    ``config`` (e.g. the resolved configuration file) under the key ``"config"``;
+    ``sensors`` (:class:`~omnirobot.sim.sensors.Sensors`) under ``"sensors"`` when
+    given."""
     record = {
         "omnirobot_version": __version__,
         "seed": seed,
@@ -281,6 +320,8 @@ def run_record(
         "controller": controller.describe(),
         "reference": reference.describe(),
     }
+    if sensors is not None:
+        record["sensors"] = sensors.describe()
     if config:
         record["config"] = config
     return record
