@@ -263,7 +263,8 @@ def test_resolved_configuration_holds_only_the_controllers_own_fields():
     """A study's run id hashes ``RunConfig.resolved()``: the fields of the active
     controller only, so a plug-in controller's fields (installed or not) change nothing."""
     cfg = validate_config({"controller": {"type": "super-twisting"}})
-    assert set(cfg.resolved()["controller"]) == {"type", "k", "k1", "k2"}
+    own = {"type", "k", "k1", "k2", "u_limit", "fit_switching", "antiwindup"}
+    assert set(cfg.resolved()["controller"]) == own
     full = cfg.model_dump(mode="json")["controller"]
     assert {"eta", "rbf", "kp"} <= set(full)  # the merged table holds every controller's
     again = validate_config(cfg.resolved())

@@ -146,6 +146,16 @@ class ControllerSpec:
         The control law (module docstring), Numba-compilable.
     uses_drift : bool
         Whether the law reads ``f_nom`` (the loop skips computing it otherwise).
+    post : callable, optional
+        A hook of the control step after the input solve,
+        ``post(q, a, s, z, p, w, zdot, uc)``, Numba-compilable: it may change the
+        command ``uc`` (m,) (and ``a``) and the rates ``zdot``, e.g. to keep the
+        command inside the controller's own input limit or to stop the adaptation
+        while the command saturates (docs/controllers.md §7).  With a hook, the law's
+        work tuple ``w`` has the arrays ``a_aux`` (K, n) and ``u_aux`` (K, m), K >= 0:
+        before calling ``post`` the loop solves ``u_aux[j] = solve_input(q, a_aux[j])``
+        with the nominal model for every row ``j`` (the law writes ``a_aux``).
+        ``None`` (the default): no hook.
     label : str
         A short display name (``"SMC"``, ``"GD-ASMC-RBF"``).
     description : str
@@ -159,6 +169,7 @@ class ControllerSpec:
     uses_drift: bool = True
     label: str = ""
     description: str = ""
+    post: Callable | None = None
     source: str = field(default="built-in", compare=False)
 
 

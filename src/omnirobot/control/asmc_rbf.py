@@ -18,6 +18,11 @@ in eq. (22).  ``form="unstructured"`` (textbook): net ``i`` estimates the whole 
                   w2' = g2 (h2 phidot (Sy' xdot - Sx' ydot) - sigma w2)
                   w3' = g3 (h3 Sphi' phidot                 - sigma w3)
     unstructured: wi' = gi (Si' hi                          - sigma wi)
+
+Options that know the limits (docs/controllers.md §7), all off by default: the
+projection of the weights onto ``|w_ij| <= w_max_i`` (:func:`project_weights`), and,
+through the hook of control/limits.py, the anti-windup of the update and the
+saturation-aware switching gain.
 """
 
 from __future__ import annotations
@@ -28,10 +33,17 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from omnirobot.control.sliding import SlidingConfig, SlidingController, smc_command, surface
+from omnirobot.control.limits import AntiWindupConfig, InputLimits, LimitConfig, post
+from omnirobot.control.sliding import (
+    SlidingConfig,
+    SlidingController,
+    smc_command,
+    surface,
+    switching_part,
+)
 from omnirobot.plant.omni import omni_drift
 from omnirobot.registry import ControllerSpec, register
-from omnirobot.schema import NonNegativeVec3, Table, per_axis, setting
+from omnirobot.schema import NonNegativeVec3, PositiveVec3, Table, per_axis, setting
 
 __all__ = ["ASMCConfig", "AdaptiveRBFSlidingModeController", "RBFConfig", "default_centres"]
 
@@ -110,9 +122,17 @@ class RBFConfig(Table):
         "list with one per net.",
         allowed="'tracking', 'state', or a list of them (one per net)",
     )
+    w_max: PositiveVec3 | None = setting(
+        None,
+        doc="Projection of the weights onto |w_ij| <= w_max_i, one bound per net "
+        "(docs/controllers.md §7): each estimate then stays within prior_i +- n_units "
+        "w_max_i (unset or none: no projection).",
+        unit="units of the estimated term, per net",
+        allowed="three numbers > 0 (or one, used for all nets), or none",
+    )
 
 
-class ASMCConfig(SlidingConfig):
+class ASMCConfig(AntiWindupConfig, LimitConfig, SlidingConfig):
     """``[controller]`` table of ``type = "asmc-rbf"``."""
 
     type: Literal["asmc-rbf"] = setting("asmc-rbf", doc="Controller type.", allowed="'asmc-rbf'")
@@ -145,6 +165,11 @@ class RBFParams(NamedTuple):
     gamma: np.ndarray  # (n,)
     leakage: float
     dead_zone: float
+    project: int  # projection of the weights onto |w_ij| <= w_max_i
+    w_max: np.ndarray  # (n,)
+    u_limit: float  # the controller's input limit (inf: unknown), control/limits.py
+    fit_switching: int
+    antiwindup: int
 
 
 class RBFWork(NamedTuple):
@@ -153,6 +178,8 @@ class RBFWork(NamedTuple):
     s_learn: np.ndarray  # (n,) dead-zoned surface
     f_hat: np.ndarray  # (n,) estimated drift
     a_hat: np.ndarray  # (n,) structured: estimated a1, a2, a3
+    a_aux: np.ndarray  # (K, n) for the hook (control/limits.py)
+    u_aux: np.ndarray  # (K, m)
 
 
 def net_input(i, q, dq, r, dr, ddr, kind, x):
@@ -193,13 +220,58 @@ def net_output(z, h, i, n_units):
     return total
 
 
+def clip_weights(z, w_max, nu):
+    """``z <- clip(z, -w_max_i, w_max_i)`` over the weights of each net ``i``."""
+    for i in range(w_max.shape[0]):
+        for j in range(nu):
+            idx = i * nu + j
+            if z[idx] > w_max[i]:
+                z[idx] = w_max[i]
+            elif z[idx] < -w_max[i]:
+                z[idx] = -w_max[i]
+
+
+def project_weights(z, w_max, nu, zdot):
+    """The projection operator on the box ``|w_ij| <= w_max_i``: ``zdot_ij <- 0`` where
+    the weight is at a bound and its rate points outward (elsewhere unchanged)."""
+    for i in range(w_max.shape[0]):
+        for j in range(nu):
+            idx = i * nu + j
+            if (z[idx] >= w_max[i] and zdot[idx] > 0.0) or (
+                z[idx] <= -w_max[i] and zdot[idx] < 0.0
+            ):
+                zdot[idx] = 0.0
+
+
+def adaptation_rate(dq, h, zdot, structured, nu, out):
+    """``out <- (d a / d w) zdot``: how fast the update moves the command ``a = -(f_hat
+    - ...)``, with ``f_hat`` linear in the weights (structured: through ``a_hat`` in
+    ``A_hat qdot``; unstructured: ``f_hat_i = w_i^T h_i + prior_i``)."""
+    n = out.shape[0]
+    if structured:
+        da0 = net_output(zdot, h, 0, nu)
+        da1 = net_output(zdot, h, 1, nu)
+        da2 = net_output(zdot, h, 2, nu)
+        fx, fy, fphi = omni_drift(dq[0], dq[1], dq[2], da0, da1, da2)
+        out[0] = -fx
+        out[1] = -fy
+        out[2] = -fphi
+    else:
+        for i in range(n):
+            out[i] = -net_output(zdot, h, i, nu)
+
+
 def law(t, q, dq, r, dr, ddr, f_nom, z, p, w, a, s, zdot):
-    """Eqs. (16)-(22) with the update law of conventions §4 (module docstring)."""
+    """Eqs. (16)-(22) with the update law of conventions §4 (module docstring); with
+    projection, ``z`` is first clipped into the box (the only law that writes ``z``:
+    docs/controllers.md §7)."""
     n = q.shape[0]
     nu = p.widths.shape[1]
     h = w.h
     sl = w.s_learn
     fh = w.f_hat
+    if p.project:
+        clip_weights(z, p.w_max, nu)
     surface(q, dq, r, dr, p.k, s)
     for i in range(n):
         n_in = net_input(i, q, dq, r, dr, ddr, p.inputs[i], w.x)
@@ -228,10 +300,17 @@ def law(t, q, dq, r, dr, ddr, f_nom, z, p, w, a, s, zdot):
             fh[i] = net_output(z, h, i, nu) + prior
             for j in range(nu):
                 zdot[i * nu + j] = p.gamma[i] * (sl[i] * h[i, j] - p.leakage * z[i * nu + j])
+    if p.project:
+        project_weights(z, p.w_max, nu, zdot)
     smc_command(dq, dr, ddr, fh, s, p.k, p.eta, p.switching, p.boundary, a)
+    rows = w.a_aux.shape[0]
+    if rows > 0:
+        switching_part(s, p.eta, p.switching, p.boundary, w.a_aux[0])
+    if rows > 1:
+        adaptation_rate(dq, h, zdot, p.structured, nu, w.a_aux[1])
 
 
-class AdaptiveRBFSlidingModeController(SlidingController):
+class AdaptiveRBFSlidingModeController(InputLimits, SlidingController):
     """RBF-neural-network adaptive SMC (GD-ASMC-RBF), section III.B and conventions §4.
 
     Parameters
@@ -265,6 +344,14 @@ class AdaptiveRBFSlidingModeController(SlidingController):
         Adaptation is switched off on axes with ``|S_i| <= dead_zone`` (0: the pure law).
     inputs : {"tracking", "state"} or sequence of them
         Input of the nets (module docstring), one for all or one per net.
+    w_max : float or (n,) array, optional
+        Projection of the weights onto ``|w_ij| <= w_max_i`` (``None``: none).
+    u_limit : float, optional
+        The controller's own input limit (V); ``None``: unknown (control/limits.py).
+    fit_switching : bool
+        Scale ``eta`` so that the switching part fits below ``u_limit``.
+    antiwindup : {"off", "freeze", "conditional"}
+        Anti-windup of the weight update (docs/controllers.md §7).
 
     Defaults are those of :class:`ASMCConfig` and :class:`RBFConfig`.
     """
@@ -290,6 +377,10 @@ class AdaptiveRBFSlidingModeController(SlidingController):
         w0: float | np.ndarray | None = None,
         dead_zone: float | None = None,
         inputs: str | Sequence[str] | None = None,
+        w_max: float | Sequence[float] | None = None,
+        u_limit: float | None = None,
+        fit_switching: bool | None = None,
+        antiwindup: str | None = None,
     ) -> None:
         d, r = ASMCConfig(), RBFConfig()
         super().__init__(
@@ -376,6 +467,16 @@ class AdaptiveRBFSlidingModeController(SlidingController):
         if not np.all(np.isfinite(w)):
             raise ValueError(f"controller.rbf.w0: must be finite, got {w0!r}")
         self.w0 = w
+        w_max = r.w_max if w_max is None else w_max
+        if w_max is not None:
+            w_max = per_axis("controller.rbf.w_max", w_max, n)
+            if np.any(np.abs(w) > w_max[:, None]):
+                raise ValueError(
+                    f"controller.rbf.w0: must lie within +-controller.rbf.w_max "
+                    f"({w_max.tolist()}) when the weights are projected, got {w0!r}"
+                )
+        self.w_max = w_max
+        self._init_limits(u_limit, fit_switching, antiwindup)
         if form == "structured":
             a1, a2, a3, _, _ = self.model.coefficients
             nominal = np.array([a1, a2, a3])
@@ -403,6 +504,10 @@ class AdaptiveRBFSlidingModeController(SlidingController):
             w0=rbf.w0,
             dead_zone=rbf.dead_zone,
             inputs=inputs,
+            w_max=rbf.w_max,
+            u_limit=cfg.u_limit,
+            fit_switching=cfg.fit_switching,
+            antiwindup=cfg.antiwindup,
         )
 
     def initial_state(self) -> np.ndarray:
@@ -418,12 +523,15 @@ class AdaptiveRBFSlidingModeController(SlidingController):
             int(self.prior == "nominal"),
             np.array([NET_INPUTS[x] for x in self.inputs], dtype=np.int64),
             self.centres, self.widths, self.gamma, self.leakage, self.dead_zone,
+            int(self.w_max is not None),
+            np.zeros(self.n) if self.w_max is None else self.w_max,
+            *self._limit_params(),
         )  # fmt: skip
 
     def law_work(self) -> RBFWork:
         n = self.n
         return RBFWork(np.zeros((n, self.n_units)), np.zeros(self.centres.shape[2]),
-                       np.zeros(n), np.zeros(n), np.zeros(n))  # fmt: skip
+                       np.zeros(n), np.zeros(n), np.zeros(n), *self._limit_work())  # fmt: skip
 
     def activations(self, q, dq, r, dr, ddr) -> np.ndarray:
         """Hidden-layer outputs ``h`` of the nets at a measured state, ``(n, n_units)``."""
@@ -450,7 +558,9 @@ class AdaptiveRBFSlidingModeController(SlidingController):
                 "prior": self.prior,
                 "w0": self.w0.tolist(),
                 "dead_zone": self.dead_zone,
+                "w_max": None if self.w_max is None else self.w_max.tolist(),
             },
+            **self._limits_describe(),
             "nominal": self._nominal_describe(),
         }
 
@@ -470,6 +580,7 @@ AdaptiveRBFSlidingModeController.spec = SPEC = register(
         cls=AdaptiveRBFSlidingModeController,
         config=ASMCConfig,
         law=law,
+        post=post,
         label="GD-ASMC-RBF",
         description="RBF-neural-network adaptive SMC, section III.B",
     )

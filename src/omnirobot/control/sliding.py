@@ -20,7 +20,14 @@ import numpy as np
 from omnirobot.control.base import Controller, gains_of
 from omnirobot.schema import ACCEL_UNITS, NonNegativeVec3, PositiveVec3, Table, per_axis, setting
 
-__all__ = ["SWITCHING", "SlidingConfig", "SurfaceConfig", "switch", "surface"]
+__all__ = [
+    "SWITCHING",
+    "SlidingConfig",
+    "SurfaceConfig",
+    "switch",
+    "switching_part",
+    "surface",
+]
 
 #: switching functions: name -> the code the laws read
 SWITCHING = {"sign": 0, "sat": 1, "tanh": 2}
@@ -49,6 +56,12 @@ def smc_command(dq, dr, ddr, f_hat, s, k, eta, kind, boundary, a):
     for i in range(a.shape[0]):
         v = f_hat[i] - ddr[i] + k[i] * (dq[i] - dr[i]) + eta[i] * switch(s[i], kind, boundary[i])
         a[i] = -v
+
+
+def switching_part(s, eta, kind, boundary, out):
+    """``out <- -eta sw(S)``, the switching part of the command of :func:`smc_command`."""
+    for i in range(out.shape[0]):
+        out[i] = -(eta[i] * switch(s[i], kind, boundary[i]))
 
 
 class SurfaceConfig(Table):

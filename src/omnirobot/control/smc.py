@@ -15,14 +15,21 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from omnirobot.control.sliding import SlidingConfig, SlidingController, smc_command, surface
+from omnirobot.control.limits import InputLimits, LimitConfig, LimitWork, post
+from omnirobot.control.sliding import (
+    SlidingConfig,
+    SlidingController,
+    smc_command,
+    surface,
+    switching_part,
+)
 from omnirobot.registry import ControllerSpec, register
 from omnirobot.schema import setting
 
 __all__ = ["SMCConfig", "SlidingModeController"]
 
 
-class SMCConfig(SlidingConfig):
+class SMCConfig(LimitConfig, SlidingConfig):
     """``[controller]`` table of ``type = "smc"``."""
 
     type: Literal["smc"] = setting("smc", doc="Controller type.", allowed="'smc'")
@@ -33,15 +40,21 @@ class SMCParams(NamedTuple):
     eta: np.ndarray
     boundary: np.ndarray
     switching: int
+    u_limit: float  # the controller's input limit (inf: unknown), control/limits.py
+    fit_switching: int
+    antiwindup: int  # always 0: no states
 
 
 def law(t, q, dq, r, dr, ddr, f_nom, z, p, w, a, s, zdot):
-    """Eq. (14): ``a = -(f_hat - beta_d'' + k edot + eta sw(S))``."""
+    """Eq. (14): ``a = -(f_hat - beta_d'' + k edot + eta sw(S))``; with ``fit_switching``,
+    the switching part ``-eta sw(S)`` in ``w.a_aux[0]`` for the hook (control/limits.py)."""
     surface(q, dq, r, dr, p.k, s)
     smc_command(dq, dr, ddr, f_nom, s, p.k, p.eta, p.switching, p.boundary, a)
+    if w.a_aux.shape[0] > 0:
+        switching_part(s, p.eta, p.switching, p.boundary, w.a_aux[0])
 
 
-class SlidingModeController(SlidingController):
+class SlidingModeController(InputLimits, SlidingController):
     """Classical SMC, eq. (14): ``u = -B_w^-1 (A_w qdot - beta_d'' + k edot + eta sw(S))``.
 
     Parameters
@@ -55,8 +68,13 @@ class SlidingModeController(SlidingController):
         ``sign`` as in the paper, or a boundary layer of half-width ``boundary``.
     boundary : float or (n,) array
         Boundary-layer width for ``sat``/``tanh`` (units of ``S``).
+    u_limit : float, optional
+        The controller's own input limit (V); ``None``: unknown (control/limits.py).
+    fit_switching : bool
+        Scale ``eta`` so that the switching part fits below ``u_limit``
+        (docs/controllers.md §7).
 
-    Defaults are those of :class:`SMCConfig` (the paper's gains).
+    Defaults are those of :class:`SMCConfig` (the paper's gains, no limit).
     """
 
     name = "smc"
@@ -68,6 +86,8 @@ class SlidingModeController(SlidingController):
         eta: float | Sequence[float] | None = None,
         switching: str | None = None,
         boundary: float | Sequence[float] | None = None,
+        u_limit: float | None = None,
+        fit_switching: bool | None = None,
     ) -> None:
         d = SMCConfig()
         super().__init__(
@@ -77,12 +97,18 @@ class SlidingModeController(SlidingController):
             d.switching if switching is None else switching,
             d.boundary if boundary is None else boundary,
         )
+        self._init_limits(u_limit, fit_switching)
 
     def law_params(self) -> SMCParams:
-        return SMCParams(self.k, self.eta, self.boundary, self.switch_kind)
+        return SMCParams(self.k, self.eta, self.boundary, self.switch_kind,
+                         *self._limit_params())  # fmt: skip
+
+    def law_work(self) -> LimitWork:
+        return self._limit_work()
 
     def describe(self) -> dict:
-        return {"type": self.name, **self._gains(), "nominal": self._nominal_describe()}
+        return {"type": self.name, **self._gains(), **self._limits_describe(antiwindup=False),
+                "nominal": self._nominal_describe()}  # fmt: skip
 
 
 SlidingModeController.spec = SPEC = register(
@@ -91,6 +117,7 @@ SlidingModeController.spec = SPEC = register(
         cls=SlidingModeController,
         config=SMCConfig,
         law=law,
+        post=post,
         label="SMC",
         description="classical sliding mode control, eq. (14)",
     )

@@ -30,6 +30,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 
 from omnirobot.control.base import Controller, gains_of
+from omnirobot.control.limits import AntiWindupConfig, InputLimits, LimitConfig, LimitWork, post
 from omnirobot.control.sliding import SurfaceConfig, surface
 from omnirobot.registry import ControllerSpec, register
 from omnirobot.schema import ACCEL_UNITS, NonNegativeVec3, per_axis, setting
@@ -37,7 +38,7 @@ from omnirobot.schema import ACCEL_UNITS, NonNegativeVec3, per_axis, setting
 __all__ = ["SuperTwistingConfig", "SuperTwistingController"]
 
 
-class SuperTwistingConfig(SurfaceConfig):
+class SuperTwistingConfig(AntiWindupConfig, LimitConfig, SurfaceConfig):
     """``[controller]`` table of ``type = "super-twisting"``."""
 
     type: Literal["super-twisting"] = setting(
@@ -62,19 +63,31 @@ class SuperTwistingParams(NamedTuple):
     k: np.ndarray
     k1: np.ndarray
     k2: np.ndarray
+    u_limit: float  # the controller's input limit (inf: unknown), control/limits.py
+    fit_switching: int
+    antiwindup: int
 
 
 def law(t, q, dq, r, dr, ddr, f_nom, z, p, w, a, s, zdot):
-    """``a = beta_d'' - f_hat - k edot - k1 |S|^(1/2) sign(S) + v``, ``v' = -k2 sign(S)``."""
+    """``a = beta_d'' - f_hat - k edot - k1 |S|^(1/2) sign(S) + v``, ``v' = -k2 sign(S)``;
+    for the hook (control/limits.py) the switching part ``-k1 |S|^(1/2) sign(S)`` in
+    ``w.a_aux[0]`` and the rate of ``a`` through ``v``, ``v'``, in ``w.a_aux[1]``."""
     surface(q, dq, r, dr, p.k, s)
     for i in range(a.shape[0]):
         sg = np.sign(s[i])
         a_eq = ddr[i] - f_nom[i] - p.k[i] * (dq[i] - dr[i])
         a[i] = a_eq - p.k1[i] * math.sqrt(abs(s[i])) * sg + z[i]
         zdot[i] = -p.k2[i] * sg
+    rows = w.a_aux.shape[0]
+    if rows > 0:
+        for i in range(a.shape[0]):
+            w.a_aux[0, i] = -(p.k1[i] * math.sqrt(abs(s[i])) * np.sign(s[i]))
+    if rows > 1:
+        for i in range(a.shape[0]):
+            w.a_aux[1, i] = zdot[i]
 
 
-class SuperTwistingController(Controller):
+class SuperTwistingController(InputLimits, Controller):
     """Super-twisting SMC (module docstring).
 
     Parameters
@@ -85,6 +98,12 @@ class SuperTwistingController(Controller):
         Surface slopes (1/s); default the paper's ``(25, 25, 58)``.
     k1, k2 : float or (n,) array
         Super-twisting gains (defaults of :class:`SuperTwistingConfig`).
+    u_limit : float, optional
+        The controller's own input limit (V); ``None``: unknown (control/limits.py).
+    fit_switching : bool
+        Scale ``k1`` so that ``k1 |S|^(1/2) sign(S)`` fits below ``u_limit``.
+    antiwindup : {"off", "freeze", "conditional"}
+        Anti-windup of ``v`` (docs/controllers.md §7).
     """
 
     name = "super-twisting"
@@ -95,12 +114,16 @@ class SuperTwistingController(Controller):
         k: float | Sequence[float] | None = None,
         k1: float | Sequence[float] | None = None,
         k2: float | Sequence[float] | None = None,
+        u_limit: float | None = None,
+        fit_switching: bool | None = None,
+        antiwindup: str | None = None,
     ) -> None:
         d = SuperTwistingConfig()
         super().__init__(model)
         self.k = per_axis("controller.k", d.k if k is None else k, self.n)
         self.k1 = per_axis("controller.k1", d.k1 if k1 is None else k1, self.n, strict=False)
         self.k2 = per_axis("controller.k2", d.k2 if k2 is None else k2, self.n, strict=False)
+        self._init_limits(u_limit, fit_switching, antiwindup)
 
     def initial_state(self) -> np.ndarray:
         return np.zeros(self.n)
@@ -109,11 +132,14 @@ class SuperTwistingController(Controller):
         return [f"v_{name}" for name in self.model.coordinate_names]
 
     def law_params(self) -> SuperTwistingParams:
-        return SuperTwistingParams(self.k, self.k1, self.k2)
+        return SuperTwistingParams(self.k, self.k1, self.k2, *self._limit_params())
+
+    def law_work(self) -> LimitWork:
+        return self._limit_work()
 
     def describe(self) -> dict:
         return {"type": self.name, **gains_of(("k", "k1", "k2"), self),
-                "nominal": self._nominal_describe()}  # fmt: skip
+                **self._limits_describe(), "nominal": self._nominal_describe()}  # fmt: skip
 
 
 SuperTwistingController.spec = SPEC = register(
@@ -122,6 +148,7 @@ SuperTwistingController.spec = SPEC = register(
         cls=SuperTwistingController,
         config=SuperTwistingConfig,
         law=law,
+        post=post,
         label="STA-SMC",
         description="super-twisting (second-order) sliding mode control",
     )

@@ -400,6 +400,8 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
             return kernel
         roots = [_loop.run_loop, _loop.control_step, cspec.law, pspec.accel, nspec.drift,
                  nspec.solve_input]  # fmt: skip
+        if cspec.post is not None:
+            roots.append(cspec.post)
         if actuator != "own":
             roots += [_motor.motor_rates, pspec.wheel_speeds]
         measure = _measure_function(sensing)
@@ -415,10 +417,13 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
         tag = "".join(ch if ch.isalnum() else "_" for ch in tag)
         # this module's source too: the bindings and the stack workspace are made here
         tag = f"{tag}_{_source_hash(functions + [_stack_workspace])}"
+        post = {} if cspec.post is None else {"_post": _COMPILER.jit(cspec.post),
+                                                "_USES_POST": True}  # fmt: skip
         step = _COMPILER.jit(
             _loop.control_step,
             {"_law": _COMPILER.jit(cspec.law), "_drift": _COMPILER.jit(nspec.drift),
-             "_solve": _COMPILER.jit(nspec.solve_input), "_USES_DRIFT": bool(cspec.uses_drift)},
+             "_solve": _COMPILER.jit(nspec.solve_input), "_USES_DRIFT": bool(cspec.uses_drift),
+             **post},
             qualname=f"control_step_{tag}",
         )  # fmt: skip
         nx = _actuator_states(actuator, int(pspec.m))
@@ -503,9 +508,11 @@ def _python_loop(rates, control, n: int, m: int, nx: int = 0, disturbance=None,
                                   "_SENSING": sensing != "ideal", "_measure": measure})  # fmt: skip
 
 
-def _python_step(law, drift, solve, uses_drift: bool):
+def _python_step(law, drift, solve, uses_drift: bool, post=None):
+    hook = {} if post is None else {"_post": post, "_USES_POST": True}
     return _copy(_loop.control_step, {**vars(_loop), "_law": law, "_drift": drift,
-                                      "_solve": solve, "_USES_DRIFT": uses_drift})  # fmt: skip
+                                      "_solve": solve, "_USES_DRIFT": uses_drift,
+                                      **hook})  # fmt: skip
 
 
 # adapters of user-defined objects (Python path only)
@@ -557,7 +564,7 @@ def _python_controller_step(controller):
     if cspec is None or _instance_overrides(controller):
         return _object_control(controller), (np.zeros(1),), (np.zeros(1),), np.zeros(1)
     drift, solve, nom = _nominal_functions(controller.model)
-    step = _python_step(cspec.law, drift, solve, bool(cspec.uses_drift))
+    step = _python_step(cspec.law, drift, solve, bool(cspec.uses_drift), cspec.post)
     return step, controller.law_params(), controller.law_work(), nom
 
 
@@ -567,7 +574,7 @@ def python_control_step(controller, t, q, dq, r, dr, ddr, z):
     cspec = _registered_controller(controller) or type(controller).spec
     model = controller.model
     drift, solve, nom = _nominal_functions(model)
-    step = _python_step(cspec.law, drift, solve, bool(cspec.uses_drift))
+    step = _python_step(cspec.law, drift, solve, bool(cspec.uses_drift), cspec.post)
     n = int(model.n)
     m = _inputs_of(model)
     z = np.asarray(z, dtype=float)

@@ -9,7 +9,8 @@ At ``t_k = k Ts`` (``k = 0..N``, ``N = round(T / Ts)``):
    analytically, at every ``t_k``);
 3. the control step: the nominal drift ``f_hat(q, qdot)``, the law (commanded
    generalised acceleration ``a``, sliding variables ``s``, state rates ``zdot``), the
-   input ``u_k = G_hat(q)^-1 a`` of the nominal model; then the input limit (with a
+   input ``u_k = G_hat(q)^-1 a`` of the nominal model, the controller's ``post`` hook
+   if it has one (registry.ControllerSpec.post); then the input limit (with a
    computation delay of ``c`` periods, the input applied is the limited control of
    ``t_{k-c}``, 0 while ``k < c``);
 4. update the controller's states by forward Euler, ``z_{k+1} = z_k + Ts zdot_k``;
@@ -26,7 +27,8 @@ once more for the record; its control is never applied.
 
 The functions here are plain Python over NumPy arrays and Numba-compilable.  The names
 ``_accel`` (the true plant's dynamics) and ``_control`` (the control step), and in
-:func:`control_step` ``_drift``, ``_solve``, ``_law`` and ``_USES_DRIFT``, are bound
+:func:`control_step` ``_drift``, ``_solve``, ``_law``, ``_USES_DRIFT``, ``_post`` and
+``_USES_POST``, are bound
 per (plant, controller, nominal model) by :mod:`omnirobot.sim.engine`: to the
 registered functions themselves for the readable Python path, to compiled copies of
 the same functions for the compiled engine.  So the two paths run the same
@@ -54,6 +56,8 @@ _drift = None
 _solve = None
 _law = None
 _USES_DRIFT = True
+_post = None
+_USES_POST = False
 # the sensors (docs/sensors.md): False is the paper's measurement (state plus noise,
 # used at once, control applied at once); True reads the samples ``_measure`` takes
 _SENSING = False
@@ -121,11 +125,17 @@ def saturate(uc, u_max, has_umax, u):
 
 
 def control_step(t, q, dq, r, dr, ddr, z, nom, lp, lw, fn, a, s, zdot, uc):
-    """Step 3 of the loop: ``uc <- G_hat(q)^-1 a`` with ``a`` from the law."""
+    """Step 3 of the loop: ``uc <- G_hat(q)^-1 a`` with ``a`` from the law; then, for a
+    controller with a ``post`` hook, the rows of ``lw.a_aux`` solved into ``lw.u_aux``
+    and the hook (``_USES_POST`` is a constant: without a hook the branch is gone)."""
     if _USES_DRIFT:
         _drift(q, dq, nom, fn)
     _law(t, q, dq, r, dr, ddr, fn, z, lp, lw, a, s, zdot)
     _solve(q, a, nom, uc)
+    if _USES_POST:
+        for j in range(lw.a_aux.shape[0]):
+            _solve(q, lw.a_aux[j], nom, lw.u_aux[j])
+        _post(q, a, s, z, lp, lw, zdot, uc)
 
 
 def accel_with_disturbance(tt, k, q, dq, x, u, p, dist, dkind, dpar, drand, dridx, dsum, d,
