@@ -359,3 +359,28 @@ def test_cli_refuses_an_option_without_the_limit():
     assert result.exit_code == 2, result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "controller.u_limit" in lines[0]
+
+
+def test_the_shipped_study_expands_to_the_documented_design():
+    """limits-24v: 11 controllers x 3 conditions x 4 references x 5 model errors x 4
+    seeds (docs/controllers.md §7.6), every run believing 24 V, the options only where
+    a controller's name says so."""
+    from omnirobot.experiments.study import load_study
+
+    study = load_study("limits-24v")
+    assert len(study.runs) == 11 * 3 * 4 * 5 * 4 == 2640
+    seen = {}
+    for run in study.runs:
+        c = run.config["controller"]
+        assert c["u_limit"] == 24.0
+        name = run.values["controller"]
+        options = (c.get("fit_switching"), c.get("antiwindup"),
+                   (c.get("rbf") or {}).get("w_max"))  # fmt: skip
+        assert seen.setdefault(name, options) == options
+        wobble = run.values["condition"].endswith("wobble")
+        assert (run.config["reference"]["heading"]["kind"] == "sinusoid") == wobble
+        assert (run.config["plant"]["u_max"] == 24.0) == run.values["condition"].startswith("24V")
+    assert seen["asmc-rbf"] == (False, "off", None)
+    assert seen["smc"][1] is None and seen["super-twisting"] == (False, "off", None)
+    assert seen["asmc-rbf-all"] == (True, "conditional", [3.0, 0.4, 1.0])
+    assert seen["super-twisting-limits"] == (True, "conditional", None)
