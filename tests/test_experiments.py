@@ -176,7 +176,7 @@ def test_find_experiment_names_and_files(tmp_path):
     assert find_experiment("paper").name == "paper.toml"
     path = write_tiny(tmp_path)
     assert find_experiment(str(path)) == path
-    with pytest.raises(ConfigError, match=r"'nope' not found.*shipped: paper"):
+    with pytest.raises(ConfigError, match=r"'nope' not found.*shipped: limits, paper\)"):
         find_experiment("nope")
     with pytest.raises(ConfigError, match="experiment file not found"):
         find_experiment(str(tmp_path / "missing.toml"))
