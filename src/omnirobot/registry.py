@@ -79,7 +79,10 @@ class PlantSpec:
     config : type
         The pydantic model of its ``[robot]`` table (parameters, with ``type``).
     n, m : int
-        Generalised coordinates and inputs (``m >= n``).
+        Generalised coordinates and inputs (``m >= n``).  A plant class whose instances
+        differ in their number of inputs (the wheel-table model: one input per wheel)
+        declares the fewest here and gives each instance's in its ``n_inputs``; a run,
+        and the compiled engine's kernel, take the instance's.
     accel, drift, solve_input : callable
         The dynamics (module docstring), Numba-compilable.
     coordinate_names, coordinate_units : tuple of str
@@ -95,6 +98,12 @@ class PlantSpec:
         wheel (rad/s, positive in the direction of a positive input), Numba-compilable;
         for wheeled robots (physical figures, encoders, motors).  ``None``: the plant
         has no wheels.
+    variant_of : str, optional
+        The name of the plant whose ``cls.from_config`` builds this model for some of
+        its robots (the wheel-table model ``"wheel-table"`` is what ``plant.type =
+        "omni"`` runs for every platform but the paper's robot).  A variant is not a
+        ``plant.type`` of its own: :func:`plants` and :func:`plant_spec` leave it out,
+        :func:`spec_of` (which the engine asks) finds it.
     """
 
     name: str
@@ -111,6 +120,7 @@ class PlantSpec:
     input_unit: str
     description: str = ""
     wheel_speeds: Callable | None = None
+    variant_of: str | None = None
     source: str = field(default="built-in", compare=False)
 
     def __post_init__(self) -> None:
@@ -262,9 +272,10 @@ def load() -> None:
 
 
 def plants() -> dict[str, PlantSpec]:
-    """Every registered plant, by name (built-in first, then plug-ins)."""
+    """Every registered plant, by name (built-in first, then plug-ins); the values of
+    ``plant.type`` (variants, :attr:`PlantSpec.variant_of`, are left out)."""
     load()
-    return _ordered(_PLANTS)
+    return _ordered({n: s for n, s in _PLANTS.items() if s.variant_of is None})
 
 
 def controllers() -> dict[str, ControllerSpec]:

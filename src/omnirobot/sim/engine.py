@@ -148,7 +148,7 @@ def unsupported_reason(plant, controller) -> str | None:
         return f"nominal model {type(nominal).__name__} is not a registered plant"
     if int(nominal.n) != int(plant.n):
         return f"nominal model has {nominal.n} coordinates, the plant {plant.n}"
-    failed = _FAILED.get(_key(pspec, cspec, nspec))
+    failed = _FAILED.get(_key(pspec, cspec, nspec, _inputs_of(plant)))
     if failed is not None:
         return (
             f"the kernel of ({pspec.name}, {cspec.name}, {nspec.name}) failed to compile: {failed}"
@@ -315,15 +315,19 @@ def _compile_error(exc: BaseException) -> str | None:
     return None
 
 
-def _key(pspec, cspec, nspec) -> tuple:
-    return (pspec.name, cspec.name, nspec.name, cspec.uses_drift)
+def _key(pspec, cspec, nspec, m: int | None = None) -> tuple:
+    return (pspec.name, cspec.name, nspec.name, cspec.uses_drift,
+            int(pspec.m if m is None else m))  # fmt: skip
 
 
 def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
-               nspec: registry.PlantSpec):  # fmt: skip
-    """The compiled loop of a (plant, controller, nominal model) triple (built on first
-    use; compiled, or loaded from Numba's on-disk cache, on its first call)."""
-    key = _key(pspec, cspec, nspec)
+               nspec: registry.PlantSpec, m: int | None = None):  # fmt: skip
+    """The compiled loop of a (plant, controller, nominal model) triple with ``m``
+    inputs (default ``pspec.m``; a plant whose instances differ in their inputs, such as
+    the wheel-table model, gets one kernel per ``m``), built on first use; compiled, or
+    loaded from Numba's on-disk cache, on its first call."""
+    key = _key(pspec, cspec, nspec, m)
+    m = key[-1]
     with _KERNEL_LOCK:
         kernel = _KERNELS.get(key)
         if kernel is not None:
@@ -331,6 +335,8 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
         functions = _tree([_loop.run_loop, _loop.control_step, cspec.law, pspec.accel,
                            nspec.drift, nspec.solve_input])  # fmt: skip
         tag = f"{pspec.name}_{cspec.name}_{nspec.name}_{int(cspec.uses_drift)}"
+        if m != pspec.m:
+            tag = f"{tag}_m{m}"
         tag = "".join(ch if ch.isalnum() else "_" for ch in tag)
         # this module's source too: the bindings and the stack workspace are made here
         tag = f"{tag}_{_source_hash(functions + [_stack_workspace])}"
@@ -340,14 +346,14 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
              "_solve": _COMPILER.jit(nspec.solve_input), "_USES_DRIFT": bool(cspec.uses_drift)},
             qualname=f"control_step_{tag}",
         )  # fmt: skip
-        dims = {"_N": int(pspec.n), "_M": int(pspec.m)}
+        dims = {"_N": int(pspec.n), "_M": m}
         accel = _COMPILER.jit(_loop.accel_with_disturbance,
                               {"_accel": _COMPILER.jit(pspec.accel), **dims},
                               qualname=f"accel_with_disturbance_{tag}")  # fmt: skip
         rk4 = _COMPILER.jit(_loop.rk4_period, {"accel_with_disturbance": accel, **dims},
                             qualname=f"rk4_period_{tag}")  # fmt: skip
         saturate = _COMPILER.jit(_loop.saturate, dims, qualname=f"saturate_{tag}")
-        size = _loop.work_size(int(pspec.n), int(pspec.m))
+        size = _loop.work_size(int(pspec.n), m)
         workspace = (_stack_workspace(size) if size <= _STACK_WORK_MAX
                      else _COMPILER.jit(_loop.python_workspace))  # fmt: skip
         kernel = _COMPILER.jit(_loop.run_loop, {"_control": step, "rk4_period": rk4,
@@ -574,6 +580,14 @@ def prepare(
     noise = noise if noise is not None else MeasurementNoise()
     n = int(plant.n)
     m = _inputs_of(plant)
+    model = getattr(controller, "model", None)
+    if model is not None and _registered_controller(controller) is not None:
+        m_nom = _inputs_of(model)
+        if m_nom != m:
+            raise ValueError(
+                f"controller.model: the nominal model has {m_nom} inputs, the plant {m} (the "
+                "controller's model must be of the same platform as the true plant)"
+            )
     q0 = check_vector("simulation.q0", q0, n)
     qd0 = check_vector("simulation.qd0", qd0, n)
     scales = noise.scales(n)
@@ -628,7 +642,7 @@ def prepare(
         pspec = _registered_plant(plant)
         cspec = _registered_controller(controller)
         nspec = _registered_plant(controller.model)
-        kernel = kernel_for(pspec, cspec, nspec)
+        kernel = kernel_for(pspec, cspec, nspec, m)
         lp, lw, nom = controller.law_params(), controller.law_work(), controller.model.packed()
     else:
         step, lp, lw, nom = _python_controller_step(controller)
@@ -738,7 +752,7 @@ def run(plant, controller, reference, duration=10.0, dt=1e-3, substeps=1, noise=
         if message is None:
             raise
         key = _key(_registered_plant(plant), _registered_controller(controller),
-                   _registered_plant(controller.model))  # fmt: skip
+                   _registered_plant(controller.model), _inputs_of(plant))  # fmt: skip
         _FAILED[key] = message
         names = f"({key[0]}, {key[1]}, {key[2]})"
         if engine == "compiled":
@@ -780,7 +794,7 @@ def ensure_compiled(pairs) -> None:
         if unsupported_reason(plant, controller) is not None:
             continue
         key = _key(_registered_plant(plant), _registered_controller(controller),
-                   _registered_plant(controller.model))  # fmt: skip
+                   _registered_plant(controller.model), _inputs_of(plant))  # fmt: skip
         if key in seen:
             continue
         seen.add(key)
