@@ -45,7 +45,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-UNSET_CHANGE = dict.fromkeys(("M", "Iv", "Iw", "r", "L", "c", "k"))
+UNSET_CHANGE = dict.fromkeys(("M", "Iv", "Iw", "r", "L", "c", "k", "half_length", "half_width"))
 
 
 def _flatten(data, prefix=""):
@@ -91,8 +91,10 @@ def _all_models(model: type[BaseModel], seen=None):
 def test_robot_defaults_are_robotparams_and_the_papers_values():
     cfg = RunConfig()
     assert cfg.robot.params() == RobotParams()
-    # section IV of the paper
+    # section IV of the paper, on the paper's robot; the mecanum base's geometry puts its
+    # wheels at the paper's L too (docs/model.md §12)
     assert cfg.robot.model_dump() == {
+        "platform": "omni3",
         "M": 9.4,
         "Iv": 11.25,
         "Iw": 0.02108,
@@ -100,6 +102,9 @@ def test_robot_defaults_are_robotparams_and_the_papers_values():
         "L": 0.178,
         "c": 0.1889,
         "k": 0.448,
+        "half_length": 0.178 / 2**0.5,
+        "half_width": 0.178 / 2**0.5,
+        "wheels": [],
     }
     assert all(v == 0.0 for v in cfg.model_error.model_dump().values())
 

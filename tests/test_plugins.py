@@ -77,7 +77,7 @@ def test_plugin_controller_and_plant_run_from_the_cli(site):
     assert hover["x"]["e_ss"] < 1e-3 and hover["y"]["e_ss"] < 1e-3  # SMC tracks it (mm)
     out = cli("run", "--plant", "hovercraft", "--controller", "asmc-rbf", env=_env(site))
     assert out.returncode == 2
-    assert "controller.rbf.form: 'structured' needs an OmniRobot nominal model" in out.stderr
+    assert "controller.rbf.form: 'structured' needs a nominal model whose drift has" in out.stderr
     out = cli("run", "--plant", "hovercraft", "--set", "robot.arm=-1", env=_env(site))
     assert out.returncode == 2 and out.stderr.startswith("error: robot.arm: must be > 0 m")
     # a one-coordinate plant runs from Python; a configuration file says so in one line

@@ -2,7 +2,8 @@
 
 Simulate, compare and tune sliding mode (SMC), RBF-neural-network adaptive SMC and
 computed-torque controllers on the three-wheeled omni robot of Pham, Le & Nguyen
-(see ``docs/``), or on a plant of your own.
+(see ``docs/``), on four-wheeled omni and mecanum robots or any table of wheels
+(:class:`WheeledRobot`), or on a plant of your own.
 """
 
 from omnirobot._version import __version__
@@ -30,6 +31,8 @@ from omnirobot.plant.references import (
     StepReference,
     make_reference,
 )
+from omnirobot.plant.wheel_table import Wheel
+from omnirobot.plant.wheeled import WheeledRobot
 from omnirobot.sim.batch import (
     BatchResult,
     BatchRun,
@@ -68,6 +71,8 @@ __all__ = [
     "SuperTwistingController",
     "SplineReference",
     "StepReference",
+    "Wheel",
+    "WheeledRobot",
     "__version__",
     "make_reference",
     "simulate",

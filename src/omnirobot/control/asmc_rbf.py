@@ -237,8 +237,11 @@ class AdaptiveRBFSlidingModeController(SlidingController):
     Parameters
     ----------
     model : plant, optional
-        Nominal model (default: the paper's robot); ``form="structured"`` needs an
-        :class:`~omnirobot.plant.omni.OmniRobot`.
+        Nominal model (default: the paper's robot); ``form="structured"`` needs one
+        whose drift has the form of eq. (1) (``model.drift_coefficients()`` gives its
+        ``a1, a2, a3``): :class:`~omnirobot.plant.omni.OmniRobot`, or a
+        :class:`~omnirobot.plant.wheeled.WheeledRobot` with ``H^T H = diag(alpha, alpha,
+        beta)`` such as ``omni4`` and ``mecanum4``.
     k, eta, switching, boundary
         As for :class:`~omnirobot.control.smc.SlidingModeController`.
     form : {"structured", "unstructured"}
@@ -305,12 +308,14 @@ class AdaptiveRBFSlidingModeController(SlidingController):
         n = self.n
         if form not in self.FORMS:
             raise ValueError(f"controller.rbf.form: must be one of {self.FORMS}, got {form!r}")
-        from omnirobot.plant.omni import OmniRobot
-
-        if form == "structured" and not isinstance(self.model, OmniRobot):
+        coefficients = getattr(self.model, "drift_coefficients", None)
+        structure = coefficients() if callable(coefficients) else None
+        if form == "structured" and structure is None:
             raise ValueError(
-                "controller.rbf.form: 'structured' needs an OmniRobot nominal model; "
-                "use 'unstructured' for other plants"
+                "controller.rbf.form: 'structured' needs a nominal model whose drift has "
+                "the form A_w(phidot) qdot of eq. (1) (the omni robot; a platform with "
+                "H^T H = diag(alpha, alpha, beta), docs/model.md §12); use 'unstructured' "
+                "for other plants"
             )
         if prior not in self.PRIORS:
             raise ValueError(f"controller.rbf.prior: must be one of {self.PRIORS}, got {prior!r}")
@@ -377,8 +382,7 @@ class AdaptiveRBFSlidingModeController(SlidingController):
             raise ValueError(f"controller.rbf.w0: must be finite, got {w0!r}")
         self.w0 = w
         if form == "structured":
-            a1, a2, a3, _, _ = self.model.coefficients
-            nominal = np.array([a1, a2, a3])
+            nominal = np.array(structure)
             self.prior_values = nominal if prior == "nominal" else np.zeros(3)
         else:
             self.prior_values = np.zeros(n)

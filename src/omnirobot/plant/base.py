@@ -105,6 +105,15 @@ def _params_error(owner: str, exc: ValidationError) -> str:
             parts.append(f"{owner}.{name}: must be a number, got {value!r}")
         elif kind == "extra_forbidden":
             parts.append(f"{owner} has no field {name!r}")
+        elif kind == "value_error":
+            # a validator's message, which may start with the field it is about
+            msg = str(err.get("msg", "")).removeprefix("Value error, ")
+            field, sep, rest = msg.partition(": ")
+            if sep and field.isidentifier():
+                where = f"{name}.{field}" if err.get("loc") else field
+                parts.append(f"{owner}.{where}: {rest}")
+            else:
+                parts.append(f"{owner}.{name}: {msg}")
         else:
             parts.append(f"{owner}.{name}: {err.get('msg', 'invalid')}, got {value!r}")
     return "; ".join(parts)

@@ -13,25 +13,60 @@ with the coefficients derived from the wheel-level Newton-Euler equations
 floats that broadcast over arrays (``omni_*``); the registered functions (``accel``,
 ``drift``, ``solve_input`` over flat arrays, Numba-compilable) and the vectorised
 methods of :class:`OmniRobot` both call them.
+
+:class:`RobotParams` is the ``[robot]`` table of plant ``"omni"`` on every platform
+(``robot.platform``): :meth:`OmniRobot.from_config` builds this closed form for the
+paper's robot (``"omni3"``) and the wheel-table model
+(:class:`~omnirobot.plant.wheeled.WheeledRobot`, docs/model.md §12) for the others.
 """
 
 from __future__ import annotations
 
-import numpy as np
+import math
+from collections.abc import Sequence
+from typing import Literal
 
-from omnirobot.plant.base import PhysicalParams, Plant
+import numpy as np
+from pydantic import model_validator
+
+from omnirobot.plant.base import ParameterChange, PhysicalParams, Plant
+from omnirobot.plant.disturbances import Disturbance
+from omnirobot.plant.wheel_table import (
+    PLATFORM_INPUTS,
+    PLATFORMS,
+    WheelList,
+    platform_table,
+    singular_reason,
+)
 from omnirobot.registry import PlantSpec, register
 from omnirobot.schema import AXES, POSE_UNITS, setting
 
 __all__ = ["OmniRobot", "RobotParams", "WHEEL_ANGLES", "omni_coefficients"]
 
+#: the paper's centre-to-wheel distance (m), the default of ``L``; the mecanum base's
+#: default half-length and half-width put its wheels at this distance too
+_PAPER_L = 0.178
+
 
 class RobotParams(PhysicalParams):
-    """Physical parameters of the three-wheeled omni robot (SI units), the ``[robot]``
-    table of a run configuration.  Defaults: the values printed in section IV of the
-    paper.
+    """Physical parameters of an omnidirectional robot (SI units), the ``[robot]`` table
+    of a run configuration: the platform (its wheels, docs/model.md §12) and the
+    parameters of body, wheels and motors.  Defaults: the paper's robot (``omni3``)
+    with the values printed in section IV of the paper; the other platforms reuse
+    them (docs/model.md §12).
+
+    ``platform`` ``"omni3"`` runs eq. (1) in closed form (:class:`OmniRobot`); the
+    others, and ``"custom"`` with a table of ``wheels``, run the wheel-table model
+    (:class:`~omnirobot.plant.wheeled.WheeledRobot`).
     """
 
+    platform: Literal["omni3", "omni4", "mecanum4", "custom"] = setting(
+        "omni3",
+        doc="The platform (its wheels): "
+        + "; ".join(f"'{n}': {d}" for n, d in PLATFORMS.items())
+        + ".",
+        allowed=", ".join(f"'{n}'" for n in PLATFORMS),
+    )
     M: float = setting(9.4, doc="Body mass.", unit="kg", allowed="> 0", gt=0)
     Iv: float = setting(
         11.25, doc="Yaw moment of inertia of the body.", unit="kg m^2", allowed="> 0", gt=0
@@ -45,7 +80,11 @@ class RobotParams(PhysicalParams):
     )
     r: float = setting(0.0245, doc="Wheel radius.", unit="m", allowed="> 0", gt=0)
     L: float = setting(
-        0.178, doc="Distance from the centre to each wheel.", unit="m", allowed="> 0", gt=0
+        _PAPER_L,
+        doc="Distance from the centre to each wheel (platforms omni3 and omni4).",
+        unit="m",
+        allowed="> 0",
+        gt=0,
     )
     c: float = setting(
         0.1889,
@@ -57,6 +96,64 @@ class RobotParams(PhysicalParams):
     k: float = setting(
         0.448, doc="Driving gain, wheel torque per volt.", unit="N m/V", allowed="> 0", gt=0
     )
+    half_length: float = setting(
+        _PAPER_L / math.sqrt(2.0),
+        doc="Half the distance between the front and rear wheels: body x of the front "
+        "wheels, -half_length that of the rear ones (platform mecanum4; default "
+        "0.178/sqrt(2) = 0.1259, a square base with its wheels at the paper's L = 0.178 "
+        "from the centre).",
+        unit="m",
+        allowed="> 0",
+        gt=0,
+    )
+    half_width: float = setting(
+        _PAPER_L / math.sqrt(2.0),
+        doc="Half the distance between the left and right wheels: body y of the left "
+        "wheels, -half_width that of the right ones (platform mecanum4; default "
+        "0.178/sqrt(2) = 0.1259).",
+        unit="m",
+        allowed="> 0",
+        gt=0,
+    )
+    wheels: WheelList = setting(
+        factory=list,
+        doc="The wheels of platform 'custom', one [[robot.wheels]] table each (input u_i "
+        "drives wheel i).",
+        unit="see the table",
+        allowed="at least 3 wheels, only with platform = 'custom', whose input matrix has rank 3",
+    )
+
+    @model_validator(mode="after")
+    def _check_wheels(self) -> RobotParams:
+        if self.platform != "custom":
+            if self.wheels:
+                raise ValueError(
+                    f"wheels: only with platform = 'custom' (platform is {self.platform!r}, "
+                    "whose wheels follow from its geometry)"
+                )
+            return self
+        if len(self.wheels) < 3:
+            raise ValueError(
+                f"wheels: platform 'custom' needs at least 3 wheels to drive x, y and phi "
+                f"(got {len(self.wheels)})"
+            )
+        reason = singular_reason(self.wheel_table())
+        if reason is not None:
+            raise ValueError(f"wheels: {reason}")
+        return self
+
+    def wheel_table(self) -> np.ndarray:
+        """The platform's wheels, shape ``(m, 4)``: ``x, y`` (m), rolling direction and
+        roller angle (deg), in the order of the inputs (docs/model.md §12)."""
+        return platform_table(self.platform, self.L, self.half_length, self.half_width,
+                              self.wheels)  # fmt: skip
+
+    @property
+    def n_wheels(self) -> int:
+        """The number of wheels (inputs) of the platform."""
+        if self.platform == "custom":
+            return len(self.wheels)
+        return PLATFORM_INPUTS[self.platform]
 
     def coefficients(self) -> tuple[float, float, float, float, float]:
         """``(a1, a2, a3, b1, b2)`` of eq. (1), docs/conventions.md §1."""
@@ -226,9 +323,48 @@ class OmniRobot(Plant):
     -----
     ``dynamics`` evaluates eq. (1) with the parameters of ``params`` (not those of a
     later change); the simulator asks :meth:`params_at` for the parameters in force.
+
+    This class is the platform ``"omni3"``; :meth:`from_config` (what a run
+    configuration calls for ``plant.type = "omni"``) builds the wheel-table model
+    :class:`~omnirobot.plant.wheeled.WheeledRobot` for the other platforms.
     """
 
     Params = RobotParams
+
+    def __init__(
+        self,
+        params: RobotParams | None = None,
+        disturbance: Disturbance | None = None,
+        changes: Sequence[ParameterChange] = (),
+        u_max: float | None = None,
+    ) -> None:
+        super().__init__(params, disturbance, changes, u_max)
+        for where, p in [("params", self.params)] + [
+            (f"changes[{i}].params", ch.params) for i, ch in enumerate(self.changes)
+        ]:
+            if p.platform != "omni3":
+                raise ValueError(
+                    f"OmniRobot.{where}: platform {p.platform!r} is not the three-wheeled "
+                    "robot of eq. (1) ('omni3'); use omnirobot.WheeledRobot, or "
+                    "OmniRobot.from_config, which picks the model of the platform"
+                )
+
+    @classmethod
+    def from_config(cls, params: RobotParams, **options) -> Plant:
+        """The model of ``params.platform``: eq. (1) in closed form (this class) for
+        ``"omni3"``, the wheel-table model (:class:`~omnirobot.plant.wheeled.WheeledRobot`,
+        docs/model.md §12) for the others."""
+        if params.platform == "omni3":
+            return cls(params, **options)
+        from omnirobot.plant.wheeled import WheeledRobot
+
+        return WheeledRobot(params, **options)
+
+    def drift_coefficients(self) -> tuple[float, float, float]:
+        """``(a1, a2, a3)`` of ``A_w(phidot)`` in eq. (1): the drift ``A_w qdot`` that the
+        structured RBF form estimates (docs/controllers.md)."""
+        a1, a2, a3, _, _ = self.coefficients
+        return a1, a2, a3
 
     def pack(self, params: RobotParams) -> np.ndarray:
         """``(a1, a2, a3, b1, b2, r, L)``: eq. (1)'s coefficients, then the geometry of
@@ -320,7 +456,8 @@ OmniRobot.spec = SPEC = register(
         coordinate_units=POSE_UNITS,
         input_names=("u1", "u2", "u3"),
         input_unit="V",
-        description="three-wheeled omnidirectional robot, eq. (1) of the paper",
+        description="rigid-body model of an omni or mecanum robot (robot.platform): eq. (1) "
+        "of the paper for omni3, the wheel-table model for the others",
         wheel_speeds=wheel_speeds,
     )
 )
