@@ -51,6 +51,13 @@ def _names_help(kind: str) -> str:
     return ", ".join(f"{name} ({spec.description})" for name, spec in table.items())
 
 
+def _platforms_help() -> str:
+    """``omni3 (the paper's robot ...), ...``: the platforms of ``robot.platform``."""
+    from omnirobot.plant.wheel_table import PLATFORMS
+
+    return ", ".join(f"{name} ({text})" for name, text in PLATFORMS.items())
+
+
 def _fail(message: str, code: int = 2) -> typer.Exit:
     """Print ``error: message`` (one line) on stderr; return the Exit to raise."""
     typer.echo("error: " + one_line(message), err=True)
@@ -207,6 +214,15 @@ def run(
             help=f"Plant model: {_names_help('plant')} (plant.type; default omni).",
         ),
     ] = None,
+    robot: Annotated[
+        str | None,
+        typer.Option(
+            "--robot",
+            metavar="NAME",
+            help=f"Robot platform of plant omni: {_platforms_help()} (robot.platform; "
+            "default omni3).",
+        ),
+    ] = None,
     form: Annotated[
         str | None,
         typer.Option(
@@ -319,6 +335,7 @@ def run(
             reference=reference,
             controller=controller,
             plant=plant,
+            robot=robot,
             form=form,
             duration=duration,
             dt=dt,
@@ -349,8 +366,10 @@ def run(
         return
     console = _console()
     sim = cfg.simulation
+    platform = getattr(cfg.robot, "platform", "omni3")
+    robot_text = "" if platform == "omni3" else f" ({platform})"
     title = (
-        f"{cfg.controller.type} on {cfg.reference.type}: {sim.duration:g} s, "
+        f"{cfg.controller.type} on {cfg.reference.type}{robot_text}: {sim.duration:g} s, "
         f"dt {sim.dt:g} s, seed {sim.seed}"
     )
     console.print(_metrics_table(metrics, title))
@@ -375,6 +394,7 @@ def _merge_options(
     reference,
     controller,
     plant,
+    robot,
     form,
     duration,
     dt,
@@ -391,6 +411,7 @@ def _merge_options(
     data = copy.deepcopy(data)
     named = {
         "plant.type": plant,
+        "robot.platform": robot,
         "reference.type": reference,
         "controller.type": controller,
         "controller.rbf.form": form,
@@ -533,6 +554,13 @@ def demo(
 REPRODUCE_FORMATS = ("csv", "mat")
 
 
+def _robot_override(robot: str | None) -> list[str]:
+    """``--robot NAME`` as a ``--set`` item (empty without it)."""
+    from omnirobot.experiments.config import toml_string
+
+    return [] if robot is None else [f"robot.platform={toml_string(robot)}"]
+
+
 def _check_out_writable(out: str | None) -> Path:
     """The output folder, checked before anything is written: not a file, and the
     nearest existing ancestor is a writable folder."""
@@ -559,11 +587,18 @@ def list_entries(
         bool, typer.Option("--json", help="Print the entries as JSON instead of a table.")
     ] = False,
 ) -> None:
-    """List the registered plants and controllers (built-in and plug-ins), and any
-    plug-in that failed to load (or whose configuration fields clash with another
-    controller's) with its error."""
+    """List the registered plants and controllers (built-in and plug-ins), the robot
+    platforms of plant omni, and any plug-in that failed to load (or whose configuration
+    fields clash with another controller's) with its error."""
     from omnirobot.experiments.config import controller_clashes
+    from omnirobot.plant.wheel_table import PLATFORM_INPUTS, PLATFORMS
 
+    platforms = [
+        {"name": name, "wheels": PLATFORM_INPUTS.get(name),
+         "model": "eq. (1) in closed form" if name == "omni3" else "wheel table",
+         "description": text}
+        for name, text in PLATFORMS.items()
+    ]  # fmt: skip
     plants = registry.plants()
     controllers = registry.controllers()
     broken = registry.plugin_errors()
@@ -581,6 +616,7 @@ def list_entries(
                  "source": s.source}
                 for s in controllers.values()
             ],
+            "platforms": platforms,
             "failed_plugins": broken,
         }  # fmt: skip
         sys.stdout.write(json.dumps(rows, indent=2) + "\n")
@@ -600,6 +636,13 @@ def list_entries(
     for s in controllers.values():
         source = s.source + (" (left out: its fields clash)" if s.name in clashes else "")
         table.add_row(s.name, s.label, s.description, source)
+    console.print(table)
+    table = Table(title="robot platforms of plant omni (robot.platform, --robot)")
+    for column in ("name", "wheels", "model", "description"):
+        table.add_column(column)
+    for row in platforms:
+        wheels = "any >= 3" if row["wheels"] is None else str(row["wheels"])
+        table.add_row(row["name"], wheels, row["model"], row["description"])
     console.print(table)
     for name, error in broken.items():
         console.print(f"plug-in {name} failed to load: {error}")
@@ -634,6 +677,15 @@ def reproduce(
             "run), dotted key as for `omnirobot run --set`, e.g. --set simulation.duration=5 "
             "--set controller.rbf.gamma=20. Repeatable. simulation.seed and reference.type "
             "come from the experiment's seeds and references and cannot be set.",
+        ),
+    ] = None,
+    robot: Annotated[
+        str | None,
+        typer.Option(
+            "--robot",
+            metavar="NAME",
+            help=f"Run the experiment on this robot platform: {_platforms_help()} (sets "
+            "robot.platform of the base, before --set).",
         ),
     ] = None,
     formats: Annotated[
@@ -707,7 +759,7 @@ def reproduce(
     try:
         exp = load_experiment(
             experiment,
-            overrides=set_ or [],
+            overrides=_robot_override(robot) + (set_ or []),
             only=only or [],
             figures=False if no_figures else None,
             mat=True if "mat" in fmts else None,
@@ -861,6 +913,16 @@ def study(
             help="Validate the study, print its design (axes, runs, hash) and exit.",
         ),
     ] = False,
+    robot: Annotated[
+        str | None,
+        typer.Option(
+            "--robot",
+            metavar="NAME",
+            help=f"Run the study on this robot platform: {_platforms_help()} (adds "
+            "robot.platform to the study's [set] table; a different study, with its own "
+            "hash).",
+        ),
+    ] = None,
 ) -> None:
     """Run a study: many runs over axes of parameters and seeds, stored as a table.
 
@@ -885,7 +947,7 @@ def study(
     if not connect_timeout > 0:
         raise _fail(f"--connect-timeout: must be a number of seconds > 0 (got {timeout!r})")
     try:
-        spec = load_study(study_file)
+        spec = load_study(study_file, sets=None if robot is None else {"robot.platform": robot})
     except ConfigError as exc:
         raise _fail(str(exc)) from None
     if dry_run:

@@ -909,12 +909,7 @@ def assumptions(result: ExperimentResult) -> list[str]:
         f"{_vec(rbf.gamma)}, initial weights w0 = {rbf.w0:g}, leakage {rbf.leakage:g} 1/s, "
         f"prior '{rbf.prior}', dead zone {rbf.dead_zone:g}. The weight update law is not "
         "printed in the paper; ours is the gradient law derived in conventions §4.",
-        "**Model** (eq. 1): coefficients a1, a2, a3, b1, b2 derived from the paper's robot "
-        f"parameters (conventions §1; M = {base.robot.M:g} kg, Iv = {base.robot.Iv:g} kg m^2, "
-        f"c = {base.robot.c:g}, L = {base.robot.L:g} m, r = {base.robot.r:g} m, "
-        f"Iw = {base.robot.Iw:g} kg m^2, k = {base.robot.k:g}); misprints of eqs. (12) and "
-        "(21) corrected (conventions §2). The controllers use D_f = 0 in eqs. (14) and (22) "
-        "(the disturbance is unknown to them).",
+        _model_text(base.robot),
         f"**Indicators** (the paper does not define them; conventions §5): POT = how far the "
         f"robot goes beyond the reference's extent, in % of A; t_ss = first time after "
         f"which |e| <= {100 * met.band:g} % of A for the rest of the run; e_ss = mean |e| "
@@ -939,6 +934,34 @@ def assumptions(result: ExperimentResult) -> list[str]:
     ]
     return (
         items + ["**Where our setting differs from the paper's:**"] + ["  - " + d for d in differs]
+    )
+
+
+def _model_text(robot) -> str:
+    """The report's sentence on the plant model: eq. (1) for the paper's robot, the
+    wheel-table model (docs/model.md §12) on another platform."""
+    platform = getattr(robot, "platform", "omni3")
+    params = (
+        f"M = {robot.M:g} kg, Iv = {robot.Iv:g} kg m^2, c = {robot.c:g}, "
+        + (f"L = {robot.L:g} m, " if platform in ("omni3", "omni4") else "")
+        + (
+            f"half_length = {robot.half_length:g} m, half_width = {robot.half_width:g} m, "
+            if platform == "mecanum4"
+            else ""
+        )
+        + f"r = {robot.r:g} m, Iw = {robot.Iw:g} kg m^2, k = {robot.k:g}"
+    )
+    tail = "The controllers use D_f = 0 in eqs. (14) and (22) (the disturbance is unknown to them)."
+    if platform != "omni3":
+        return (
+            f"**Model**: not the paper's robot but platform '{platform}' "
+            f"({robot.n_wheels} wheels), the wheel-table model derived from the wheel-level "
+            f"Newton-Euler equations (docs/model.md §12; {params}). {tail}"
+        )
+    return (
+        "**Model** (eq. 1): coefficients a1, a2, a3, b1, b2 derived from the paper's robot "
+        f"parameters (conventions §1; {params}); misprints of eqs. (12) and (21) corrected "
+        f"(conventions §2). {tail}"
     )
 
 

@@ -492,10 +492,15 @@ def find_study(name_or_file: str) -> Path:
     return find_shipped_or_file(name_or_file, "study", "studies")
 
 
-def load_study(name_or_file: str) -> Study:
-    """Find, read, validate and expand a study (see :func:`parse_study`)."""
+def load_study(name_or_file: str, sets: dict[str, Any] | None = None) -> Study:
+    """Find, read, validate and expand a study (see :func:`parse_study`); ``sets``
+    (dotted keys, e.g. ``{"robot.platform": "mecanum4"}``, the CLI's ``--robot``) are
+    added to the study's ``[set]`` table, after its own entries."""
     path = find_study(name_or_file)
     data = load_config_data(path)
+    if sets:
+        own = data.get("set", {})
+        data["set"] = {**own, **sets} if isinstance(own, dict) else own
     shipped = not Path(name_or_file).is_file()
     source = f"{name_or_file} ({path})" if shipped else str(path)
     return parse_study(data, source=source, folder=path.parent)
