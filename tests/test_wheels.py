@@ -251,10 +251,10 @@ TRACKING = {"smc": 1e-3, "asmc-rbf": 1e-2, "ctc": 2e-2, "super-twisting": 1e-6}
 def test_kernels_are_specialised_by_the_number_of_inputs():
     spec = WheeledRobot.spec
     ctc = om.ComputedTorqueController.spec
-    assert engine._key(spec, ctc, spec, 4) != engine._key(spec, ctc, spec, 5)
+    assert engine._key(spec, ctc, spec, "own", 4) != engine._key(spec, ctc, spec, "own", 5)
     # the omni robot's key keeps its (fixed) number of inputs
     omni = om.OmniRobot.spec
-    assert engine._key(omni, ctc, omni) == engine._key(omni, ctc, omni, 3)
+    assert engine._key(omni, ctc, omni) == engine._key(omni, ctc, omni, "own", 3)
 
 
 def test_nominal_model_of_another_platform_is_refused():
@@ -406,4 +406,21 @@ def test_five_wheels_compile_to_their_own_kernel():
     assert cc.u.shape == (501, 5)
     for name in ("q", "qd", "u", "u_cmd"):
         # bit for bit, as for four wheels
+        np.testing.assert_array_equal(getattr(py, name), getattr(cc, name), err_msg=name)
+
+
+def test_mecanum_base_with_motors_in_both_engines():
+    # the gear-motor model (docs/motors.md) drives any wheeled plant: four motors here
+    cfg = validate_config({
+        "robot": {"platform": "mecanum4"},
+        "plant": {"motor": {"type": "pololu-37d-10"}},
+        "controller": {"type": "ctc"},
+        "simulation": {"duration": 0.3, "substeps": 2},
+    })  # fmt: skip
+    plant, ctrl, ref, kw = cfg.build()
+    assert plant.m == 4 and plant.motor is not None
+    py = om.simulate(plant, ctrl, ref, **kw, engine="python")
+    cc = om.simulate(plant, ctrl, ref, **kw, engine="compiled")
+    assert py.currents.shape == (301, 4)
+    for name in ("q", "qd", "u", "u_cmd", "x", "currents"):
         np.testing.assert_array_equal(getattr(py, name), getattr(cc, name), err_msg=name)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import model_validator
@@ -337,8 +337,9 @@ class OmniRobot(Plant):
         disturbance: Disturbance | None = None,
         changes: Sequence[ParameterChange] = (),
         u_max: float | None = None,
+        motor: Any = None,
     ) -> None:
-        super().__init__(params, disturbance, changes, u_max)
+        super().__init__(params, disturbance, changes, u_max, motor)
         for where, p in [("params", self.params)] + [
             (f"changes[{i}].params", ch.params) for i, ch in enumerate(self.changes)
         ]:

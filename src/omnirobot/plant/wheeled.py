@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -161,8 +161,8 @@ class WheeledRobot(Plant):
         The platform and its parameters, e.g. ``RobotParams(platform="mecanum4")``
         (default: ``omni3``, the paper's robot, on the generic model; equal to
         :class:`~omnirobot.plant.omni.OmniRobot` up to round-off).
-    disturbance, changes, u_max
-        As for :class:`~omnirobot.plant.omni.OmniRobot`; a change keeps the platform
+    disturbance, changes, u_max, motor
+        As for :class:`~omnirobot.plant.base.Plant`; a change keeps the platform
         and the number of wheels.
     """
 
@@ -174,8 +174,9 @@ class WheeledRobot(Plant):
         disturbance: Disturbance | None = None,
         changes: Sequence[ParameterChange] = (),
         u_max: float | None = None,
+        motor: Any = None,
     ) -> None:
-        super().__init__(params, disturbance, changes, u_max)
+        super().__init__(params, disturbance, changes, u_max, motor)
         self._m = self.params.n_wheels
         for i, ch in enumerate(self.changes):
             p = ch.params
