@@ -424,3 +424,20 @@ def test_mecanum_base_with_motors_in_both_engines():
     assert py.currents.shape == (301, 4)
     for name in ("q", "qd", "u", "u_cmd", "x", "currents"):
         np.testing.assert_array_equal(getattr(py, name), getattr(cc, name), err_msg=name)
+
+
+def test_cli_robot_option_of_reproduce_and_study(tmp_path):
+    runner = CliRunner()
+    res = runner.invoke(app, ["reproduce", "paper", "--robot", "omni4", "--print-config"])
+    assert res.exit_code == 0, res.output
+    assert 'platform = "omni4"' in res.output
+    path = tmp_path / "s.toml"
+    path.write_text('name = "t-robot"\nbase = { simulation = { duration = 0.05 } }\n')
+    plain = runner.invoke(app, ["study", str(path), "--dry-run"])
+    mec = runner.invoke(app, ["study", str(path), "--dry-run", "--robot", "mecanum4"])
+    assert plain.exit_code == mec.exit_code == 0, mec.output
+    # the first line names the study's hash: another platform, another study
+    assert plain.output.splitlines()[0] != mec.output.splitlines()[0]
+    bad = runner.invoke(app, ["study", str(path), "--dry-run", "--robot", "hexa"])
+    assert bad.exit_code == 2
+    assert "robot.platform: must be one of 'omni3', 'omni4', 'mecanum4' or 'custom'" in bad.output
