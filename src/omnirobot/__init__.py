@@ -41,6 +41,7 @@ from omnirobot.sim.batch import (
     simulate_batch,
 )
 from omnirobot.sim.result import MeasurementNoise, SimulationDiverged, SimulationResult
+from omnirobot.sim.sensors import Encoder, Sensors, Tracker
 from omnirobot.sim.simulator import simulate
 
 __all__ = [
@@ -53,6 +54,7 @@ __all__ = [
     "Controller",
     "CurveReference",
     "Disturbance",
+    "Encoder",
     "Heading",
     "MeasurementNoise",
     "NoDisturbance",
@@ -64,6 +66,7 @@ __all__ = [
     "RobotParams",
     "Scenario",
     "SecondOrderPlant",
+    "Sensors",
     "SimulationDiverged",
     "SimulationResult",
     "SinusoidalDisturbance",
@@ -71,6 +74,7 @@ __all__ = [
     "SuperTwistingController",
     "SplineReference",
     "StepReference",
+    "Tracker",
     "Wheel",
     "WheeledRobot",
     "__version__",

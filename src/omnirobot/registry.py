@@ -104,6 +104,11 @@ class PlantSpec:
         "omni"`` runs for every platform but the paper's robot).  A variant is not a
         ``plant.type`` of its own: :func:`plants` and :func:`plant_spec` leave it out,
         :func:`spec_of` (which the engine asks) finds it.
+    from_wheel_speeds : callable, optional
+        ``from_wheel_speeds(q, w, p, out)``: ``out`` (n,) <- the generalised velocity
+        whose wheel speeds are ``w`` (m,) at the pose ``q``: the inverse of
+        ``wheel_speeds`` (its least-squares inverse when ``m > n``), Numba-compilable;
+        what odometry integrates (docs/sensors.md §3).  ``None``: no odometry.
     """
 
     name: str
@@ -121,6 +126,7 @@ class PlantSpec:
     description: str = ""
     wheel_speeds: Callable | None = None
     variant_of: str | None = None
+    from_wheel_speeds: Callable | None = None
     source: str = field(default="built-in", compare=False)
 
     def __post_init__(self) -> None:
