@@ -19,6 +19,7 @@ from omnirobot.cli.app import app
 from omnirobot.errors import ConfigError
 from omnirobot.experiments.config import validate_config
 from omnirobot.experiments.study import load_study, parse_study, run_study
+from omnirobot.plant import wheeled
 from omnirobot.plant.omni import RobotParams
 from omnirobot.plant.wheel_table import singular_reason
 from omnirobot.plant.wheeled import WheeledRobot
@@ -441,3 +442,55 @@ def test_cli_robot_option_of_reproduce_and_study(tmp_path):
     bad = runner.invoke(app, ["study", str(path), "--dry-run", "--robot", "hexa"])
     assert bad.exit_code == 2
     assert "robot.platform: must be one of 'omni3', 'omni4', 'mecanum4' or 'custom'" in bad.output
+
+
+@pytest.mark.parametrize("platform", ["omni4", "mecanum4", "random5"])
+def test_from_wheel_speeds_is_the_least_squares_inverse(platform):
+    rng = np.random.default_rng(23)
+    kw = ({"platform": "custom", "wheels": random_table(rng, 5)} if platform == "random5"
+          else {"platform": platform})  # fmt: skip
+    params = RobotParams(**kw)
+    robot = WheeledRobot(params)
+    p = robot.packed()
+    for _ in range(10):
+        q, qd = rng.uniform(-3, 3, 3), rng.uniform(-2, 2, 3)
+        out = np.zeros(3)
+        wheeled.from_wheel_speeds(q, robot.wheel_speeds(q, qd), p, out)
+        # consistent wheel speeds (~1e2 rad/s) give the velocity back: round-off only
+        np.testing.assert_allclose(out, qd, rtol=1e-12, atol=1e-12)
+        # inconsistent ones (slip, counts): NumPy's least squares of the rolling
+        # constraints, written out in the world frame as in the wheel-level solve
+        w = rng.uniform(-50, 50, robot.m)
+        R = np.array([[np.cos(q[2]), -np.sin(q[2])], [np.sin(q[2]), np.cos(q[2])]])
+        rows = []
+        for x, y, theta, gamma in params.wheel_table():
+            th, g = np.deg2rad(theta), np.deg2rad(gamma)
+            e = R @ (np.cos(g) * np.array([-np.sin(th), np.cos(th)])
+                     + np.sin(g) * np.array([np.cos(th), np.sin(th)]))  # fmt: skip
+            rho = R @ [x, y]
+            rows.append(np.append(e, e @ [-rho[1], rho[0]]) / (params.r * np.sin(g)))
+        expected = np.linalg.lstsq(np.array(rows), w, rcond=None)[0]
+        wheeled.from_wheel_speeds(q, w, p, out)
+        np.testing.assert_allclose(out, expected, rtol=1e-10, atol=1e-12)
+
+
+def test_encoders_and_odometry_on_a_mecanum_base():
+    slow = om.make_reference("circle", amplitude=0.5, omega=0.5,
+                             heading=om.Heading("ramp", rate=0.3))  # fmt: skip
+    start = {"q0": (0.5, 0.0, 0.0), "qd0": (0.0, 0.25, 0.3)}  # on the curve, moving with it
+    params = RobotParams(platform="mecanum4")
+    kw = {"plant": WheeledRobot(params), "reference": slow, "duration": 1.0, **start,
+          "controller": om.ComputedTorqueController(WheeledRobot(params)),
+          "sensors": om.Sensors(encoder=om.Encoder(counts=2**40))}  # fmt: skip
+    py = om.simulate(**kw, engine="python")
+    cc = om.simulate(**kw, engine="compiled")
+    assert py.encoder_counts.shape == (1001, 4)
+    for name in ("q", "qd", "q_meas", "qd_meas", "u", "x", "encoder_counts"):
+        np.testing.assert_array_equal(getattr(py, name), getattr(cc, name), err_msg=name)
+    # odometry of the four wheels gives the pose: the heading is linear in the wheel
+    # angles (to round-off and the 5.7e-12 rad counts), x, y come from the midpoint rule
+    # (second order in Ts, ~1e-8 at 1 ms on this curve as for the paper's robot,
+    # tests/test_sensors.py).  Measured at 1 ms: 2.1e-9 m (x: 5.4e-10 m) and 2.6e-13 rad;
+    # at 2 ms 8.4e-9 m, four times as much (second order)
+    err = np.abs(py.q_meas - py.q).max(axis=0)
+    assert err[2] < 1e-11 and err[:2].max() < 2e-8, err

@@ -12,7 +12,8 @@ the model is::
 so ``qddot = f(phi, qdot) + G(phi) u`` with ``G = T B``, ``B = k Mbar^-1 H^T``.  Every
 matrix except ``T`` is constant in the body frame: :meth:`WheeledRobot.pack` computes
 them once, and the registered functions (``accel``, ``drift``, ``solve_input``,
-``wheel_speeds``, flat float64 arrays, Numba-compilable) only rotate.  The minimum-norm
+``wheel_speeds``, ``from_wheel_speeds``, flat float64 arrays, Numba-compilable) only
+rotate.  The minimum-norm
 input of ``G u = a`` is ``u = B^T (B B^T)^-1 T^T a`` (``T`` is orthogonal), also a
 constant matrix in the body frame.
 
@@ -41,7 +42,7 @@ from omnirobot.schema import AXES, POSE_UNITS
 __all__ = ["WheelModel", "WheeledRobot", "wheel_model"]
 
 #: offsets in the parameter vector ``p`` (docs/model.md §12): K (3x3) at 0, E (3x2) at
-#: 9, then B (3 x m), P (m x 3) and H (m x 3), row-major
+#: 9, then B (3 x m), P (m x 3), H (m x 3) and Q (3 x m), row-major
 _K = 0
 _E = 9
 _B = 15
@@ -56,6 +57,7 @@ class WheelModel(NamedTuple):
     E: np.ndarray  # (3, 2) -M Mbar^-1 [[J], [0]]: nu' gains phidot E v
     B: np.ndarray  # (3, m) k Mbar^-1 H^T
     P: np.ndarray  # (m, 3) B^T (B B^T)^-1: the minimum-norm inverse of B
+    Q: np.ndarray  # (3, m) (H^T H)^-1 H^T: the least-squares inverse of H (odometry)
 
 
 def wheel_model(params: RobotParams) -> WheelModel:
@@ -70,10 +72,11 @@ def wheel_model(params: RobotParams) -> WheelModel:
     E = -params.M * (Minv[:, :2] @ J)
     B = params.k * (Minv @ H.T)
     P = np.linalg.solve(B @ B.T, B).T
-    return WheelModel(H, Mbar, K, E, B, P)
+    Q = np.linalg.solve(A, H.T)
+    return WheelModel(H, Mbar, K, E, B, P, Q)
 
 
-# -- the registered functions: flat float64 arrays, p = (K, E, B, P, H) ----------------
+# -- the registered functions: flat float64 arrays, p = (K, E, B, P, H, Q) -------------
 
 
 def body_velocity(phi, xd, yd):
@@ -151,6 +154,26 @@ def wheel_speeds(q, dq, p, out):
         out[j] = (p[k] * vx + p[k + 1] * vy) + p[k + 2] * w
 
 
+def from_wheel_speeds(q, w, p, out):
+    """``out <- qdot = T(phi) Q w``: the generalised velocity whose wheel speeds are
+    ``w`` (rad/s), in the least-squares sense for more than three wheels (what odometry
+    integrates, docs/sensors.md); ``Q = (H^T H)^-1 H^T``."""
+    m = w.shape[0]
+    base = _B + 9 * m
+    n0 = 0.0
+    n1 = 0.0
+    n2 = 0.0
+    for j in range(m):
+        n0 += p[base + j] * w[j]
+        n1 += p[base + m + j] * w[j]
+        n2 += p[base + 2 * m + j] * w[j]
+    c = math.cos(q[2])
+    s = math.sin(q[2])
+    out[0] = c * n0 - s * n1
+    out[1] = s * n0 + c * n1
+    out[2] = n2
+
+
 class WheeledRobot(Plant):
     """An omnidirectional robot of any wheel table: the wheel-table model of
     docs/model.md §12 (module docstring).
@@ -201,10 +224,10 @@ class WheeledRobot(Plant):
         return tuple(f"u{i + 1}" for i in range(self._m))
 
     def pack(self, params: RobotParams) -> np.ndarray:
-        """``p = (K, E, B, P, H)``, row-major (module docstring)."""
+        """``p = (K, E, B, P, H, Q)``, row-major (module docstring)."""
         mdl = wheel_model(params)
         return np.concatenate([mdl.K.ravel(), mdl.E.ravel(), mdl.B.ravel(), mdl.P.ravel(),
-                               mdl.H.ravel()])  # fmt: skip
+                               mdl.H.ravel(), mdl.Q.ravel()])  # fmt: skip
 
     def model(self) -> WheelModel:
         """The body-frame matrices of the model with :attr:`params`."""
@@ -250,6 +273,7 @@ WheeledRobot.spec = SPEC = register(
         input_unit="V",
         description="the wheel-table model of an omni or mecanum platform (docs/model.md §12)",
         wheel_speeds=wheel_speeds,
+        from_wheel_speeds=from_wheel_speeds,
         variant_of="omni",
     )
 )
