@@ -154,7 +154,7 @@ def unsupported_reason(plant, controller, sensors=None) -> str | None:
     if int(nominal.n) != int(plant.n):
         return f"nominal model has {nominal.n} coordinates, the plant {plant.n}"
     failed = _FAILED.get(_key(pspec, cspec, nspec, actuator_of(plant),
-                              _sensors.sensing_kind(sensors)))  # fmt: skip
+                              _sensors.sensing_kind(sensors), _inputs_of(plant)))  # fmt: skip
     if failed is not None:
         return (
             f"the kernel of ({pspec.name}, {cspec.name}, {nspec.name}) failed to compile: {failed}"
@@ -357,15 +357,18 @@ def extra_states(plant, sensing: str = "ideal") -> int:
     return sum(size for _, size, _ in state_blocks(plant, sensing))
 
 
-def _key(pspec, cspec, nspec, actuator: str = "own", sensing: str = "ideal") -> tuple:
-    return (pspec.name, cspec.name, nspec.name, cspec.uses_drift, actuator, sensing)
+def _key(pspec, cspec, nspec, actuator: str = "own", sensing: str = "ideal",
+         m: int | None = None) -> tuple:  # fmt: skip
+    return (pspec.name, cspec.name, nspec.name, cspec.uses_drift, actuator, sensing,
+            int(pspec.m if m is None else m))  # fmt: skip
 
 
 def _rates_function(pspec: registry.PlantSpec, actuator: str, jit, sensing: str = "ideal",
                     m: int | None = None):  # fmt: skip
     """The plant's rates ``(q, dq, x, u, p, acc, xdot, tmp)`` with its functions bound
-    (``jit``: compile them, or identity for the Python path): the actuator's block,
-    then, with encoders, the wheel angles' (:func:`state_blocks`)."""
+    (``jit``: compile them, or identity for the Python path) for ``m`` inputs (default
+    ``pspec.m``): the actuator's block, then, with encoders, the wheel angles'
+    (:func:`state_blocks`)."""
     m = int(pspec.m) if m is None else m
     if actuator == "own":
         rates = jit(_loop.plain_rates, {"_accel": jit(pspec.accel)})
@@ -389,12 +392,15 @@ def _measure_function(sensing: str):
 
 def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
                nspec: registry.PlantSpec, actuator: str = "own",
-               sensing: str = "ideal"):  # fmt: skip
+               sensing: str = "ideal", m: int | None = None):  # fmt: skip
     """The compiled loop of a (plant, controller, nominal model) triple, the plant's
-    actuator (:data:`ACTUATORS`) and the kind of sensing
-    (:data:`~omnirobot.sim.sensors.SENSING`), built on first use; compiled, or loaded
-    from Numba's on-disk cache, on its first call."""
-    key = _key(pspec, cspec, nspec, actuator, sensing)
+    actuator (:data:`ACTUATORS`), the kind of sensing
+    (:data:`~omnirobot.sim.sensors.SENSING`) and the plant's number of inputs ``m``
+    (default ``pspec.m``; a plant whose instances differ in their inputs, such as the
+    wheel-table model, gets one kernel per ``m``), built on first use; compiled, or
+    loaded from Numba's on-disk cache, on its first call."""
+    key = _key(pspec, cspec, nspec, actuator, sensing, m)
+    m = key[-1]
     with _KERNEL_LOCK:
         kernel = _KERNELS.get(key)
         if kernel is not None:
@@ -415,6 +421,8 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
             tag = f"{tag}_{actuator}"
         if sensing != "ideal":
             tag = f"{tag}_{sensing}"
+        if m != pspec.m:
+            tag = f"{tag}_m{m}"
         tag = "".join(ch if ch.isalnum() else "_" for ch in tag)
         # this module's source too: the bindings and the stack workspace are made here
         tag = f"{tag}_{_source_hash(functions + [_stack_workspace])}"
@@ -427,18 +435,18 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
              **post},
             qualname=f"control_step_{tag}",
         )  # fmt: skip
-        nx = _actuator_states(actuator, int(pspec.m))
+        nx = _actuator_states(actuator, m)
         if sensing == "encoders":
-            nx += int(pspec.m)
-        dims = {"_N": int(pspec.n), "_M": int(pspec.m), "_NX": nx}
+            nx += m
+        dims = {"_N": int(pspec.n), "_M": m, "_NX": nx}
 
         def jit(fn, bindings=None):
             if bindings is None:
                 return _COMPILER.jit(fn)
             return _COMPILER.jit(fn, bindings, qualname=f"{fn.__name__}_{tag}")
 
-        rates = _rates_function(pspec, actuator, jit, sensing)
-        sense = {**dims, "_X0": _actuator_states(actuator, int(pspec.m))}
+        rates = _rates_function(pspec, actuator, jit, sensing, m)
+        sense = {**dims, "_X0": _actuator_states(actuator, m)}
         sense["track"] = jit(_sensors.track, sense)
         if sensing == "encoders":
             sense["_from_wheels"] = jit(nspec.from_wheel_speeds)
@@ -448,7 +456,7 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
         rk4 = _COMPILER.jit(_loop.rk4_period, {"accel_with_disturbance": accel, **dims},
                             qualname=f"rk4_period_{tag}")  # fmt: skip
         saturate = _COMPILER.jit(_loop.saturate, dims, qualname=f"saturate_{tag}")
-        size = _loop.work_size(int(pspec.n), int(pspec.m), nx)
+        size = _loop.work_size(int(pspec.n), m, nx)
         workspace = (_stack_workspace(size) if size <= _STACK_WORK_MAX
                      else _COMPILER.jit(_loop.python_workspace))  # fmt: skip
         kernel = _COMPILER.jit(_loop.run_loop, {"_control": step, "rk4_period": rk4,
@@ -720,6 +728,14 @@ def prepare(
     noise = noise if noise is not None else MeasurementNoise()
     n = int(plant.n)
     m = _inputs_of(plant)
+    model = getattr(controller, "model", None)
+    if model is not None and _registered_controller(controller) is not None:
+        m_nom = _inputs_of(model)
+        if m_nom != m:
+            raise ValueError(
+                f"controller.model: the nominal model has {m_nom} inputs, the plant {m} (the "
+                "controller's model must be of the same platform as the true plant)"
+            )
     q0 = check_vector("simulation.q0", q0, n)
     qd0 = check_vector("simulation.qd0", qd0, n)
     scales = noise.scales(n)
@@ -788,7 +804,7 @@ def prepare(
         pspec = _registered_plant(plant)
         cspec = _registered_controller(controller)
         nspec = _registered_plant(controller.model)
-        kernel = kernel_for(pspec, cspec, nspec, actuator, kind)
+        kernel = kernel_for(pspec, cspec, nspec, actuator, kind, m)
         lp, lw, nom = controller.law_params(), controller.law_work(), controller.model.packed()
     else:
         step, lp, lw, nom = _python_controller_step(controller)
@@ -941,7 +957,7 @@ def run(plant, controller, reference, duration=10.0, dt=1e-3, substeps=1, noise=
             raise
         key = _key(_registered_plant(plant), _registered_controller(controller),
                    _registered_plant(controller.model), actuator_of(plant),
-                   _sensors.sensing_kind(sensors))  # fmt: skip
+                   _sensors.sensing_kind(sensors), _inputs_of(plant))  # fmt: skip
         _FAILED[key] = message
         names = f"({key[0]}, {key[1]}, {key[2]})"
         if engine == "compiled":
@@ -986,7 +1002,8 @@ def ensure_compiled(pairs) -> None:
             continue
         kind = _sensors.sensing_kind(sensors)
         key = _key(_registered_plant(plant), _registered_controller(controller),
-                   _registered_plant(controller.model), actuator_of(plant), kind)  # fmt: skip
+                   _registered_plant(controller.model), actuator_of(plant), kind,
+                   _inputs_of(plant))  # fmt: skip
         if key in seen:
             continue
         seen.add(key)
