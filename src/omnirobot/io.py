@@ -8,7 +8,9 @@ A run folder holds:
     ``%.10g`` (10 significant digits); optionally ``timeseries.npz`` (full precision);
 ``metrics.json``
     :meth:`SimulationResult.metrics`: per-axis tables ``"x"``, ``"y"``, ``"phi"``
-    (``POT``, ``e_ss``, ``t_ss``, ``rmse``, ...) and ``"control"``;
+    (``POT``, ``e_ss``, ``t_ss``, ``rmse``, ...), ``"control"`` and ``"physical"`` (peak
+    and RMS voltage, current, speeds, time saturated, energy and the checks against the
+    limit and the supply, SI units, docs/metrics.md §7);
 ``config.json``
     ``result.config``: the fully resolved configuration, the seed and the package
     version.
