@@ -541,3 +541,61 @@ def test_a_supply_nothing_exceeds_and_a_limit_that_is(tmp_path):
     assert report.count("- **Physical check:**") == 1
     assert "the result is that of the saturated actuator" in report
     assert "runs exceed their voltage limit" in result.stderr
+
+
+WORLDS = """\
+name = "worlds"
+references = ["circle"]
+
+[outputs]
+figures = false
+
+[[controllers]]
+name = "smc"
+label = "SMC"
+paper = "smc"
+set = { "controller.type" = "smc" }
+
+[[controllers]]
+name = "asmc-rbf"
+label = "GD-ASMC-RBF"
+paper = "asmc-rbf"
+set = { "controller.type" = "asmc-rbf" }
+
+[[conditions]]
+name = "nominal"
+paper = "nominal"
+
+[[conditions]]
+name = "motor"
+paper = "nominal"
+world = "realistic"
+set = { "plant.motor.type" = "pololu-37d-10", "simulation.substeps" = 2 }
+
+[base.simulation]
+duration = 1.0
+"""
+
+
+def test_claims_are_judged_once_per_world(tmp_path):
+    """A condition of the realistic world gets its own verdicts, from its own runs; the
+    ideal verdicts rest on the ideal conditions only."""
+    path = tmp_path / "worlds.toml"
+    path.write_text(WORLDS, encoding="utf-8")
+    out = tmp_path / "out"
+    _reproduce(str(path), "--out", str(out), "--jobs", "1")
+    report = (out / "report.md").read_text()
+    ideal = report.split("## Verdicts", 1)[1].split("### Verdicts on a real actuator", 1)[0]
+    real = report.split("### Verdicts on a real actuator", 1)[1].split("## Assumptions", 1)[0]
+    assert "`motor`" in real and "`motor`" not in ideal
+    claims = report.split("## Claims on a real actuator", 1)[1]
+    # claim 1 on the real actuator counts the motor runs' e_ss, not the ideal ones
+    body = claims.split("### Claim 1 on a real actuator:", 1)[1].split("### Claim", 1)[0]
+    for ctrl in CONTROLLERS:
+        m = _metrics(out, "motor", "circle", ctrl)
+        assert f"{100 * m['x']['e_ss'] / m['x']['amplitude']:.3g} %" in body
+        ideal_m = _metrics(out, "nominal", "circle", ctrl)
+        assert f"{100 * ideal_m['x']['e_ss'] / ideal_m['x']['amplitude']:.3g} %" not in body
+    # the experiment file written back keeps the world
+    printed = CliRunner().invoke(app, ["reproduce", str(path), "--print-config"])
+    assert 'world = "realistic"' in printed.stdout

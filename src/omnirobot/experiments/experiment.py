@@ -672,7 +672,7 @@ def experiment_to_toml(cfg: ExperimentConfig) -> str:
     for ctrl in cfg.controllers:
         entry("controllers", ctrl, ("name", "label", "paper"))
     for cond in cfg.conditions:
-        entry("conditions", cond, ("name", "label", "description", "paper"))
+        entry("conditions", cond, ("name", "label", "description", "paper", "world"))
 
     base = config_to_toml(validate_config(cfg.base), comments=True).splitlines()[1:]
     lines.extend(["", "# base: the run configuration every run starts from"])
