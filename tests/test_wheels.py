@@ -252,10 +252,10 @@ TRACKING = {"smc": 1e-3, "asmc-rbf": 1e-2, "ctc": 2e-2, "super-twisting": 1e-6}
 def test_kernels_are_specialised_by_the_number_of_inputs():
     spec = WheeledRobot.spec
     ctc = om.ComputedTorqueController.spec
-    assert engine._key(spec, ctc, spec, "own", 4) != engine._key(spec, ctc, spec, "own", 5)
+    assert engine._key(spec, ctc, spec, m=4) != engine._key(spec, ctc, spec, m=5)
     # the omni robot's key keeps its (fixed) number of inputs
     omni = om.OmniRobot.spec
-    assert engine._key(omni, ctc, omni) == engine._key(omni, ctc, omni, "own", 3)
+    assert engine._key(omni, ctc, omni) == engine._key(omni, ctc, omni, m=3)
 
 
 def test_nominal_model_of_another_platform_is_refused():
