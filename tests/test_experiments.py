@@ -176,7 +176,7 @@ def test_find_experiment_names_and_files(tmp_path):
     assert find_experiment("paper").name == "paper.toml"
     path = write_tiny(tmp_path)
     assert find_experiment(str(path)) == path
-    with pytest.raises(ConfigError, match=r"'nope' not found.*shipped: paper"):
+    with pytest.raises(ConfigError, match=r"'nope' not found.*shipped: limits, paper\)"):
         find_experiment("nope")
     with pytest.raises(ConfigError, match="experiment file not found"):
         find_experiment(str(tmp_path / "missing.toml"))
@@ -436,7 +436,10 @@ def test_two_invocations_give_identical_tables(tmp_path):
     assert rb.exit_code == 0, rb.stderr
     ta, tb = _table_bytes(a), _table_bytes(b)
     assert "tables/summary.csv" in ta
-    assert len([k for k in ta if k.endswith(".md")]) == 3 * 2
+    assert "tables/physical.csv" in ta
+    # Tables I-IV of 3 conditions x 2 references, and one physical table per condition
+    assert len([k for k in ta if k.endswith(".md") and "/table_" in k]) == 3 * 2
+    assert len([k for k in ta if k.endswith("/physical.md")]) == 3
     assert ta == tb
     assert (a / "report.md").read_bytes() == (b / "report.md").read_bytes()
     for run in load_experiment(str(path)).runs:

@@ -68,6 +68,7 @@ from omnirobot.sim.result import (
     divergence_message,
     run_record,
 )
+from omnirobot.sim.wheels import wheel_speeds_of
 
 __all__ = [
     "ENGINES",
@@ -406,6 +407,8 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
             return kernel
         roots = [_loop.run_loop, _loop.control_step, cspec.law, pspec.accel, nspec.drift,
                  nspec.solve_input]  # fmt: skip
+        if cspec.post is not None:
+            roots.append(cspec.post)
         if actuator != "own":
             roots += [_motor.motor_rates, pspec.wheel_speeds]
         measure = _measure_function(sensing)
@@ -423,10 +426,13 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
         tag = "".join(ch if ch.isalnum() else "_" for ch in tag)
         # this module's source too: the bindings and the stack workspace are made here
         tag = f"{tag}_{_source_hash(functions + [_stack_workspace])}"
+        post = {} if cspec.post is None else {"_post": _COMPILER.jit(cspec.post),
+                                                "_USES_POST": True}  # fmt: skip
         step = _COMPILER.jit(
             _loop.control_step,
             {"_law": _COMPILER.jit(cspec.law), "_drift": _COMPILER.jit(nspec.drift),
-             "_solve": _COMPILER.jit(nspec.solve_input), "_USES_DRIFT": bool(cspec.uses_drift)},
+             "_solve": _COMPILER.jit(nspec.solve_input), "_USES_DRIFT": bool(cspec.uses_drift),
+             **post},
             qualname=f"control_step_{tag}",
         )  # fmt: skip
         nx = _actuator_states(actuator, m)
@@ -511,9 +517,11 @@ def _python_loop(rates, control, n: int, m: int, nx: int = 0, disturbance=None,
                                   "_SENSING": sensing != "ideal", "_measure": measure})  # fmt: skip
 
 
-def _python_step(law, drift, solve, uses_drift: bool):
+def _python_step(law, drift, solve, uses_drift: bool, post=None):
+    hook = {} if post is None else {"_post": post, "_USES_POST": True}
     return _copy(_loop.control_step, {**vars(_loop), "_law": law, "_drift": drift,
-                                      "_solve": solve, "_USES_DRIFT": uses_drift})  # fmt: skip
+                                      "_solve": solve, "_USES_DRIFT": uses_drift,
+                                      **hook})  # fmt: skip
 
 
 # adapters of user-defined objects (Python path only)
@@ -565,7 +573,7 @@ def _python_controller_step(controller):
     if cspec is None or _instance_overrides(controller):
         return _object_control(controller), (np.zeros(1),), (np.zeros(1),), np.zeros(1)
     drift, solve, nom = _nominal_functions(controller.model)
-    step = _python_step(cspec.law, drift, solve, bool(cspec.uses_drift))
+    step = _python_step(cspec.law, drift, solve, bool(cspec.uses_drift), cspec.post)
     return step, controller.law_params(), controller.law_work(), nom
 
 
@@ -575,7 +583,7 @@ def python_control_step(controller, t, q, dq, r, dr, ddr, z):
     cspec = _registered_controller(controller) or type(controller).spec
     model = controller.model
     drift, solve, nom = _nominal_functions(model)
-    step = _python_step(cspec.law, drift, solve, bool(cspec.uses_drift))
+    step = _python_step(cspec.law, drift, solve, bool(cspec.uses_drift), cspec.post)
     n = int(model.n)
     m = _inputs_of(model)
     z = np.asarray(z, dtype=float)
@@ -882,6 +890,9 @@ def assemble(prep: Prepared, outputs, config: dict | None = None) -> SimulationR
     else:
         inputs = tuple(f"u{j + 1}" for j in range(prep.m))
     ref = prep.ref
+    # the wheel speeds of the true state (docs/metrics.md §7), also the speeds of the
+    # resistive currents of a motor with L = 0
+    wheel_speed = wheel_speeds_of(plant, prep.t, Q, QD, prep.dt)
     return SimulationResult(
         t=prep.t,
         q=Q,
@@ -902,9 +913,10 @@ def assemble(prep: Prepared, outputs, config: dict | None = None) -> SimulationR
         input_names=inputs,
         x=X,
         x_names=_state_names(plant, kind),
-        currents=_currents(plant, Q, QD, U, X, prep.m),
+        currents=_currents(plant, Q, QD, U, X, prep.m, wheel_speed),
         encoder_counts=counts,
         wheel_speed_meas=speeds,
+        wheel_speed=wheel_speed,
     )
 
 
@@ -912,16 +924,16 @@ def _state_names(plant, sensing: str = "ideal") -> tuple[str, ...]:
     return tuple(name for _, _, names in state_blocks(plant, sensing) for name in names)
 
 
-def _currents(plant, Q, QD, U, X, m: int):
+def _currents(plant, Q, QD, U, X, m: int, wheel_speed=None):
     """Armature currents at every ``t_k`` (the states if ``L > 0``, else the resistive
-    currents of the applied voltages at the true wheel speeds); ``None`` without a
-    motor."""
+    currents of the applied voltages at the true wheel speeds, ``wheel_speed`` if
+    given); ``None`` without a motor."""
     motor = getattr(plant, "motor", None)
     if motor is None:
         return None
     if motor.inductive:
         return X[:, :m].copy()
-    return motor.currents(U, plant.wheel_speeds(Q, QD))
+    return motor.currents(U, plant.wheel_speeds(Q, QD) if wheel_speed is None else wheel_speed)
 
 
 def run(plant, controller, reference, duration=10.0, dt=1e-3, substeps=1, noise=None, seed=0,

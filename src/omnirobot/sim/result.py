@@ -69,6 +69,8 @@ class SimulationResult:
     s : (N+1, n) sliding variables (zeros for controllers without a surface)
     z : (N+1, nz) controller states (RBF weights, super-twisting integrals),
         ``state_labels`` names them
+    wheel_speed : (N+1, m) wheel angular speeds (rad/s) of the true state, or None for
+        a plant without wheels (:func:`omnirobot.sim.wheels.wheel_speeds_of`)
     config : dict, the fully resolved description of the run
     coordinate_names, input_names : names of the coordinates and inputs
     x : (N+1, nx) the true plant's extra states (with a motor: the armature currents
@@ -102,6 +104,7 @@ class SimulationResult:
     currents: np.ndarray | None = None
     encoder_counts: np.ndarray | None = None
     wheel_speed_meas: np.ndarray | None = None
+    wheel_speed: np.ndarray | None = None
 
     @property
     def energy(self) -> np.ndarray | None:
@@ -117,13 +120,20 @@ class SimulationResult:
         """Tracking error ``beta - beta_d`` on the true state, (N+1, 3)."""
         return self.q - self.q_ref
 
-    def metrics(self, band: float | None = None, ss_fraction: float | None = None) -> dict:
-        """Quality indicators of docs/conventions.md §5 per axis, plus the extra figures.
+    def metrics(
+        self,
+        band: float | None = None,
+        ss_fraction: float | None = None,
+        supply_check: float | None = None,
+    ) -> dict:
+        """Quality indicators of docs/conventions.md §5 per axis, plus the extra figures,
+        and the physical figures under ``"physical"`` (:meth:`physical`).
 
         ``band`` (settling band, fraction of the amplitude) and ``ss_fraction`` (window
         of e_ss, fraction of the run) default to the run's configuration
         (``config["config"]["metrics"]``, present for runs made from a
-        :class:`~omnirobot.experiments.config.RunConfig`), else 0.02 and 0.1.
+        :class:`~omnirobot.experiments.config.RunConfig`), else 0.02 and 0.1;
+        ``supply_check`` as in :meth:`physical`.
         """
         from omnirobot.analysis.metrics import compute_metrics
 
@@ -133,7 +143,7 @@ class SimulationResult:
         if ss_fraction is None:
             ss_fraction = float(configured.get("ss_fraction", 0.1))
 
-        return compute_metrics(
+        out = compute_metrics(
             self.t,
             self.q,
             self.q_ref,
@@ -142,6 +152,55 @@ class SimulationResult:
             axes=tuple(self.coordinate_names),
             band=band,
             ss_fraction=ss_fraction,
+        )
+        out["physical"] = self.physical(supply_check)
+        return out
+
+    def physical(self, supply_check: float | None = None) -> dict:
+        """The physical figures of the run (docs/metrics.md §7): peak and RMS voltage,
+        peak current, peak wheel and body speed, time saturated, energy, and the checks
+        against the limit and the supply.
+
+        The limit is the plant's ``u_max`` as recorded (``config["plant"]["u_max"]``;
+        none if the plant's description records none).  With a computation delay of
+        ``c`` periods (``config["sensors"]["compute_delay"]``) the command held over
+        period ``k`` is ``u_cmd`` of row ``k - c``.  ``supply_check`` (V; 0: no
+        check) defaults to the run's configuration (``[metrics] supply_check``) for a
+        registered plant whose inputs are voltages (input unit ``V``), else no check.
+        The currents and the energy drawn are ``self.currents`` and ``self.energy`` (a
+        plant with a motor model, docs/motors.md); without them the current and energy
+        figures are ``None``.
+        """
+        from omnirobot.analysis.metrics import physical_figures
+
+        plant = self.config.get("plant")
+        plant = plant if isinstance(plant, dict) else {}
+        if supply_check is None and _input_unit(plant.get("type")) == "V":
+            configured = (self.config.get("config") or {}).get("metrics") or {}
+            supply_check = configured.get("supply_check")
+        u_max = plant.get("u_max")
+        # the command held over period k: that of row k - c with a computation delay of
+        # c periods (docs/sensors.md §5), none before the first arrives
+        sensors = self.config.get("sensors")
+        c = int(sensors.get("compute_delay") or 0) if isinstance(sensors, dict) else 0
+        held_cmd = self.u_cmd
+        if c > 0:
+            held_cmd = np.zeros_like(self.u_cmd)
+            held_cmd[c:] = self.u_cmd[: len(self.t) - c]
+        names = list(self.coordinate_names)
+        velocity = None
+        if "x" in names and "y" in names:
+            velocity = self.qd[:, [names.index("x"), names.index("y")]]
+        return physical_figures(
+            self.t,
+            self.u,
+            held_cmd,
+            velocity=velocity,
+            wheel_speed=self.wheel_speed,
+            current=self.currents,
+            energy=self.energy,
+            u_max=u_max,
+            supply_check=supply_check,
         )
 
     def columns(self) -> dict[str, np.ndarray]:
@@ -196,6 +255,16 @@ class SimulationResult:
         from omnirobot.figures.plotting import plot_result
 
         return plot_result(self, **kwargs)
+
+
+def _input_unit(plant_type: Any) -> str | None:
+    """The input unit of a registered plant type (None: not a registered plant)."""
+    from omnirobot import registry
+
+    if not isinstance(plant_type, str):
+        return None
+    spec = registry.plants().get(plant_type)
+    return None if spec is None else spec.input_unit
 
 
 def check_vector(name: str, value, n: int = 3) -> np.ndarray:
