@@ -235,7 +235,7 @@ def test_run_matches_dop853_of_the_wheel_level_equations():
         y1 = np.concatenate([r.q[k + 1], r.qd[k + 1], r.x[k + 1]])
         worst = max(worst, np.max(np.abs(sol.y[:, -1] - y1) / (1.0 + np.abs(y1))))
     # eight RK4 steps of h = 0.125 ms against L/R = 0.92 ms: error ~8 (h R/L)^5 / 120
-    # ~ 3e-6 of the current's change (measured 1e-6); 1e-5 relative (+1 absolute scale)
+    # ~ 3e-6 of the current's change (measured 1.4e-6); 1e-5 relative (+1 absolute scale)
     # fails for an energy state of the commanded voltage, a wrong back-EMF or friction
     # term (errors of 1e-2 and more)
     assert worst < 1e-5
