@@ -24,7 +24,7 @@ def rates(plant, q, dq, x, u):
     """``(acc, xdot)`` of the true plant's rates function (the one the loop integrates)."""
     spec = plant.spec
     actuator = engine.actuator_of(plant)
-    fn = engine._python_rates(spec.accel, actuator, spec.wheel_speeds, 3)
+    fn = engine._rates_function(spec.accel, spec.wheel_speeds, actuator, engine._python_bind)
     p = engine._plant_arrays(plant)[0][0]
     acc, xdot, tmp = np.zeros(3), np.zeros(engine.extra_states(plant)), np.zeros(15)
     fn(np.asarray(q, float), np.asarray(dq, float), np.asarray(x, float), np.asarray(u, float),

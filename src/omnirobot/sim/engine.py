@@ -363,25 +363,33 @@ def _key(pspec, cspec, nspec, actuator: str = "own", sensing: str = "ideal",
             int(pspec.m if m is None else m))  # fmt: skip
 
 
-def _rates_function(pspec: registry.PlantSpec, actuator: str, jit, sensing: str = "ideal",
-                    m: int | None = None):  # fmt: skip
-    """The plant's rates ``(q, dq, x, u, p, acc, xdot, tmp)`` with its functions bound
-    (``jit``: compile them, or identity for the Python path) for ``m`` inputs (default
-    ``pspec.m``): the actuator's block, then, with encoders, the wheel angles'
-    (:func:`state_blocks`)."""
-    m = int(pspec.m) if m is None else m
+def _rates_function(accel, wheel_speeds, actuator: str, bind, sensing: str = "ideal",
+                    m: int = 3):  # fmt: skip
+    """The plant's rates ``(q, dq, x, u, p, acc, xdot, tmp)`` for ``m`` inputs: the
+    actuator's block, then, with encoders, the wheel angles' (:func:`state_blocks`).
+    ``bind(fn, bindings=None)`` makes the callable that runs: a compiled copy
+    (:func:`kernel_for`) or a plain copy with ``bindings`` (:func:`_python_bind`), so
+    both paths compose the same functions the same way."""
     if actuator == "own":
-        rates = jit(_loop.plain_rates, {"_accel": jit(pspec.accel)})
+        rates = bind(_loop.plain_rates, {"_accel": bind(accel)})
     else:
-        bindings = {"_accel": jit(pspec.accel), "_wheel_speeds": jit(pspec.wheel_speeds),
-                    "_M": m, "_INDUCTIVE": actuator == "motor-L"}  # fmt: skip
-        rates = jit(_motor.motor_rates, bindings)
+        bindings = {"_accel": bind(accel), "_wheel_speeds": bind(wheel_speeds), "_M": m,
+                    "_INDUCTIVE": actuator == "motor-L"}  # fmt: skip
+        rates = bind(_motor.motor_rates, bindings)
     if sensing != "encoders":
         return rates
-    bindings = {"_base_rates": rates, "_wheel_speeds": jit(pspec.wheel_speeds), "_M": m,
+    bindings = {"_base_rates": rates, "_wheel_speeds": bind(wheel_speeds), "_M": m,
                 "_X0": _actuator_states(actuator, m),
                 "_P0": 0 if actuator == "own" else _motor.MOTOR_P}  # fmt: skip
-    return jit(_sensors.encoder_rates, bindings)
+    return bind(_sensors.encoder_rates, bindings)
+
+
+def _python_bind(fn, bindings=None):
+    """The Python path's ``bind`` of :func:`_rates_function`: ``fn`` itself, or a copy
+    of it whose module globals are overlaid with ``bindings``."""
+    if bindings is None:
+        return fn
+    return _copy(fn, {**fn.__globals__, **bindings})
 
 
 def _measure_function(sensing: str):
@@ -445,7 +453,7 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
                 return _COMPILER.jit(fn)
             return _COMPILER.jit(fn, bindings, qualname=f"{fn.__name__}_{tag}")
 
-        rates = _rates_function(pspec, actuator, jit, sensing, m)
+        rates = _rates_function(pspec.accel, pspec.wheel_speeds, actuator, jit, sensing, m)
         sense = {**dims, "_X0": _actuator_states(actuator, m)}
         sense["track"] = jit(_sensors.track, sense)
         if sensing == "encoders":
@@ -470,22 +478,6 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
 
 def _actuator_states(actuator: str, m: int) -> int:
     return {"own": 0, "motor": 1, "motor-L": m + 1}[actuator]
-
-
-def _python_rates(accel, actuator: str, wheel_speeds, m: int, sensing: str = "ideal"):
-    """The plant's rates on the Python path (as :func:`_rates_function`)."""
-    if actuator == "own":
-        rates = _copy(_loop.plain_rates, {**vars(_loop), "_accel": accel})
-    else:
-        rates = _copy(_motor.motor_rates, {**vars(_motor), "_accel": accel,
-                                           "_wheel_speeds": wheel_speeds, "_M": m,
-                                           "_INDUCTIVE": actuator == "motor-L"})  # fmt: skip
-    if sensing != "encoders":
-        return rates
-    bindings = {"_base_rates": rates, "_wheel_speeds": wheel_speeds, "_M": m,
-                "_X0": _actuator_states(actuator, m),
-                "_P0": 0 if actuator == "own" else _motor.MOTOR_P}  # fmt: skip
-    return _copy(_sensors.encoder_rates, {**vars(_sensors), **bindings})
 
 
 def _python_measure(sensing: str, n: int, m: int, x0: int, from_wheels=None):
@@ -813,7 +805,7 @@ def prepare(
         # (encoders need the spec's wheel_speeds: a subclass of a registered plant has it)
         own = pspec if pspec is not None else getattr(plant, "spec", None)
         wheels = own.wheel_speeds if isinstance(own, registry.PlantSpec) else None
-        rates = _python_rates(accel, actuator, wheels, m, kind)
+        rates = _rates_function(accel, wheels, actuator, _python_bind, kind, m)
         from_wheels = None
         if kind == "encoders":
             # odometry uses the nominal model's kinematics, also for a controller that
