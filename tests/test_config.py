@@ -46,7 +46,9 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-UNSET_CHANGE = dict.fromkeys(("M", "Iv", "Iw", "r", "L", "c", "k", "half_length", "half_width"))
+UNSET_CHANGE = dict.fromkeys(
+    ("M", "Iv", "Iw", "r", "L", "c", "k", "tau_c", "omega_c", "half_length", "half_width")
+)
 
 
 def _flatten(data, prefix=""):
@@ -103,6 +105,10 @@ def test_robot_defaults_are_robotparams_and_the_papers_values():
         "L": 0.178,
         "c": 0.1889,
         "k": 0.448,
+        # no Coulomb friction in the paper's eq. (1); 0.1 rad/s is the project's speed
+        # of its smooth model, should one be set (docs/model.md §13)
+        "tau_c": 0.0,
+        "omega_c": 0.1,
         "half_length": 0.178 / 2**0.5,
         "half_width": 0.178 / 2**0.5,
         "wheels": [],
@@ -252,7 +258,7 @@ def test_parse_value(text, expected):
     "item, field, allowed",
     [
         ("controller.foo=1", "controller.foo", "type, k, eta, switching"),
-        ("foo=1", "foo", "robot, model_error, plant, controller, reference"),
+        ("foo=1", "foo", "robot, model_error, nominal, plant, controller, reference"),
         ("simulation.noise.sigma=1", "simulation.noise.sigma", "position_std, velocity_std"),
         ("controller.rbf.units=3", "controller.rbf.units", "form, n_units"),
     ],

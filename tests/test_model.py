@@ -15,7 +15,7 @@ def wheel_level_accelerations(params: RobotParams, q, qd, u):
     ground on wheel i along its rolling direction t_i, wheel accelerations wd_i.
       body:     M [xdd, ydd] = sum_i F_i t_i
                 Iv phidd     = sum_i L F_i
-      wheel i:  Iw wd_i      = k u_i - c w_i - r F_i
+      wheel i:  Iw wd_i      = k u_i - c w_i - tau_c tanh(w_i / omega_c) - r F_i
       rolling:  r w_i = t_i . [xd, yd] + L phid, differentiated:
                 r wd_i = t_i . [xdd, ydd] + (dt_i/dt) . [xd, yd] + L phidd
     """
@@ -38,7 +38,7 @@ def wheel_level_accelerations(params: RobotParams, q, qd, u):
         # wheel: Iw wd + r F = k u - c w
         A[3 + i, 6 + i] = Iw
         A[3 + i, 3 + i] = r
-        b[3 + i] = k * u[i] - c * w
+        b[3 + i] = k * u[i] - c * w - params.tau_c * np.tanh(w / params.omega_c)
         # rolling: r wd - t.(xdd, ydd) - L phidd = dt.(xd, yd)
         A[6 + i, 6 + i] = r
         A[6 + i, 0] = -t[0]
@@ -49,8 +49,15 @@ def wheel_level_accelerations(params: RobotParams, q, qd, u):
 
 
 def random_params(rng):
+    """Random parameters around the paper's; every other set has the wheels' Coulomb
+    friction (docs/model.md §13) of up to 0.5 N m at a speed of 0.05-2 rad/s."""
     base = RobotParams()
-    return base.scaled(**{n: rng.uniform(-0.5, 1.0) for n in ("M", "Iv", "Iw", "r", "L", "c", "k")})
+    params = base.scaled(
+        **{n: rng.uniform(-0.5, 1.0) for n in ("M", "Iv", "Iw", "r", "L", "c", "k")}
+    )
+    if rng.uniform() < 0.5:
+        params = params.replace(tau_c=rng.uniform(0.0, 0.5), omega_c=rng.uniform(0.05, 2.0))
+    return params
 
 
 def test_coefficients_match_notes():

@@ -38,7 +38,7 @@ def wheel_level_accelerations(params: RobotParams, q, qd, u):
     The massless free roller passes only a force along e_i: F_i = f_i e_i (world frame
     R e_i).  Unknowns: xdd, ydd, phidd, f_1..f_m, wd_1..wd_m.
       body:     M pdd = sum_i f_i e_i,   Iv phidd = sum_i rho_i x (f_i e_i)
-      wheel i:  Iw wd_i = k u_i - c w_i - r sin(g_i) f_i
+      wheel i:  Iw wd_i = k u_i - c w_i - tau_c tanh(w_i / omega_c) - r sin(g_i) f_i
       no slip:  r sin(g_i) w_i = e_i . v_i,  v_i = pd + phid J rho_i, differentiated:
                 r sin(g_i) wd_i = e_i . (pdd + phidd J rho_i - phid^2 rho_i)
                                   + phid (J e_i) . v_i
@@ -66,7 +66,7 @@ def wheel_level_accelerations(params: RobotParams, q, qd, u):
         w = (e @ v) / (r * np.sin(g))
         A[3 + i, wd] = Iw
         A[3 + i, f] = r * np.sin(g)
-        b[3 + i] = k * u[i] - c * w
+        b[3 + i] = k * u[i] - c * w - params.tau_c * np.tanh(w / params.omega_c)
         row = 3 + m + i
         A[row, wd] = r * np.sin(g)
         A[row, 0:2] = -e
@@ -90,9 +90,14 @@ def random_table(rng, m: int) -> list[dict]:
 
 
 def random_params(rng, **platform) -> RobotParams:
+    """Random parameters around the paper's; every other set has the wheels' Coulomb
+    friction (docs/model.md §13) of up to 0.5 N m at a speed of 0.05-2 rad/s."""
     base = RobotParams(**platform)
     names = ("M", "Iv", "Iw", "r", "c", "k", "L", "half_length", "half_width")
-    return base.scaled(**{n: rng.uniform(-0.5, 1.0) for n in names})
+    params = base.scaled(**{n: rng.uniform(-0.5, 1.0) for n in names})
+    if rng.uniform() < 0.5:
+        params = params.replace(tau_c=rng.uniform(0.0, 0.5), omega_c=rng.uniform(0.05, 2.0))
+    return params
 
 
 # ---------------------------------------------------------------------------

@@ -159,6 +159,8 @@ class RBFParams(NamedTuple):
     structured: int
     prior: np.ndarray  # (n,) structured: prior values of a1, a2, a3
     prior_nominal: int  # unstructured: add the nominal drift
+    rest: int  # structured: add the nominal drift's rest f_nom - A_nom qdot (Coulomb)
+    a_nom: np.ndarray  # (n,) structured: the nominal a1, a2, a3 (for the rest)
     inputs: np.ndarray  # (n,) int: NET_INPUTS code per net
     centres: np.ndarray  # (n, n_units, n_in_max)
     widths: np.ndarray  # (n, n_units)
@@ -284,6 +286,13 @@ def law(t, q, dq, r, dr, ddr, f_nom, z, p, w, a, s, zdot):
         for i in range(3):
             ah[i] = p.prior[i] + net_output(z, h, i, nu)
         fx, fy, fphi = omni_drift(dq[0], dq[1], dq[2], ah[0], ah[1], ah[2])
+        if p.rest:
+            # the part of the nominal drift that is not A_w qdot (the wheels' Coulomb
+            # friction, docs/controllers.md §3.2) is known: add it
+            nx, ny, nphi = omni_drift(dq[0], dq[1], dq[2], p.a_nom[0], p.a_nom[1], p.a_nom[2])
+            fx += f_nom[0] - nx
+            fy += f_nom[1] - ny
+            fphi += f_nom[2] - nphi
         fh[0] = fx
         fh[1] = fy
         fh[2] = fphi
@@ -485,8 +494,13 @@ class AdaptiveRBFSlidingModeController(InputLimits, SlidingController):
         if form == "structured":
             nominal = np.array(structure)
             self.prior_values = nominal if prior == "nominal" else np.zeros(3)
+            self.nominal_a = nominal
+            # a nominal model with the wheels' Coulomb friction has a drift beyond A_w qdot
+            self.drift_rest = getattr(getattr(self.model, "params", None), "tau_c", 0.0) != 0.0
         else:
             self.prior_values = np.zeros(n)
+            self.nominal_a = np.zeros(n)
+            self.drift_rest = False
 
     @classmethod
     def from_table(cls, cfg: ASMCConfig, model) -> AdaptiveRBFSlidingModeController:
@@ -524,7 +538,8 @@ class AdaptiveRBFSlidingModeController(InputLimits, SlidingController):
         return RBFParams(
             self.k, self.eta, self.boundary, self.switch_kind,
             int(self.form == "structured"), np.ascontiguousarray(self.prior_values, float),
-            int(self.prior == "nominal"),
+            int(self.prior == "nominal"), int(self.drift_rest),
+            np.ascontiguousarray(self.nominal_a, float),
             np.array([NET_INPUTS[x] for x in self.inputs], dtype=np.int64),
             self.centres, self.widths, self.gamma, self.leakage, self.dead_zone,
             int(self.w_max is not None),

@@ -138,6 +138,20 @@ def _model_error_table(params: type[BaseModel]) -> type[Table]:
     return create_model("ModelErrorConfig", __base__=Table, __doc__=doc, **fields)
 
 
+class NominalConfig(Table):
+    """``[nominal]``: what the controller's nominal model contains beyond the true
+    parameters scaled by ``[model_error]`` (docs/controllers.md §1)."""
+
+    coulomb: bool = setting(
+        False,
+        doc="Give the nominal model the true plant's Coulomb friction of the wheels "
+        "(robot.tau_c, or plant.motor.tau_c with a motor; docs/model.md §13), scaled by "
+        "model_error.tau_c and model_error.omega_c. false (the default): the nominal model "
+        "is eq. (1) without Coulomb friction, as in the paper.",
+        allowed="true, false",
+    )
+
+
 # ---------------------------------------------------------------------------
 # plant options
 # ---------------------------------------------------------------------------
@@ -652,6 +666,9 @@ class _RunConfigBase(Table):
         The true plant's parameters.
     model_error : ModelErrorConfig
         Relative error of the controller's nominal model.
+    nominal : NominalConfig
+        What the nominal model contains beyond the scaled parameters (the wheels'
+        Coulomb friction, docs/controllers.md §1).
     plant : PlantConfig
         Actuator limit, disturbance and parameter changes of the true plant.
     controller : ControllerConfig
@@ -675,6 +692,31 @@ class _RunConfigBase(Table):
         own = registry.controller_spec(self.controller.type).config.model_fields
         data["controller"] = {k: v for k, v in data["controller"].items() if k in own}
         return data
+
+    def _known_params(self, spec: Any, true_params: Any, motor: Any) -> Any:
+        """The parameters the nominal model starts from, before ``[model_error]``: the
+        true ones, with a motor those of eq. (1) of its ``L = 0`` limit (docs/motors.md
+        §2); the Coulomb friction of the wheels only with ``nominal.coulomb``
+        (docs/controllers.md §1)."""
+        coulomb = self.nominal.coulomb
+        has_friction = "tau_c" in type(true_params).model_fields
+        if coulomb and not has_friction:
+            raise ValueError(
+                f"nominal.coulomb: plant {spec.name!r} has no Coulomb friction parameter "
+                "(tau_c) to give the nominal model; set it false"
+            )
+        if not coulomb:
+            for name in ("tau_c", "omega_c"):
+                if getattr(self.model_error, name, 0.0) != 0.0:
+                    raise ValueError(
+                        f"model_error.{name}: acts only with nominal.coulomb = true (the "
+                        "nominal model has no Coulomb friction without it), got "
+                        f"{getattr(self.model_error, name)!r}"
+                    )
+        known = true_params if motor is None else motor.equivalent(true_params, coulomb)
+        if has_friction and not coulomb and known.tau_c != 0.0:
+            known = known.replace(tau_c=0.0)
+        return known
 
     def build(self) -> tuple[Any, Any, Any, dict[str, Any]]:
         """The objects of one run.
@@ -728,10 +770,9 @@ class _RunConfigBase(Table):
                 u_max=self.plant.u_max,
                 motor=motor,
             )
+            section = "nominal"
+            known = self._known_params(spec, true_params, motor)
             section = "model_error"
-            # with a motor, the nominal model is eq. (1) of its L = 0, tau_c = 0 limit
-            # (docs/motors.md §2)
-            known = true_params if motor is None else motor.equivalent(true_params)
             nominal = spec.cls.from_config(known.scaled(**self.model_error.model_dump()))
             section = "controller"
             cspec = registry.controller_spec(self.controller.type)
@@ -761,8 +802,9 @@ class _RunConfigBase(Table):
             raise
         except ValueError as exc:
             msg = _one_line(str(exc))
-            top = section.split(".")[0]
-            if not (msg.startswith(top + ".") or msg.startswith(top + ":")):
+            # a message that already names its field (in any table) keeps it
+            tops = {section.split(".")[0], *type(self).model_fields}
+            if not any(msg.startswith(top + ".") or msg.startswith(top + ":") for top in tops):
                 msg = f"{section}: {msg}"
             raise ConfigError(msg) from exc
         return plant, controller, reference, sim_kwargs
@@ -797,6 +839,16 @@ def run_config_class(plant: str = "omni") -> type[_RunConfigBase]:
                 doc="Relative error of the controller's nominal model.",
                 unit="see the table",
                 allowed="a [model_error] table",
+            ),
+        ),
+        "nominal": (
+            NominalConfig,
+            setting(
+                factory=NominalConfig,
+                doc="What the controller's nominal model contains beyond [model_error] "
+                "(docs/controllers.md §1).",
+                unit="see the table",
+                allowed="a [nominal] table",
             ),
         ),
         "plant": (

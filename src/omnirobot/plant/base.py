@@ -257,6 +257,15 @@ class Plant(SecondOrderPlant):
                     f"plant.motor: plant {self.spec.name!r} cannot take a motor (it needs "
                     "wheel_speeds and the parameters Iw, k, c)"
                 )
+            for where, p in [("robot", self.params)] + [
+                (f"plant.changes[{i}]", ch.params) for i, ch in enumerate(self.changes)
+            ]:
+                if getattr(p, "tau_c", 0.0) != 0.0:
+                    raise ValueError(
+                        f"{where}.tau_c: acts only with the paper's actuator (plant.motor."
+                        "type = 'paper'); a motor brings its own Coulomb friction, "
+                        f"plant.motor.tau_c, got {p.tau_c!r}"
+                    )
             if self.u_max is not None and self.u_max > motor.supply:
                 raise ValueError(
                     f"plant.u_max: must be <= plant.motor.supply = {motor.supply:g} V with a "

@@ -17,7 +17,10 @@ extra state too.
 
 With ``L = 0`` and ``tau_c = 0`` the model *is* eq. (1) with (docs/motors.md §2)::
 
-    k = eta N kt / R,   c = b + eta N^2 kt ke / R,   Iw = Iw + N^2 Jr.
+    k = eta N kt / R,   c = b + eta N^2 kt ke / R,   Iw = Iw + N^2 Jr,
+
+and with ``L = 0`` and ``tau_c > 0`` it is eq. (1) with the same constants and the
+wheels' Coulomb friction ``tau_c``, ``omega_c`` of docs/model.md §13.
 
 The functions below are Numba-compilable (the loop of :mod:`omnirobot.sim.loop`
 binds ``motor_rates`` as the plant's rates); ``_accel``, ``_wheel_speeds``, ``_M`` and
@@ -281,17 +284,32 @@ class Motor:
 
     def torque_params(self, params: Any) -> Any:
         """The plant's parameters with torque inputs: ``k = 1``, ``c = b`` and the
-        reflected rotor inertia ``Iw + N^2 Jr``."""
-        return params.replace(k=1.0, c=self.b, Iw=params.Iw + self.N**2 * self.Jr)
+        reflected rotor inertia ``Iw + N^2 Jr``; no Coulomb friction of the plant's own
+        (``tau_c = 0``: the motor's acts in :func:`motor_rates`)."""
+        values = {"k": 1.0, "c": self.b, "Iw": params.Iw + self.N**2 * self.Jr}
+        if "tau_c" in type(params).model_fields:
+            values["tau_c"] = 0.0
+        return params.replace(**values)
 
-    def equivalent(self, params: Any) -> Any:
-        """Eq. (1)'s parameters of the ``L = 0``, ``tau_c = 0`` limit (module
-        docstring): what a controller's nominal model uses."""
-        return params.replace(
-            k=self.eta * self.N * self.kt / self.R,
-            c=self.b + self.eta * self.N**2 * self.kt * self.ke / self.R,
-            Iw=params.Iw + self.N**2 * self.Jr,
-        )
+    def equivalent(self, params: Any, coulomb: bool = False) -> Any:
+        """Eq. (1)'s parameters of the ``L = 0`` limit (module docstring, docs/motors.md
+        §2): what a controller's nominal model uses.  ``coulomb``: keep the motor's
+        Coulomb friction (``tau_c``, ``omega_c``, docs/model.md §13), else drop it
+        (``tau_c = 0``, the default)."""
+        values = {
+            "k": self.eta * self.N * self.kt / self.R,
+            "c": self.b + self.eta * self.N**2 * self.kt * self.ke / self.R,
+            "Iw": params.Iw + self.N**2 * self.Jr,
+        }
+        if "tau_c" in type(params).model_fields:
+            values["tau_c"] = self.tau_c if coulomb else 0.0
+            if coulomb:
+                values["omega_c"] = self.omega_c
+        elif coulomb:
+            raise ValueError(
+                "nominal.coulomb: the plant's parameters have no Coulomb friction (tau_c)"
+            )
+        return params.replace(**values)
 
     def currents(self, u: np.ndarray, omega: np.ndarray) -> np.ndarray:
         """Resistive currents ``(v - ke N omega) / R`` under the driver's limit (the

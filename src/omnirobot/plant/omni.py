@@ -96,6 +96,23 @@ class RobotParams(PhysicalParams):
     k: float = setting(
         0.448, doc="Driving gain, wheel torque per volt.", unit="N m/V", allowed="> 0", gt=0
     )
+    tau_c: float = setting(
+        0.0,
+        doc="Coulomb friction torque of a wheel, the smooth model tau_c tanh(omega/omega_c) "
+        "at the wheel shaft (docs/model.md §13; 0 = none, the paper's eq. (1)). With a "
+        "motor ([plant.motor]) the motor's own tau_c acts instead.",
+        unit="N m",
+        allowed=">= 0 (0 = none)",
+        ge=0,
+    )
+    omega_c: float = setting(
+        0.1,
+        doc="Wheel speed of the smooth Coulomb model tau_c tanh(omega/omega_c) "
+        "(docs/model.md §13; acts only with tau_c > 0).",
+        unit="rad/s",
+        allowed="> 0",
+        gt=0,
+    )
     half_length: float = setting(
         _PAPER_L / math.sqrt(2.0),
         doc="Half the distance between the front and rear wheels: body x of the front "
@@ -250,6 +267,17 @@ def omni_input_solve(phi, v1, v2, v3, b1, b2):
     return u1, u2, u3
 
 
+def omni_coulomb(phi, xd, yd, phid, r, L, fc, wc):
+    """The Coulomb friction of the three wheels as voltages, ``fc tanh(omega_i / wc)``
+    (docs/model.md §13): ``fc = tau_c / k`` is the friction torque over the driving gain,
+    ``omega_i`` the wheel speeds of the rolling constraint.  Eq. (1) with friction is
+    ``qddot = A_w qdot + B_w (u - fc tanh(omega / wc))``.  Scalars only: ``math.tanh``,
+    the libm function the compiled engine calls too (NumPy's ``tanh`` may round
+    differently); :meth:`OmniRobot._coulomb` is its array form."""
+    w1, w2, w3 = omni_wheel_speeds(phi, xd, yd, phid, r, L)
+    return fc * math.tanh(w1 / wc), fc * math.tanh(w2 / wc), fc * math.tanh(w3 / wc)
+
+
 def omni_accel(phi, xd, yd, phid, u1, u2, u3, a1, a2, a3, b1, b2):
     """Accelerations of eq. (1) without the disturbance: ``A_w(phidot) qdot + B_w(phi) u``."""
     fx, fy, fphi = omni_drift(xd, yd, phid, a1, a2, a3)
@@ -288,21 +316,39 @@ def omni_body_velocity(phi, w1, w2, w3, r, L):
     return xd, yd, phid
 
 
-# -- the registered functions: flat float64 arrays, p = (a1, a2, a3, b1, b2, r, L) -----
+# -- the registered functions: flat float64 arrays,
+# -- p = (a1, a2, a3, b1, b2, r, L, tau_c / k, omega_c) ----------------------------------
 
 
 def accel(q, dq, u, p, out):
-    """``out <- A_w(phidot) qdot + B_w(phi) u`` (eq. (1) without ``D_f``)."""
-    ax, ay, aphi = omni_accel(q[2], dq[0], dq[1], dq[2], u[0], u[1], u[2], p[0], p[1], p[2],
-                              p[3], p[4])  # fmt: skip
+    """``out <- A_w(phidot) qdot + B_w(phi) (u - fc tanh(omega / omega_c))`` (eq. (1)
+    without ``D_f``, with the Coulomb friction of docs/model.md §13 when ``fc = p[7]``
+    is not 0)."""
+    u1 = u[0]
+    u2 = u[1]
+    u3 = u[2]
+    if p[7] != 0.0:
+        c1, c2, c3 = omni_coulomb(q[2], dq[0], dq[1], dq[2], p[5], p[6], p[7], p[8])
+        u1 = u1 - c1
+        u2 = u2 - c2
+        u3 = u3 - c3
+    ax, ay, aphi = omni_accel(q[2], dq[0], dq[1], dq[2], u1, u2, u3, p[0], p[1], p[2], p[3],
+                              p[4])  # fmt: skip
     out[0] = ax
     out[1] = ay
     out[2] = aphi
 
 
 def drift(q, dq, p, out):
-    """``out <- A_w(phidot) qdot``."""
+    """``out <- A_w(phidot) qdot - B_w(phi) fc tanh(omega / omega_c)`` (the second term
+    only when ``fc = p[7]`` is not 0, docs/model.md §13)."""
     fx, fy, fphi = omni_drift(dq[0], dq[1], dq[2], p[0], p[1], p[2])
+    if p[7] != 0.0:
+        c1, c2, c3 = omni_coulomb(q[2], dq[0], dq[1], dq[2], p[5], p[6], p[7], p[8])
+        gx, gy, gphi = omni_input(q[2], c1, c2, c3, p[3], p[4])
+        fx = fx - gx
+        fy = fy - gy
+        fphi = fphi - gphi
     out[0] = fx
     out[1] = fy
     out[2] = fphi
@@ -390,14 +436,17 @@ class OmniRobot(Plant):
 
     def drift_coefficients(self) -> tuple[float, float, float]:
         """``(a1, a2, a3)`` of ``A_w(phidot)`` in eq. (1): the drift ``A_w qdot`` that the
-        structured RBF form estimates (docs/controllers.md)."""
+        structured RBF form estimates (docs/controllers.md; the Coulomb friction of
+        docs/model.md §13, if any, is the rest of the drift)."""
         a1, a2, a3, _, _ = self.coefficients
         return a1, a2, a3
 
     def pack(self, params: RobotParams) -> np.ndarray:
-        """``(a1, a2, a3, b1, b2, r, L)``: eq. (1)'s coefficients, then the geometry of
-        the wheel speeds."""
-        return np.array(params.coefficients() + (params.r, params.L), dtype=np.float64)
+        """``(a1, a2, a3, b1, b2, r, L, tau_c / k, omega_c)``: eq. (1)'s coefficients,
+        the geometry of the wheel speeds, then the Coulomb friction as a voltage and its
+        speed (docs/model.md §13)."""
+        extra = (params.r, params.L, params.tau_c / params.k, params.omega_c)
+        return np.array(params.coefficients() + extra, dtype=np.float64)
 
     # -- eq. (1) -----------------------------------------------------------------
     @property
@@ -441,10 +490,26 @@ class OmniRobot(Plant):
         return Binv
 
     # -- the array interface, vectorised over batches ------------------------------
+    def _coulomb(self, q: np.ndarray, qdot: np.ndarray) -> tuple[np.ndarray, ...] | None:
+        """The wheels' Coulomb friction as voltages, :func:`omni_coulomb` over arrays
+        (docs/model.md §13), or ``None`` without it (``tau_c = 0``)."""
+        p = self.params
+        if p.tau_c == 0.0:
+            return None
+        q, qdot = np.asarray(q, dtype=float), np.asarray(qdot, dtype=float)
+        w = omni_wheel_speeds(q[..., 2], qdot[..., 0], qdot[..., 1], qdot[..., 2], p.r, p.L)
+        fc = p.tau_c / p.k
+        return tuple(fc * np.tanh(wi / p.omega_c) for wi in w)
+
     def drift(self, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
-        a1, a2, a3, _, _ = self.coefficients
+        a1, a2, a3, b1, b2 = self.coefficients
         qdot = np.asarray(qdot, dtype=float)
-        return np.stack(omni_drift(qdot[..., 0], qdot[..., 1], qdot[..., 2], a1, a2, a3), -1)
+        f = omni_drift(qdot[..., 0], qdot[..., 1], qdot[..., 2], a1, a2, a3)
+        fc = self._coulomb(q, qdot)
+        if fc is not None:
+            g = omni_input(np.asarray(q, dtype=float)[..., 2], *fc, b1, b2)
+            f = tuple(fi - gi for fi, gi in zip(f, g, strict=True))
+        return np.stack(np.broadcast_arrays(*f), -1)
 
     def input_matrix(self, q: np.ndarray) -> np.ndarray:
         return self.B_w(q)
@@ -457,12 +522,17 @@ class OmniRobot(Plant):
     def dynamics(
         self, q: np.ndarray, qdot: np.ndarray, u: np.ndarray, d: np.ndarray | None = None
     ) -> np.ndarray:
-        """Eq. (1): ``qddot = A_w qdot + B_w u + D_f`` on single states or batches."""
+        """Eq. (1): ``qddot = A_w qdot + B_w u + D_f`` on single states or batches (with
+        the Coulomb friction of docs/model.md §13 if ``tau_c > 0``)."""
         a1, a2, a3, b1, b2 = self.coefficients
         q, qdot, u = (np.asarray(a, dtype=float) for a in (q, qdot, u))
+        u1, u2, u3 = u[..., 0], u[..., 1], u[..., 2]
+        fc = self._coulomb(q, qdot)
+        if fc is not None:
+            u1, u2, u3 = u1 - fc[0], u2 - fc[1], u3 - fc[2]
         acc = omni_accel(
             q[..., 2], qdot[..., 0], qdot[..., 1], qdot[..., 2],
-            u[..., 0], u[..., 1], u[..., 2], a1, a2, a3, b1, b2,
+            u1, u2, u3, a1, a2, a3, b1, b2,
         )  # fmt: skip
         acc = np.stack(np.broadcast_arrays(*acc), -1)
         if d is not None:

@@ -7,6 +7,9 @@ blockdiag(R(phi), 1)``) and the drive rows ``H`` of the wheels (``omega = H nu``
 the model is::
 
     Mbar nu' = -c H^T H nu - phidot (M J v, 0) + k H^T u,   Mbar = diag(M, M, Iv) + Iw H^T H
+
+(less ``tau_c H^T tanh(H nu / omega_c)`` with the wheels' Coulomb friction,
+docs/model.md §13)
     qddot    = T(phi) nu' + phidot (J pdot, 0)              (J = rotation by +90 deg)
 
 so ``qddot = f(phi, qdot) + G(phi) u`` with ``G = T B``, ``B = k Mbar^-1 H^T``.  Every
@@ -42,7 +45,8 @@ from omnirobot.schema import AXES, POSE_UNITS
 __all__ = ["WheelModel", "WheeledRobot", "wheel_model"]
 
 #: offsets in the parameter vector ``p`` (docs/model.md §12): K (3x3) at 0, E (3x2) at
-#: 9, then B (3 x m), P (m x 3), H (m x 3) and Q (3 x m), row-major
+#: 9, then B (3 x m), P (m x 3), H (m x 3) and Q (3 x m), row-major, then ``tau_c / k``
+#: and ``omega_c`` (docs/model.md §13)
 _K = 0
 _E = 9
 _B = 15
@@ -76,7 +80,7 @@ def wheel_model(params: RobotParams) -> WheelModel:
     return WheelModel(H, Mbar, K, E, B, P, Q)
 
 
-# -- the registered functions: flat float64 arrays, p = (K, E, B, P, H, Q) -------------
+# -- the registered functions: flat float64 arrays, p = (K, E, B, P, H, Q, fc, omega_c) --
 
 
 def body_velocity(phi, xd, yd):
@@ -103,8 +107,29 @@ def input_row(p, i, u):
     return total
 
 
+def coulomb_rows(p, m, vx, vy, w):
+    """``B fc tanh(H nu / omega_c)``: the three rows of the wheels' Coulomb friction in
+    the body frame (docs/model.md §13), with ``fc = tau_c / k`` and ``omega_c`` at the
+    end of ``p``."""
+    base = _B + 6 * m
+    fc = p[_B + 12 * m]
+    wc = p[_B + 12 * m + 1]
+    r0 = 0.0
+    r1 = 0.0
+    r2 = 0.0
+    for j in range(m):
+        k = base + 3 * j
+        v = fc * math.tanh(((p[k] * vx + p[k + 1] * vy) + p[k + 2] * w) / wc)
+        r0 += p[_B + j] * v
+        r1 += p[_B + m + j] * v
+        r2 += p[_B + 2 * m + j] * v
+    return r0, r1, r2
+
+
 def accel(q, dq, u, p, out):
-    """``out <- T (K nu + phidot E v + B u) + phidot (J pdot, 0)`` (docs/model.md §12)."""
+    """``out <- T (K nu + phidot E v + B u) + phidot (J pdot, 0)`` (docs/model.md §12),
+    with ``B (u - fc tanh(H nu / omega_c))`` when the Coulomb friction of docs/model.md
+    §13 is not 0."""
     xd = dq[0]
     yd = dq[1]
     w = dq[2]
@@ -112,13 +137,21 @@ def accel(q, dq, u, p, out):
     n0 = drift_row(p, 0, vx, vy, w) + input_row(p, 0, u)
     n1 = drift_row(p, 1, vx, vy, w) + input_row(p, 1, u)
     n2 = drift_row(p, 2, vx, vy, w) + input_row(p, 2, u)
+    m = u.shape[0]
+    if p[_B + 12 * m] != 0.0:
+        r0, r1, r2 = coulomb_rows(p, m, vx, vy, w)
+        n0 = n0 - r0
+        n1 = n1 - r1
+        n2 = n2 - r2
     out[0] = (c * n0 - s * n1) - w * yd
     out[1] = (s * n0 + c * n1) + w * xd
     out[2] = n2
 
 
 def drift(q, dq, p, out):
-    """``out <- f(phi, qdot) = T (K nu + phidot E v) + phidot (J pdot, 0)``."""
+    """``out <- f(phi, qdot) = T (K nu + phidot E v) + phidot (J pdot, 0)``, less ``T B
+    fc tanh(H nu / omega_c)`` with the Coulomb friction of docs/model.md §13 (the number
+    of wheels ``m`` follows from the length of ``p``: ``15 + 12 m + 2``)."""
     xd = dq[0]
     yd = dq[1]
     w = dq[2]
@@ -126,6 +159,12 @@ def drift(q, dq, p, out):
     n0 = drift_row(p, 0, vx, vy, w)
     n1 = drift_row(p, 1, vx, vy, w)
     n2 = drift_row(p, 2, vx, vy, w)
+    m = (p.shape[0] - _B - 2) // 12
+    if p[_B + 12 * m] != 0.0:
+        r0, r1, r2 = coulomb_rows(p, m, vx, vy, w)
+        n0 = n0 - r0
+        n1 = n1 - r1
+        n2 = n2 - r2
     out[0] = (c * n0 - s * n1) - w * yd
     out[1] = (s * n0 + c * n1) + w * xd
     out[2] = n2
@@ -224,10 +263,13 @@ class WheeledRobot(Plant):
         return tuple(f"u{i + 1}" for i in range(self._m))
 
     def pack(self, params: RobotParams) -> np.ndarray:
-        """``p = (K, E, B, P, H, Q)``, row-major (module docstring)."""
+        """``p = (K, E, B, P, H, Q, tau_c / k, omega_c)``, the matrices row-major (module
+        docstring), then the Coulomb friction as a voltage and its speed (docs/model.md
+        §13)."""
         mdl = wheel_model(params)
         return np.concatenate([mdl.K.ravel(), mdl.E.ravel(), mdl.B.ravel(), mdl.P.ravel(),
-                               mdl.H.ravel(), mdl.Q.ravel()])  # fmt: skip
+                               mdl.H.ravel(), mdl.Q.ravel(),
+                               [params.tau_c / params.k, params.omega_c]])  # fmt: skip
 
     def model(self) -> WheelModel:
         """The body-frame matrices of the model with :attr:`params`."""
