@@ -28,6 +28,7 @@ import numpy as np
 import pytest
 
 import omnirobot as om
+from omnirobot import registry
 from omnirobot.sim import engine
 from omnirobot.sim.batch import BatchValidationError, Scenario, monte_carlo, simulate_batch
 
@@ -453,3 +454,28 @@ def test_monte_carlo_seeds():
     for seed, run in zip(range(4), mc, strict=True):
         assert run.config["seed"] == seed
         assert run.metrics == om.simulate(**base, seed=seed).metrics()
+
+
+def test_inlining_modes_build_the_same_kernel_arithmetic(monkeypatch):
+    """The default kernel (``OMNIROBOT_JIT_INLINE=always``, what users run) and the test
+    suite's (``never``) are separate kernels with the same arithmetic: both equal the
+    Python path to the bit (docs/simulation.md §5)."""
+    plant = om.OmniRobot(u_max=30.0)
+    ctrl = om.AdaptiveRBFSlidingModeController()
+    ref = om.CurveReference("astroid")
+    kw = dict(duration=0.5, noise=om.MeasurementNoise(1e-3, 1e-3), seed=3)
+    base = om.simulate(plant, ctrl, ref, engine="python", **kw)
+    omni, asmc = om.OmniRobot.spec, registry.controller_spec("asmc-rbf")
+    kernels = {}
+    for mode in ("never", "always"):
+        monkeypatch.setenv("OMNIROBOT_JIT_INLINE", mode)
+        assert engine._key(omni, asmc, omni)[-1] == mode
+        res = om.simulate(plant, ctrl, ref, engine="compiled", **kw)
+        for name in ("q", "qd", "u", "u_cmd", "s", "z"):
+            np.testing.assert_array_equal(getattr(res, name), getattr(base, name),
+                                          err_msg=f"{mode}: {name}")  # fmt: skip
+        kernels[mode] = engine.kernel_for(omni, asmc, omni)
+    assert kernels["never"] is not kernels["always"]
+    monkeypatch.setenv("OMNIROBOT_JIT_INLINE", "sometimes")
+    with pytest.raises(ValueError, match=r"^OMNIROBOT_JIT_INLINE: must be one of always, never"):
+        engine.jit_inline()

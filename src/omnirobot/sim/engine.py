@@ -44,6 +44,7 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import inspect
+import os
 import threading
 import types
 import warnings
@@ -92,6 +93,24 @@ ENGINES = ("auto", "compiled", "python")
 # Numba level): the disturbance parts are off the common path, and inlining them
 # four times per RK4 step costs compile time for nothing
 _NOT_INLINED = {"_part_at"}
+
+#: how the compiled engine inlines the loop's functions into its kernel
+#: (docs/simulation.md §5): ``"always"`` at Numba's level (the default: the fastest
+#: kernels), ``"never"`` (LLVM's calls: about a third of the compile time, kernels about
+#: three times slower; the same arithmetic, so the same bits).  The environment variable
+#: ``OMNIROBOT_JIT_INLINE`` chooses; the test suite sets ``"never"``.
+JIT_INLINE_MODES = ("always", "never")
+
+
+def jit_inline() -> str:
+    """The inlining mode of kernels built now: ``OMNIROBOT_JIT_INLINE`` (default
+    ``"always"``), one of :data:`JIT_INLINE_MODES`."""
+    mode = os.environ.get("OMNIROBOT_JIT_INLINE", "always").strip() or "always"
+    if mode not in JIT_INLINE_MODES:
+        raise ValueError(
+            f"OMNIROBOT_JIT_INLINE: must be one of {', '.join(JIT_INLINE_MODES)}, got {mode!r}"
+        )
+    return mode
 
 
 # --------------------------------------------------------------------------------------
@@ -225,18 +244,23 @@ class _Compiler:
     callees (one copy per function per process)."""
 
     def __init__(self) -> None:
-        self.memo: dict[int, Any] = {}
+        self.memo: dict[tuple[int, str], Any] = {}
         self.lock = threading.RLock()
+        #: the inlining mode of the copies made now (:data:`JIT_INLINE_MODES`); set by
+        #: :func:`kernel_for` for the kernel it builds
+        self.mode = "always"
 
     def jit(self, fn, bindings: dict | None = None, qualname: str | None = None,
             inline: str = "always", cache: bool = False):  # fmt: skip
         """A compiled copy of ``fn`` with ``bindings``; only the top-level kernel is
-        cached on disk (``cache=True``): its cached code holds its callees."""
+        cached on disk (``cache=True``): its cached code holds its callees.  In the
+        mode ``"never"`` nothing is inlined at Numba's level."""
         import numba
 
         with self.lock:
-            if bindings is None and id(fn) in self.memo:
-                return self.memo[id(fn)]
+            mode = self.mode
+            if bindings is None and (id(fn), mode) in self.memo:
+                return self.memo[(id(fn), mode)]
             ns = dict(fn.__globals__)
             for callee in _plain_callees(fn):
                 name = next(k for k in _global_names(fn.__code__) if ns.get(k) is callee)
@@ -244,10 +268,12 @@ class _Compiler:
                                     else "always")  # fmt: skip
             for name, value in (bindings or {}).items():
                 ns[name] = value
+            if mode == "never":
+                inline = "never"
             compiled = numba.njit(cache=cache, nogil=True, inline=inline, error_model="numpy",
                                   _nrt=False)(_copy(fn, ns, qualname))  # fmt: skip
             if bindings is None:
-                self.memo[id(fn)] = compiled
+                self.memo[(id(fn), mode)] = compiled
             return compiled
 
 
@@ -360,7 +386,7 @@ def extra_states(plant, sensing: str = "ideal") -> int:
 def _key(pspec, cspec, nspec, actuator: str = "own", sensing: str = "ideal",
          m: int | None = None) -> tuple:  # fmt: skip
     return (pspec.name, cspec.name, nspec.name, cspec.uses_drift, actuator, sensing,
-            int(pspec.m if m is None else m))  # fmt: skip
+            int(pspec.m if m is None else m), jit_inline())  # fmt: skip
 
 
 def _rates_function(accel, wheel_speeds, actuator: str, bind, sensing: str = "ideal",
@@ -408,72 +434,83 @@ def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
     wheel-table model, gets one kernel per ``m``), built on first use; compiled, or
     loaded from Numba's on-disk cache, on its first call."""
     key = _key(pspec, cspec, nspec, actuator, sensing, m)
-    m = key[-1]
-    with _KERNEL_LOCK:
+    m, mode = key[-2], key[-1]
+    with _KERNEL_LOCK, _COMPILER.lock:
         kernel = _KERNELS.get(key)
         if kernel is not None:
             return kernel
-        roots = [_loop.run_loop, _loop.control_step, cspec.law, pspec.accel, nspec.drift,
-                 nspec.solve_input]  # fmt: skip
-        if cspec.post is not None:
-            roots.append(cspec.post)
-        if actuator != "own":
-            roots += [_motor.motor_rates, pspec.wheel_speeds]
-        measure = _measure_function(sensing)
-        roots.append(measure)
-        if sensing == "encoders":
-            roots += [_sensors.encoder_rates, pspec.wheel_speeds, nspec.from_wheel_speeds]
-        functions = _tree(roots)
-        tag = f"{pspec.name}_{cspec.name}_{nspec.name}_{int(cspec.uses_drift)}"
-        if actuator != "own":
-            tag = f"{tag}_{actuator}"
-        if sensing != "ideal":
-            tag = f"{tag}_{sensing}"
-        if m != pspec.m:
-            tag = f"{tag}_m{m}"
-        tag = "".join(ch if ch.isalnum() else "_" for ch in tag)
-        # this module's source too: the bindings and the stack workspace are made here
-        tag = f"{tag}_{_source_hash(functions + [_stack_workspace])}"
-        post = {} if cspec.post is None else {"_post": _COMPILER.jit(cspec.post),
-                                                "_USES_POST": True}  # fmt: skip
-        step = _COMPILER.jit(
-            _loop.control_step,
-            {"_law": _COMPILER.jit(cspec.law), "_drift": _COMPILER.jit(nspec.drift),
-             "_solve": _COMPILER.jit(nspec.solve_input), "_USES_DRIFT": bool(cspec.uses_drift),
-             **post},
-            qualname=f"control_step_{tag}",
-        )  # fmt: skip
-        nx = _actuator_states(actuator, m)
-        if sensing == "encoders":
-            nx += m
-        dims = {"_N": int(pspec.n), "_M": m, "_NX": nx}
+        _COMPILER.mode = mode
+        try:
+            return _build_kernel(key, pspec, cspec, nspec, actuator, sensing, m, mode)
+        finally:
+            _COMPILER.mode = "always"
 
-        def jit(fn, bindings=None):
-            if bindings is None:
-                return _COMPILER.jit(fn)
-            return _COMPILER.jit(fn, bindings, qualname=f"{fn.__name__}_{tag}")
 
-        rates = _rates_function(pspec.accel, pspec.wheel_speeds, actuator, jit, sensing, m)
-        sense = {**dims, "_X0": _actuator_states(actuator, m)}
-        sense["track"] = jit(_sensors.track, sense)
-        if sensing == "encoders":
-            sense["_from_wheels"] = jit(nspec.from_wheel_speeds)
-        measure = jit(measure, sense)
-        accel = _COMPILER.jit(_loop.accel_with_disturbance, {"_rates": rates, **dims},
-                              qualname=f"accel_with_disturbance_{tag}")  # fmt: skip
-        rk4 = _COMPILER.jit(_loop.rk4_period, {"accel_with_disturbance": accel, **dims},
-                            qualname=f"rk4_period_{tag}")  # fmt: skip
-        saturate = _COMPILER.jit(_loop.saturate, dims, qualname=f"saturate_{tag}")
-        size = _loop.work_size(int(pspec.n), m, nx)
-        workspace = (_stack_workspace(size) if size <= _STACK_WORK_MAX
-                     else _COMPILER.jit(_loop.python_workspace))  # fmt: skip
-        kernel = _COMPILER.jit(_loop.run_loop, {"_control": step, "rk4_period": rk4,
-                                                "saturate": saturate, "_workspace": workspace,
-                                                "_SENSING": sensing != "ideal",
-                                                "_measure": measure, **dims},
-                               qualname=f"run_loop_{tag}", inline="never", cache=True)  # fmt: skip
-        _KERNELS[key] = kernel
-        return kernel
+def _build_kernel(key, pspec, cspec, nspec, actuator, sensing, m, mode):
+    """The body of :func:`kernel_for` (under its locks, with ``_COMPILER.mode`` set)."""
+    roots = [_loop.run_loop, _loop.control_step, cspec.law, pspec.accel, nspec.drift,
+             nspec.solve_input]  # fmt: skip
+    if cspec.post is not None:
+        roots.append(cspec.post)
+    if actuator != "own":
+        roots += [_motor.motor_rates, pspec.wheel_speeds]
+    measure = _measure_function(sensing)
+    roots.append(measure)
+    if sensing == "encoders":
+        roots += [_sensors.encoder_rates, pspec.wheel_speeds, nspec.from_wheel_speeds]
+    functions = _tree(roots)
+    tag = f"{pspec.name}_{cspec.name}_{nspec.name}_{int(cspec.uses_drift)}"
+    if actuator != "own":
+        tag = f"{tag}_{actuator}"
+    if sensing != "ideal":
+        tag = f"{tag}_{sensing}"
+    if m != pspec.m:
+        tag = f"{tag}_m{m}"
+    if mode != "always":
+        tag = f"{tag}_inline_{mode}"
+    tag = "".join(ch if ch.isalnum() else "_" for ch in tag)
+    # this module's source too: the bindings and the stack workspace are made here
+    tag = f"{tag}_{_source_hash(functions + [_stack_workspace])}"
+    post = {} if cspec.post is None else {"_post": _COMPILER.jit(cspec.post),
+                                            "_USES_POST": True}  # fmt: skip
+    step = _COMPILER.jit(
+        _loop.control_step,
+        {"_law": _COMPILER.jit(cspec.law), "_drift": _COMPILER.jit(nspec.drift),
+         "_solve": _COMPILER.jit(nspec.solve_input), "_USES_DRIFT": bool(cspec.uses_drift),
+         **post},
+        qualname=f"control_step_{tag}",
+    )  # fmt: skip
+    nx = _actuator_states(actuator, m)
+    if sensing == "encoders":
+        nx += m
+    dims = {"_N": int(pspec.n), "_M": m, "_NX": nx}
+
+    def jit(fn, bindings=None):
+        if bindings is None:
+            return _COMPILER.jit(fn)
+        return _COMPILER.jit(fn, bindings, qualname=f"{fn.__name__}_{tag}")
+
+    rates = _rates_function(pspec.accel, pspec.wheel_speeds, actuator, jit, sensing, m)
+    sense = {**dims, "_X0": _actuator_states(actuator, m)}
+    sense["track"] = jit(_sensors.track, sense)
+    if sensing == "encoders":
+        sense["_from_wheels"] = jit(nspec.from_wheel_speeds)
+    measure = jit(measure, sense)
+    accel = _COMPILER.jit(_loop.accel_with_disturbance, {"_rates": rates, **dims},
+                          qualname=f"accel_with_disturbance_{tag}")  # fmt: skip
+    rk4 = _COMPILER.jit(_loop.rk4_period, {"accel_with_disturbance": accel, **dims},
+                        qualname=f"rk4_period_{tag}")  # fmt: skip
+    saturate = _COMPILER.jit(_loop.saturate, dims, qualname=f"saturate_{tag}")
+    size = _loop.work_size(int(pspec.n), m, nx)
+    workspace = (_stack_workspace(size) if size <= _STACK_WORK_MAX
+                 else _COMPILER.jit(_loop.python_workspace))  # fmt: skip
+    kernel = _COMPILER.jit(_loop.run_loop, {"_control": step, "rk4_period": rk4,
+                                            "saturate": saturate, "_workspace": workspace,
+                                            "_SENSING": sensing != "ideal",
+                                            "_measure": measure, **dims},
+                           qualname=f"run_loop_{tag}", inline="never", cache=True)  # fmt: skip
+    _KERNELS[key] = kernel
+    return kernel
 
 
 def _actuator_states(actuator: str, m: int) -> int:
