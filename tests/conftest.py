@@ -11,3 +11,10 @@ the suite that sets the variable itself keeps its value.
 import os
 
 os.environ.setdefault("OMNIROBOT_JIT_INLINE", "never")
+
+# the policy on skips: on CI (OMNIROBOT_CI set) a skipped test fails the run
+from ci_policy import (  # noqa: E402, F401
+    pytest_runtest_logreport,
+    pytest_sessionfinish,
+    pytest_terminal_summary,
+)

@@ -7,17 +7,14 @@ import subprocess
 import sys
 from dataclasses import replace
 
+import matplotlib.image as mpimg
 import numpy as np
 import pytest
+from matplotlib.figure import Figure
 
-matplotlib = pytest.importorskip("matplotlib")
-
-import matplotlib.image as mpimg  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-
-import omnirobot as o  # noqa: E402
-from omnirobot import io as _io  # noqa: E402
-from omnirobot.figures import plotting  # noqa: E402
+import omnirobot as o
+from omnirobot import io as _io
+from omnirobot.figures import plotting
 from omnirobot.figures.plotting import (  # noqa: E402
     MAX_DRAW_POINTS,
     plot_comparison,

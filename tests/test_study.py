@@ -474,7 +474,8 @@ def test_processes_backend_gives_the_same_table(reference, tmp_path):
 def test_dask_local_cluster_gives_the_same_table_and_survives_a_lost_worker(
     reference, tmp_path, monkeypatch
 ):
-    pytest.importorskip("dask.distributed")
+    import dask.distributed  # noqa: F401 - in the test extra: missing is a failure, not a skip
+
     out_ref, _ = reference
     flag = tmp_path / "crash-once"
     monkeypatch.setattr("omnirobot.experiments.study._worker_chunk", crash_once(flag))
