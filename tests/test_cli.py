@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 import omnirobot
 from omnirobot.analysis.metrics import compute_metrics
-from omnirobot.cli.app import app
+from omnirobot.cli.app import app, main
 from omnirobot.experiments.config import RunConfig, validate_config
 from omnirobot.io import read_run, write_run
 
@@ -226,9 +226,41 @@ def test_bad_toml_error_names_the_line(tmp_path):
 def test_unknown_option_is_a_usage_error(tmp_path):
     proc = cli("run", "--bogus", "--out", str(tmp_path / "out"))
     assert proc.returncode == 2
-    assert "--bogus" in proc.stderr
-    assert "Traceback" not in proc.stderr
+    # one line naming the option and where the help is, no box, no traceback
+    assert proc.stderr.splitlines() == [
+        "error: No such option: --bogus (Possible options: --out) (see 'omnirobot run --help')"
+    ]
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["run", "--duration"], ["--duration", "requires an argument"]),
+        (["run", "extra"], ["unexpected extra argument", "extra"]),
+        (["study"], ["Missing argument"]),
+        (["run", "--workers", "2"], ["No such option: --workers"]),
+        (["nosuchcommand"], ["No such command", "nosuchcommand"]),
+        (["compare", "x", "--n-boot", "many"], ["--n-boot", "many"]),
+    ],
+)
+def test_every_usage_error_is_one_line_and_exit_2(args, words, capsys, tmp_path, monkeypatch):
+    """What the argument parser catches (the console script's ``main``, in-process)."""
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_:
+        main(args)
+    assert exit_.value.code == 2
+    out, err = capsys.readouterr()
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert all(w in lines[0] for w in words), lines[0]
+    assert out == "" and list(tmp_path.iterdir()) == []
+
+
+def test_exit_codes_are_in_the_help():
+    res = runner.invoke(app, ["--help"])
+    text = " ".join(res.output.split())
+    assert "0 done" in text and "2 a mistake in the input" in text and "130 interrupted" in text
 
 
 def test_divergence_exits_1_and_writes_nothing(tmp_path):

@@ -34,7 +34,9 @@ app = typer.Typer(
     name="omnirobot",
     help="Simulate, compare and tune trajectory-tracking controllers (SMC, RBF-adaptive "
     "SMC, super-twisting SMC, computed torque, and plug-ins) of omnidirectional mobile "
-    "robots.",
+    "robots.\n\nExit codes: 0 done; 1 a run diverged, results could not be written, or a "
+    "study is unfinished (run it again to resume); 2 a mistake in the input (one line "
+    "naming it; nothing written); 130 interrupted.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -1235,9 +1237,38 @@ def compare(
     typer.echo(f"wrote {len(files)} files to {out_dir} ({out_dir / 'comparison.md'})")
 
 
-def main() -> None:
-    """Entry point of the ``omnirobot`` console script."""
-    app(prog_name="omnirobot")
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``omnirobot`` console script.
+
+    Every mistake on the command line (an unknown option, a missing value, an extra
+    argument, a value the option's type refuses) is one line on stderr, ``error: ...
+    (see 'omnirobot CMD --help')``, and exit code 2, as the configuration's errors are.
+    Exit codes (also in ``omnirobot --help``): 0 done; 1 a run diverged, results could not
+    be written, or a study is unfinished; 2 a mistake in the input (nothing written); 130
+    interrupted.
+    """
+    try:
+        code = app(prog_name="omnirobot", args=argv, standalone_mode=False)
+    except typer.Abort:
+        typer.echo("interrupted", err=True)
+        sys.exit(130)
+    except Exception as exc:
+        # click's exceptions, by name: typer vendors its own copy of click
+        kinds = {cls.__name__ for cls in type(exc).__mro__}
+        if "NoArgsIsHelpError" in kinds:
+            exc.show()  # 'omnirobot' alone, or a group without its command: the help
+            sys.exit(exc.exit_code)
+        if "UsageError" in kinds:
+            ctx = getattr(exc, "ctx", None)
+            where = ctx.command_path if ctx is not None else "omnirobot"
+            typer.echo(f"error: {one_line(exc.format_message())} (see '{where} --help')",
+                       err=True)  # fmt: skip
+            sys.exit(2)
+        if "ClickException" in kinds:
+            typer.echo("error: " + one_line(exc.format_message()), err=True)
+            sys.exit(exc.exit_code)
+        raise
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":
