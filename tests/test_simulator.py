@@ -225,3 +225,26 @@ def test_adaptation_lowers_tracking_error_under_model_error():
         # measured ratios 0.36-0.51 (seed 0); 0.8 leaves room for other noise draws yet
         # fails if the law does nothing (ratio ~1) or hurts
         assert out["asmc-rbf"] < 0.8 * out["smc"], (ref, out)
+
+
+@pytest.mark.parametrize("duration, dt", [(1.0, 0.6), (0.01, 0.003), (2.5, 1.0)])
+def test_a_duration_that_is_not_whole_periods_is_refused(duration, dt):
+    """The loop samples up to t_N = T exactly: 1 s at 0.6 s once ran to 1.2 s while the
+    configuration said 1 s (docs/conventions.md §3)."""
+    from omnirobot.errors import ConfigError
+    from omnirobot.experiments.config import validate_config
+
+    with pytest.raises(ValueError, match=r"^simulation\.duration: must be a whole number"):
+        o.simulate(o.OmniRobot(), o.SlidingModeController(), o.CurveReference(),
+                   duration=duration, dt=dt)  # fmt: skip
+    with pytest.raises(ConfigError, match=r"^simulation\.duration: must be a whole number"):
+        validate_config({"simulation": {"duration": duration, "dt": dt}})
+
+
+def test_decimal_durations_are_whole_periods_and_end_at_the_duration():
+    # 10 s at 1 ms is 10000.000000000002 periods in binary: within the 1e-9 tolerance
+    for duration, dt in [(10.0, 1e-3), (0.3, 0.1), (2.0, 5e-4)]:
+        r = o.simulate(o.OmniRobot(), o.SlidingModeController(), o.CurveReference(),
+                       duration=duration, dt=dt)  # fmt: skip
+        assert len(r.t) == round(duration / dt) + 1
+        assert r.t[-1] == pytest.approx(duration, rel=1e-12)

@@ -861,8 +861,33 @@ def _over(metrics: dict[str, Any] | None) -> bool:
     return bool(phys.get("over_limit") or phys.get("over_supply"))
 
 
+class _LineProgress:
+    """Progress as plain lines on stderr when it is not a terminal (a log, CI, ``make``
+    piped): ``simulations: 40 of 80 (12 s)``, at most one line per ``every`` seconds
+    per task, and always its last one."""
+
+    def __init__(self, enabled: bool, every: float = 10.0) -> None:
+        import time
+
+        self.enabled, self.every, self.clock = enabled, every, time.monotonic
+        self.start = self.clock()
+        self.last: dict[str, float] = {}
+
+    def __call__(self, name: str, done: int, total: int) -> None:
+        if not self.enabled or total <= 0:
+            return
+        now = self.clock()
+        if done < total and now - self.last.get(name, self.start) < self.every:
+            return
+        if done >= total and self.last.get(name) == float("inf"):
+            return  # its last line is out
+        self.last[name] = float("inf") if done >= total else now
+        typer.echo(f"{name}: {done} of {total} ({now - self.start:.0f} s)", err=True)
+
+
 def _run_with_progress(run_experiment, exp, out_dir: Path, workers: int | None):
-    """``run_experiment`` with a rich progress bar on stderr (when it is a terminal)."""
+    """``run_experiment`` with a rich progress bar on stderr (when it is a terminal;
+    else progress lines, :class:`_LineProgress`)."""
     from rich.console import Console
     from rich.progress import (
         BarColumn,
@@ -891,8 +916,12 @@ def _run_with_progress(run_experiment, exp, out_dir: Path, workers: int | None):
             ),
         }
 
+        lines = _LineProgress(not console.is_terminal)
+        names = {"runs": "simulations", "files": "figures and files" if figures else "run files"}
+
         def progress(task: str, done: int, total: int) -> None:
             bar.update(tasks[task], completed=done, total=total)
+            lines(names[task], done, total)
 
         return run_experiment(exp, out_dir, workers=workers, progress=progress, argv=sys.argv)
 
@@ -1094,7 +1123,8 @@ def _short_value(v: Any) -> str:
 
 
 def _study_with_progress(run_study, spec, out_dir: Path, backend, fresh: bool, chunk_size):
-    """``run_study`` with a rich progress bar and an ETA on stderr (when it is a terminal)."""
+    """``run_study`` with a rich progress bar and an ETA on stderr (when it is a terminal;
+    else progress lines, :class:`_LineProgress`)."""
     from rich.console import Console
     from rich.progress import (
         BarColumn,
@@ -1118,9 +1148,11 @@ def _study_with_progress(run_study, spec, out_dir: Path, backend, fresh: bool, c
     )
     with Progress(*columns, console=console, disable=not console.is_terminal) as bar:
         task = bar.add_task(f"{spec.name} runs", total=len(spec.runs))
+        lines = _LineProgress(not console.is_terminal)
 
         def progress(done: int, total: int) -> None:
             bar.update(task, completed=done, total=total)
+            lines(f"{spec.name} runs", done, total)
 
         return run_study(
             spec, out_dir, backend=backend, fresh=fresh, chunk_size=chunk_size, progress=progress

@@ -605,11 +605,18 @@ class SimulationConfig(Table):
 
     @model_validator(mode="after")
     def _check_dt(self) -> SimulationConfig:
+        from omnirobot.sim.result import whole_periods
+
         if self.dt > self.duration:
             raise ValueError(
                 f"dt: must be <= simulation.duration = {_num(self.duration)} s "
                 f"(got {_num(self.dt)})"
             )
+        try:
+            whole_periods(self.duration, self.dt)
+        except ValueError as exc:
+            # the table's own field, as pydantic's errors of this table are named
+            raise ValueError(str(exc).removeprefix("simulation.")) from None
         return self
 
 

@@ -1,6 +1,6 @@
 """The sampled-data closed loop (docs/conventions.md §3), written once.
 
-At ``t_k = k Ts`` (``k = 0..N``, ``N = round(T / Ts)``):
+At ``t_k = k Ts`` (``k = 0..N``, ``N = T / Ts``, a whole number: sim.result.whole_periods):
 
 1. measure ``q(t_k)``, ``qdot(t_k)`` and add the noise sample ``n_k`` (with the
    sensors of docs/sensors.md: their sample of ``t_k``, and the controller reads the

@@ -276,6 +276,30 @@ def check_vector(name: str, value, n: int = 3) -> np.ndarray:
     return arr
 
 
+#: how far ``T / Ts`` may be from a whole number (relative): decimal durations and
+#: periods (10 s at 1 ms is 10000.000000000002 periods in binary floating point) pass,
+#: 1 s at 0.6 s (1.667 periods) does not
+PERIODS_RTOL = 1e-9
+
+
+def whole_periods(duration: float, dt: float) -> int:
+    """``N = T / Ts``, the number of control periods of a run, which must be a whole
+    number (up to :data:`PERIODS_RTOL`): the loop samples ``t_k = k Ts`` up to
+    ``t_N = T`` exactly (docs/conventions.md §3), so a run never ends elsewhere than
+    the recorded duration says.  ``ValueError`` naming ``simulation.duration``
+    otherwise."""
+    ratio = duration / dt
+    n = round(ratio)
+    if n < 1 or abs(ratio - n) > PERIODS_RTOL * ratio:
+        lo, hi = max(math.floor(ratio), 1) * dt, math.ceil(ratio) * dt
+        raise ValueError(
+            f"simulation.duration: must be a whole number of control periods "
+            f"(simulation.dt = {dt:g} s), got {duration:g} s = {ratio:.4g} periods; "
+            f"e.g. {lo:.6g} or {hi:.6g} s"
+        )
+    return int(n)
+
+
 def check_timing(duration: float, dt: float, substeps: int) -> int:
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"simulation.duration: must be > 0 (s), got {duration!r}")
@@ -283,7 +307,7 @@ def check_timing(duration: float, dt: float, substeps: int) -> int:
         raise ValueError(f"simulation.dt: must be > 0 and <= duration (s), got {dt!r}")
     if int(substeps) != substeps or substeps < 1:
         raise ValueError(f"simulation.substeps: must be an integer >= 1, got {substeps!r}")
-    return int(round(duration / dt))
+    return whole_periods(duration, dt)
 
 
 def run_record(

@@ -45,7 +45,8 @@ def simulate(
     reference : Reference
         The reference trajectory.
     duration : float
-        Run length ``T`` (s); ``N = round(T / dt)`` periods.
+        Run length ``T`` (s), a whole number ``N = T / dt`` of periods (up to 1e-9
+        relative; ``ValueError`` naming ``simulation.duration`` otherwise).
     dt : float
         Controller period ``Ts`` (s).
     substeps : int
