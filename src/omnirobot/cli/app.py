@@ -10,6 +10,8 @@
     a study (many runs over axes of parameters and seeds) into a result table;
 ``omnirobot compare``
     paired statistics of two controllers of a study, sentences and figures;
+``omnirobot animate``
+    an MP4 or GIF of runs written by ``omnirobot run --out`` (docs/animation.md);
 ``omnirobot --version``.
 
 Bad input (an invalid value, an unknown name or key, a malformed ``--set``, a bad
@@ -1233,6 +1235,146 @@ def compare(
             err=True,
         )
     typer.echo(f"wrote {len(files)} files to {out_dir} ({out_dir / 'comparison.md'})")
+
+
+# ---------------------------------------------------------------------------
+# omnirobot animate
+# ---------------------------------------------------------------------------
+
+
+def _real_option(option: str, text: str, allowed: str, ok) -> float:
+    """``text`` as a number that passes ``ok``, else the one-line error naming ``option``."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and ok(value)):
+        raise _fail(f"{option}: must be {allowed} (got {text!r})")
+    return value
+
+
+@app.command()
+def animate(
+    run_dirs: Annotated[
+        list[str],
+        typer.Argument(
+            metavar="RUN_DIR...",
+            help="Run folders written by omnirobot run --out DIR (config.json and "
+            "timeseries.csv or .npz); several are drawn together.",
+        ),
+    ],
+    out: Annotated[
+        str | None,
+        typer.Option(
+            "--out",
+            metavar="FILE",
+            help="The animation: FILE.mp4 (H.264, through the ffmpeg of imageio-ffmpeg) or "
+            "FILE.gif (Pillow); a sidecar FILE.mp4.json records what produced it.",
+        ),
+    ] = None,
+    speed: Annotated[
+        str | None,
+        typer.Option(
+            "--speed",
+            metavar="S",
+            help="Simulated seconds per second of video, > 0 (default 1: real time).",
+        ),
+    ] = None,
+    fps: Annotated[
+        str | None,
+        typer.Option("--fps", metavar="F", help="Frames per second, in [1, 60] (default 25)."),
+    ] = None,
+    layout: Annotated[
+        str,
+        typer.Option(
+            "--layout",
+            metavar="LAYOUT",
+            help="Several runs: overlay (one axes, a legend) or side (side by side, one "
+            "axes per run, the same limits).",
+        ),
+    ] = "overlay",
+    u_scale: Annotated[
+        str | None,
+        typer.Option(
+            "--u-scale",
+            metavar="V",
+            help="Voltage at the ends of the wheels' colour map, > 0 (default: the input "
+            "limit if every run has one, else the largest peak |u|).",
+        ),
+    ] = None,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace FILE (and its sidecar) if it exists.")
+    ] = False,
+) -> None:
+    """Animate runs: the robot to scale on its path, the reference, the
+    tracking error, each wheel's voltage as a colour, a time stamp.
+
+    Frame j shows the simulated time j*S/F (each run's sample nearest to
+    it); the animation has floor(T*F/S) + 1 frames, T the longest run's
+    length, at most 20000. Nothing is simulated again: the robot comes from
+    config.json, the poses and voltages from the time series.
+    See docs/animation.md. Exit codes: 0 written, 1 the file could not be
+    written, 2 bad input.
+    """
+    from omnirobot.figures import animation as an
+
+    if out is None:
+        raise _fail("--out: missing; give the output file, e.g. --out run.mp4 or --out run.gif")
+    path = Path(out)
+    if path.suffix.lower() not in an.FORMATS:
+        raise _fail(
+            f"--out: the suffix must be one of {', '.join(an.FORMATS)} "
+            f"(got {path.suffix or 'none'!r} in {out!r})"
+        )
+    lo, hi = an.FPS_RANGE
+    rate: dict[str, float] = {}
+    if fps is not None:
+        rate["fps"] = _real_option("--fps", fps, f"a number in [{lo:g}, {hi:g}]",
+                                   lambda v: lo <= v <= hi)  # fmt: skip
+    if speed is not None:
+        rate["speed"] = _real_option("--speed", speed, "a number > 0 (1: real time)",
+                                     lambda v: v > 0)  # fmt: skip
+    if u_scale is not None:
+        rate["u_scale"] = _real_option("--u-scale", u_scale, "a number > 0 (V)", lambda v: v > 0)
+    if layout not in an.LAYOUTS:
+        raise _fail(f"--layout: must be one of {', '.join(an.LAYOUTS)} (got {layout!r})")
+    sidecar = path.with_name(path.name + ".json")
+    for p in (path, sidecar):
+        if p.exists() and p.is_dir():
+            raise _fail(f"--out: {p} is a folder; give a file name")
+        if p.exists() and not overwrite:
+            raise _fail(f"--out: {p} exists; pass --overwrite to replace it")
+    if path.suffix.lower() == ".mp4":
+        try:
+            import imageio_ffmpeg  # noqa: F401
+        except ModuleNotFoundError:
+            raise _fail(
+                "--out: MP4 needs the package imageio-ffmpeg (pip install "
+                "'omnirobot[animate]'); or write a .gif"
+            ) from None
+    runs = []
+    for folder in run_dirs:
+        try:
+            runs.append(an.animation_run(folder))
+        except ValueError as exc:
+            raise _fail(f"RUN_DIR: {exc}") from None
+    try:
+        anim = an.animate(runs, layout=layout, **rate)
+    except ValueError as exc:
+        message = str(exc)
+        if message.startswith("fps, speed:"):
+            message = "--fps, --speed:" + message[len("fps, speed:") :]
+        raise _fail(message) from None
+    try:
+        files = an.save_animation(anim, path, overwrite=overwrite)
+    except OSError as exc:
+        raise _fail(f"cannot write {path}: {exc.strerror or exc}", code=1) from None
+    except Exception as exc:  # ffmpeg failing (matplotlib raises CalledProcessError)
+        raise _fail(f"cannot write {path}: {exc}", code=1) from None
+    typer.echo(
+        f"wrote {files[0]} ({anim.n_frames} frames, {anim.size[0]}x{anim.size[1]} px, "
+        f"{anim.fps:g} fps, speed {anim.speed:g}) and {files[1].name}"
+    )
 
 
 def main() -> None:

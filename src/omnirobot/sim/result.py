@@ -256,6 +256,13 @@ class SimulationResult:
 
         return plot_result(self, **kwargs)
 
+    def animate(self, **kwargs):
+        """The robot moving on its path (a matplotlib animation, shown in a notebook):
+        :func:`omnirobot.figures.animation.animate` of this run (docs/animation.md)."""
+        from omnirobot.figures.animation import animate
+
+        return animate(self, **kwargs)
+
 
 def _input_unit(plant_type: Any) -> str | None:
     """The input unit of a registered plant type (None: not a registered plant)."""
