@@ -1365,6 +1365,11 @@ def animate(
         if message.startswith("fps, speed:"):
             message = "--fps, --speed:" + message[len("fps, speed:") :]
         raise _fail(message) from None
+    if path.suffix.lower() == ".gif" and anim.n_frames > an.MAX_GIF_FRAMES:
+        raise _fail(
+            f"--fps, --speed: a GIF holds at most {an.MAX_GIF_FRAMES} frames, this one would "
+            f"have {anim.n_frames}; raise --speed, lower --fps or write an .mp4"
+        )
     try:
         files = an.save_animation(anim, path, overwrite=overwrite)
     except OSError as exc:

@@ -36,7 +36,7 @@ from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Polygon
+from matplotlib.patches import Circle, Polygon
 
 from omnirobot._version import __version__
 from omnirobot.figures.plotting import PALETTE
@@ -73,6 +73,8 @@ FPS_RANGE = (1.0, 60.0)
 MAX_FRAMES = 20000
 #: the largest number of frames of a GIF (Pillow holds every frame in memory)
 MAX_GIF_FRAMES = 1500
+#: the steps of the colour map kept exactly in a GIF's palette
+GIF_MAP_COLOURS = 64
 #: the quality of the MP4 encoding (imageio-ffmpeg's scale 0-10, 10 the best)
 MP4_QUALITY = 8
 #: the layouts of several runs: one axes (overlay) or one axes per run (side)
@@ -86,6 +88,7 @@ _MARGINS = (62, 96, 70, 34)
 _PANEL = 420  # px, the size of one axes of the default figure
 _GAP = 18  # px between the axes of the side-by-side layout
 _PAD = 0.05  # the view's margin, relative to the larger span of the paths
+_DOT = 3.0  # px, the radius of the dot at the body centre
 
 
 @dataclass(frozen=True)
@@ -346,6 +349,7 @@ class RobotAnimation(FuncAnimation):
     _axes_of: list[Any]
     _moving: list[Any]
     _update: Any
+    _colours: list[str]
 
     @property
     def figure(self) -> Figure:
@@ -395,6 +399,14 @@ class RobotAnimation(FuncAnimation):
         if not isinstance(canvas, FigureCanvasAgg):
             canvas = FigureCanvasAgg(fig)
         moving = self._moving
+
+        def order(a: Any) -> tuple[int, int, float]:
+            # as Figure.draw: every axes (in the figure's order) with its children by
+            # zorder, then the figure's own artists
+            if a.axes is None:
+                return (1, 0, a.get_zorder())
+            return (0, fig.axes.index(a.axes), a.get_zorder())
+
         for a in moving:
             a.set_animated(True)
         try:
@@ -403,7 +415,7 @@ class RobotAnimation(FuncAnimation):
             for j in range(self.n_frames) if frames is None else frames:
                 canvas.restore_region(background)
                 self._update(int(j))
-                for a in sorted(moving, key=lambda a: a.get_zorder()):
+                for a in sorted(moving, key=order):
                     fig.draw_artist(a)
                 yield np.asarray(canvas.buffer_rgba())[..., :3].copy()
         finally:
@@ -524,6 +536,7 @@ def animate(
             f"{left + right + n_panels * 40 + (n_panels - 1) * _GAP} x {bottom + top + 40} px"
         )
     xlim, ylim = _fit_aspect(_limits(runs, reach), (box_w, box_h))
+    px_per_m = box_w / (xlim[1] - xlim[0])
 
     limits = [r.u_limit for r in runs]
     if u_scale is not None:
@@ -606,13 +619,17 @@ def animate(
         rollers = LineCollection(list(shape.rollers), colors="0.2", linewidths=0.5, zorder=11)
         ax.add_collection(rollers)
         dot = centre_color or colour
-        (centre,) = ax.plot([], [], marker="o", markersize=5, color=dot, mec=dot,
-                            linestyle="none", zorder=12)  # fmt: skip
+        # a circle patch, not a marker: Agg puts markers on whole pixels, a patch at
+        # its exact position
+        centre = Circle(tuple(run.q[0, :2]), radius=_DOT / px_per_m, facecolor=dot,
+                        edgecolor="none", zorder=12)  # fmt: skip
+        ax.add_patch(centre)
         label_y = 1 - (8 + 14 * (i if layout == "overlay" else 0)) / box_h
         err_text = ax.text(0.015, label_y, "", transform=ax.transAxes, fontsize=8,
                            va="top", ha="left", color=colour, zorder=13,
                            bbox={"facecolor": "white", "alpha": 0.75, "edgecolor": "none",
                                  "pad": 1.5})  # fmt: skip
+        err_text.set_clip_on(True)  # within its axes, never over the colour bar
         handles.append(Line2D([], [], color=colour, linewidth=1.3, label=run.label))
         artists.append({
             "ax": ax, "path": path, "err": err, "ref_pt": ref_pt, "body": body,
@@ -641,12 +658,12 @@ def animate(
             a["wheels"].set_verts(list(placed.wheels))
             a["wheels"].set_array(run.u[k])
             a["rollers"].set_segments(list(placed.rollers))
-            a["centre"].set_data([run.q[k, 0]], [run.q[k, 1]])
+            a["centre"].set_center((run.q[k, 0], run.q[k, 1]))
             e = run.q[k] - run.q_ref[k]
             prefix = f"{run.label}: " if layout == "overlay" else ""
             a["err_text"].set_text(
-                f"{prefix}|e| = {1000.0 * math.hypot(e[0], e[1]):.1f} mm, "
-                f"e_phi = {math.degrees(e[2]):.2f} deg"
+                f"{prefix}|e| {1000.0 * math.hypot(e[0], e[1]):.1f} mm, "
+                f"e_\u03c6 {math.degrees(e[2]):.2f}\u00b0"
             )
             changed.extend(v for key, v in a.items() if key != "ax")
         return changed
@@ -664,6 +681,9 @@ def animate(
     anim.size = (width, height)
     anim._axes_of = [axes[i if layout == "side" else 0] for i in range(len(runs))]
     anim._update = draw
+    anim._colours = [PALETTE[i % len(PALETTE)] for i in range(len(runs))] + (
+        [centre_color] if centre_color else []
+    )
     anim._moving = draw(0)
     return anim
 
@@ -724,12 +744,36 @@ def _write_mp4(anim: RobotAnimation, path: Path, comment: str) -> None:
         writer.close()
 
 
+def _gif_palette(anim: RobotAnimation):
+    """One palette of 256 colours for every frame of a GIF (docs/animation.md §3): the
+    colours the drawing uses exactly (white, black, the runs' colours, the centre dots,
+    :data:`GIF_MAP_COLOURS` steps of the colour map), the rest chosen by median cut from
+    the first, middle and last frames (the blends of antialiasing and transparency)."""
+    from matplotlib import colormaps
+    from matplotlib.colors import to_rgb
+    from PIL import Image
+
+    exact = [(1.0, 1.0, 1.0), (0.0, 0.0, 0.0), *(to_rgb(c) for c in anim._colours)]
+    exact += [tuple(c[:3]) for c in colormaps[COLORMAP](np.linspace(0, 1, GIF_MAP_COLOURS))]
+    reserved = list(dict.fromkeys(tuple(int(round(255 * v)) for v in c) for c in exact))
+    n = anim.n_frames
+    sample = np.vstack([anim.frame_rgb(j) for j in sorted({0, n // 2, n - 1})])
+    rest = Image.fromarray(sample).quantize(
+        colors=256 - len(reserved), method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE
+    )
+    extra = rest.getpalette()[: 3 * (256 - len(reserved))]
+    flat = [v for c in reserved for v in c] + extra
+    palette = Image.new("P", (1, 1))
+    palette.putpalette(flat + [0] * (768 - len(flat)))
+    return palette
+
+
 def _write_gif(anim: RobotAnimation, path: Path, comment: str) -> None:
     from PIL import Image
 
-    # each frame with its own adaptive palette of 256 colours, no dithering
+    palette = _gif_palette(anim)
     frames = [
-        Image.fromarray(rgb).convert("P", palette=Image.Palette.ADAPTIVE, colors=256)
+        Image.fromarray(rgb).quantize(palette=palette, dither=Image.Dither.NONE)
         for rgb in anim.iter_rgb()
     ]
     frames[0].save(
@@ -754,7 +798,8 @@ def save_animation(
 
     MP4: H.264 (``yuv420p``, ``imageio-ffmpeg`` quality :data:`MP4_QUALITY`) through the
     ffmpeg binary of ``imageio-ffmpeg``, the provenance in the file's ``comment`` tag.
-    GIF: Pillow (no ffmpeg), looping, an adaptive palette per frame, the provenance in
+    GIF: Pillow (no ffmpeg), looping, one palette of 256 colours (the drawing's own
+    colours exactly, :func:`_gif_palette`), no dithering, the provenance in
     the GIF comment; GIF frame delays are whole hundredths of a second, so players round
     ``1/fps``; at most :data:`MAX_GIF_FRAMES` frames (Pillow holds them all in memory).
     The sidecar ``PATH.json`` holds the full record (docs/animation.md §4).  The file is
