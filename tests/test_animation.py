@@ -265,6 +265,20 @@ def test_cli_writes_gif_and_sidecar(folders, tmp_path):
     assert CliRunner().invoke(app, [*args, "--overwrite"]).exit_code == 0
 
 
+def test_cli_frame_png_is_the_rendered_frame(folders, tmp_path):
+    out = tmp_path / "frame.png"
+    args = ["animate", str(folders / "mecanum"), "--out", str(out), "--frame", "0.5"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.stderr
+    anim = an.animate([folders / "mecanum"])
+    j = an.frame_at(anim, 0.5)
+    assert j == 12 and "frame 12 at t = 0.48 s" in result.stdout  # 0.48 and 0.52: the first
+    with Image.open(out) as png:
+        assert png.text["Software"] == f"omnirobot {__version__}"
+        np.testing.assert_array_equal(np.asarray(png.convert("RGB")), anim.frame_rgb(j))
+    assert json.loads((tmp_path / "frame.png.json").read_text())["frame"] == j
+
+
 def _bad_cases(folders: Path, tmp: Path):
     run = str(folders / "omni3")
     (tmp / "taken.mp4").write_bytes(b"")
@@ -273,6 +287,10 @@ def _bad_cases(folders: Path, tmp: Path):
     return [
         ([run], "--out: missing"),
         ([run, "--out", str(tmp / "x.avi")], "--out: the suffix must be one of .mp4, .gif"),
+        ([run, "--out", str(tmp / "x.png")], "--out: the suffix must be one of .mp4, .gif"),
+        ([run, "--out", gif, "--frame", "0.5"], "--out: with --frame the suffix must be .png"),
+        ([run, "--out", str(tmp / "x.png"), "--frame", "-1"], "--frame: must be a time >= 0"),
+        ([run, "--out", str(tmp / "x.png"), "--frame", "2"], "--frame: the time must be in [0, 1]"),
         ([run, "--out", str(tmp / "x")], "--out: the suffix must be one of .mp4, .gif"),
         ([run, "--out", gif, "--speed", "0"], "--speed: must be a number > 0"),
         ([run, "--out", gif, "--speed", "fast"], "--speed: must be a number > 0"),

@@ -1269,7 +1269,17 @@ def animate(
             "--out",
             metavar="FILE",
             help="The animation: FILE.mp4 (H.264, through the ffmpeg of imageio-ffmpeg) or "
-            "FILE.gif (Pillow); a sidecar FILE.mp4.json records what produced it.",
+            "FILE.gif (Pillow); with --frame, FILE.png. A sidecar FILE.mp4.json records "
+            "what produced it.",
+        ),
+    ] = None,
+    frame: Annotated[
+        str | None,
+        typer.Option(
+            "--frame",
+            metavar="T",
+            help="Write only the frame showing the simulated time T (s from the start), "
+            "as FILE.png.",
         ),
     ] = None,
     speed: Annotated[
@@ -1321,11 +1331,17 @@ def animate(
     if out is None:
         raise _fail("--out: missing; give the output file, e.g. --out run.mp4 or --out run.gif")
     path = Path(out)
-    if path.suffix.lower() not in an.FORMATS:
+    suffix = path.suffix.lower()
+    if frame is not None and suffix != ".png":
+        raise _fail(f"--out: with --frame the suffix must be .png (got {out!r})")
+    if frame is None and suffix not in an.FORMATS:
         raise _fail(
-            f"--out: the suffix must be one of {', '.join(an.FORMATS)} "
+            f"--out: the suffix must be one of {', '.join(an.FORMATS)}, or .png with --frame "
             f"(got {path.suffix or 'none'!r} in {out!r})"
         )
+    frame_time = None
+    if frame is not None:
+        frame_time = _real_option("--frame", frame, "a time >= 0 in s", lambda v: v >= 0)
     lo, hi = an.FPS_RANGE
     rate: dict[str, float] = {}
     if fps is not None:
@@ -1344,7 +1360,7 @@ def animate(
             raise _fail(f"--out: {p} is a folder; give a file name")
         if p.exists() and not overwrite:
             raise _fail(f"--out: {p} exists; pass --overwrite to replace it")
-    if path.suffix.lower() == ".mp4":
+    if suffix == ".mp4":
         try:
             import imageio_ffmpeg  # noqa: F401
         except ModuleNotFoundError:
@@ -1365,7 +1381,21 @@ def animate(
         if message.startswith("fps, speed:"):
             message = "--fps, --speed:" + message[len("fps, speed:") :]
         raise _fail(message) from None
-    if path.suffix.lower() == ".gif" and anim.n_frames > an.MAX_GIF_FRAMES:
+    if frame_time is not None:
+        try:
+            j = an.frame_at(anim, frame_time)
+        except ValueError as exc:
+            raise _fail("--" + str(exc)) from None
+        try:
+            files = an.save_frame(anim, path, frame_time, overwrite=overwrite)
+        except OSError as exc:
+            raise _fail(f"cannot write {path}: {exc.strerror or exc}", code=1) from None
+        typer.echo(
+            f"wrote {files[0]} (frame {j} at t = {anim.times[j] - anim.times[0]:g} s, "
+            f"{anim.size[0]}x{anim.size[1]} px) and {files[1].name}"
+        )
+        return
+    if suffix == ".gif" and anim.n_frames > an.MAX_GIF_FRAMES:
         raise _fail(
             f"--fps, --speed: a GIF holds at most {an.MAX_GIF_FRAMES} frames, this one would "
             f"have {anim.n_frames}; raise --speed, lower --fps or write an .mp4"

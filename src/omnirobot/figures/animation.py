@@ -56,10 +56,12 @@ __all__ = [
     "RobotAnimation",
     "animate",
     "animation_run",
+    "frame_at",
     "frame_count",
     "frame_times",
     "sample_indices",
     "save_animation",
+    "save_frame",
 ]
 
 #: the colour map of the wheel voltages: diverging, blue negative, red positive,
@@ -575,7 +577,7 @@ def animate(
     cax = fig.add_axes(((width - right + 22) / width, bottom / height, 12 / width, box_h / height))
     bar = fig.colorbar(ScalarMappable(norm=norm, cmap=COLORMAP), cax=cax)
     what = {"limit": "input limit", "peak": "peak |u|", "given": "given"}[kind]
-    bar.set_label(f"wheel voltage (V), scale ±{scale:.3g} V ({what})", fontsize=8)
+    bar.set_label(f"wheel voltage (V), scale ±{scale:.4g} V ({what})", fontsize=8)
     bar.ax.tick_params(labelsize=7)
     stamp = fig.text(left / width, 1 - 8 / height, "", fontsize=9, va="top", ha="left")
     speed_text = "real time" if speed == 1.0 else f"speed {speed:g}x"
@@ -685,6 +687,9 @@ def animate(
         [centre_color] if centre_color else []
     )
     anim._moving = draw(0)
+    # frame 0 is set up: no "deleted without rendering" warning for an animation that is
+    # only inspected, or rendered by iter_rgb (which bypasses FuncAnimation's own loop)
+    anim._draw_was_started = True
     return anim
 
 
@@ -785,6 +790,82 @@ def _write_gif(anim: RobotAnimation, path: Path, comment: str) -> None:
         loop=0,
         comment=comment.encode("utf-8"),
     )
+
+
+def frame_at(anim: RobotAnimation, t: float) -> int:
+    """The frame showing the simulated time ``t`` (s from the start of the runs): the
+    frame whose time is nearest to it.
+
+    Raises
+    ------
+    ValueError
+        If ``t`` is not within the animation's time span.
+    """
+    t = float(t)
+    start = float(anim.times[0])
+    end = start + max(r.duration for r in anim.runs)
+    if not (math.isfinite(t) and 0.0 <= t <= end - start):
+        raise ValueError(f"frame: the time must be in [0, {end - start:g}] s, got {t:g}")
+    return int(np.argmin(np.abs(anim.times - (start + t))))
+
+
+def save_frame(
+    anim: RobotAnimation,
+    path: str | os.PathLike[str],
+    t: float,
+    *,
+    overwrite: bool = False,
+    sidecar: bool = True,
+) -> list[Path]:
+    """Write the frame showing the simulated time ``t`` (:func:`frame_at`) as a PNG, with
+    the provenance in its text chunks and a JSON sidecar as :func:`save_animation`.
+
+    Parameters
+    ----------
+    anim : RobotAnimation
+        The animation.
+    path : path
+        ``*.png``.
+    t : float
+        The simulated time (s) from the start of the runs.
+    overwrite, sidecar : bool
+        As in :func:`save_animation`.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The written files.
+    """
+    from PIL import Image, PngImagePlugin
+
+    out = Path(path)
+    if out.suffix.lower() != ".png":
+        raise ValueError(f"out: a single frame is written as .png, got {out.suffix or 'none'!r}")
+    j = frame_at(anim, t)
+    side = out.with_name(out.name + ".json")
+    if not overwrite:
+        for p in (out, side) if sidecar else (out,):
+            if p.exists():
+                raise FileExistsError(f"{p} exists")
+    record = {**_record(anim, out), "frame": j, "frame_time": float(anim.times[j])}
+    info = PngImagePlugin.PngInfo()
+    info.add_text("Software", f"omnirobot {__version__}")
+    sources = "; ".join(f"{r['label']}: {r['source']}" for r in record["runs"])
+    info.add_text("Comment", f"omnirobot animate: frame {j} (t = {anim.times[j]:g} s); "
+                             f"runs {sources}")  # fmt: skip
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.stem}.{os.getpid()}.tmp.png")
+    try:
+        Image.fromarray(anim.frame_rgb(j)).save(tmp, format="PNG", pnginfo=info, optimize=True)
+        os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    written = [out]
+    if sidecar:
+        write_json(side, record)
+        written.append(side)
+    return written
 
 
 def save_animation(
