@@ -141,6 +141,21 @@ def test_body_centre_pixel_in_frames(omni3):
         np.testing.assert_allclose(_centre_of(anim.frame_rgb(j)), want, atol=DOT_TOL)
 
 
+def test_both_engines_give_the_same_frames():
+    import omnirobot as o
+
+    ref = o.make_reference("circle")
+    # the kernel of the omni3 fixture's triple: nothing new to compile
+    runs = [
+        o.simulate(o.OmniRobot(), o.SlidingModeController(), ref, duration=0.3, engine=engine)
+        for engine in ("python", "compiled")
+    ]
+    frames = [list(an.animate(r, fps=10.0, size=SMALL).iter_rgb()) for r in runs]
+    assert len(frames[0]) == 4
+    for a, b in zip(*frames, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_wheel_colours_are_the_voltages(mecanum):
     anim = an.animate(mecanum, fps=FPS, size=SMALL)
     assert anim.scale_kind == "limit" and anim.color_scale == 24.0
