@@ -184,7 +184,9 @@ def animation_run(obj: Any, label: str | None = None) -> AnimationRun:
         try:
             obj = read_run(folder)
         except (FileNotFoundError, ValueError, json.JSONDecodeError) as exc:
-            reason = exc.strerror if isinstance(exc, FileNotFoundError) and exc.strerror else exc
+            reason: Any = exc
+            if isinstance(exc, FileNotFoundError) and exc.filename:
+                reason = f"no {Path(exc.filename).name}"
             raise ValueError(
                 f"{folder}: not a run folder of omnirobot run --out ({reason})"
             ) from None
