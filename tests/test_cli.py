@@ -437,3 +437,20 @@ def test_write_run_npz_round_trip_and_atomicity(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="fmt"):
         write_run(result, tmp_path / "s", fmt="xlsx")
     assert not (tmp_path / "s").exists()
+
+
+def test_run_figures_writes_the_quick_look_figure(tmp_path):
+    out = tmp_path / "out"
+    res = runner.invoke(app, ["run", "--duration", "0.5", "--figures", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(out / "quicklook.png")
+    # a drawn figure, not a blank canvas: its pixels vary
+    assert img.shape[0] > 500 and img.shape[1] > 500 and float(img.std()) > 0.05
+    assert (out / "quicklook.svg").stat().st_size > 10_000
+    bad = runner.invoke(app, ["run", "--duration", "0.5", "--figures"])
+    assert bad.exit_code == 2
+    assert bad.output.strip().splitlines() == [
+        "error: --figures: needs --out DIR (the folder the figure is written to)"
+    ]

@@ -352,6 +352,14 @@ def run(
             "if needed). Without it nothing is written.",
         ),
     ] = None,
+    figures: Annotated[
+        bool,
+        typer.Option(
+            "--figures",
+            help="Also write the quick-look figure (path, errors, voltages, sliding "
+            "variables) as DIR/quicklook.png and .svg (needs --out).",
+        ),
+    ] = False,
     json_output: Annotated[
         bool,
         typer.Option(
@@ -409,6 +417,8 @@ def run(
         if print_config:
             typer.echo(config_to_toml(cfg, comments=True), nl=False)
             raise typer.Exit(0)
+        if figures and out_dir is None:
+            raise _fail("--figures: needs --out DIR (the folder the figure is written to)")
         result = _run_or_fail(run_config, cfg)
     except ConfigError as exc:
         raise _fail(str(exc)) from None
@@ -416,6 +426,8 @@ def run(
     metrics = result.metrics(band=cfg.metrics.band, ss_fraction=cfg.metrics.ss_fraction)
     if out_dir is not None:
         _write_or_fail(result, out_dir, metrics)
+        if figures:
+            _quicklook_or_fail(result, out_dir)
     warning = _physical_warning(metrics.get("physical") or {}, cfg.controller.type)
     if json_output:
         sys.stdout.write(json.dumps(metrics, indent=2) + "\n")
@@ -435,7 +447,8 @@ def run(
     if warning:
         typer.echo(warning, err=True)
     if out_dir is not None:
-        console.print(f"wrote timeseries.csv, metrics.json, config.json to {out_dir}")
+        also = ", quicklook.png/.svg" if figures else ""
+        console.print(f"wrote timeseries.csv, metrics.json, config.json{also} to {out_dir}")
 
 
 def _is_valid(data: dict[str, Any]) -> bool:
@@ -502,6 +515,25 @@ def _run_or_fail(run_config, cfg):
         raise _fail(message, code=1) from None
     except ValueError as exc:  # a value the simulation rejects (named by its message)
         raise _fail(str(exc)) from None
+
+
+def _quicklook_or_fail(result, out_dir: Path) -> None:
+    """``result.plot()`` as ``out_dir/quicklook.png`` and ``.svg`` (``run --figures``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from omnirobot.figures.plotting import save_figure
+
+    fig = result.plot()
+    try:
+        save_figure(fig, out_dir / "quicklook")
+    except OSError as exc:
+        message = f"cannot write the figure to {out_dir}: {exc.strerror or exc}"
+        raise _fail(message, code=1) from None
+    finally:
+        plt.close(fig)
 
 
 def _write_or_fail(result, out_dir: Path, metrics: dict[str, Any]) -> None:
