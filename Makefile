@@ -28,7 +28,7 @@ demo: $(STAMP)
 # the paper's experiments (Tables I-IV, Figs. 4-7, conditions beyond the paper) with a
 # report: results/paper/report.md and report.html
 reproduce: $(STAMP)
-	$(BIN)/omnirobot reproduce paper --out results/paper
+	$(BIN)/omnirobot reproduce paper --out results/paper --overwrite
 
 # engine benchmark (compiled vs Python path vs OpenSMC vs python-control); a few minutes
 bench: $(STAMP)

@@ -51,7 +51,9 @@ def test_run_writes_the_three_files(runs):
     assert proc.stderr.count("\n") == 1, proc.stderr
     assert proc.stderr.startswith("warning: smc needs 1") and "24 V supply" in proc.stderr
     names = sorted(p.name for p in folder.iterdir())
-    assert names == ["config.json", "metrics.json", "timeseries.csv"]  # no temporary files left
+    # no temporary files left; the mark says which command wrote the folder
+    assert names == [".omnirobot.json", "config.json", "metrics.json", "timeseries.csv"]
+    assert json.loads((folder / ".omnirobot.json").read_text())["command"] == "run"
     header = (folder / "timeseries.csv").read_text().splitlines()[0].split(",")
     assert header[: len(FIRST_COLUMNS)] == FIRST_COLUMNS
     assert {"e_x", "s_x", "x_meas", "u1_cmd"} <= set(header)
@@ -227,9 +229,9 @@ def test_unknown_option_is_a_usage_error(tmp_path):
     proc = cli("run", "--bogus", "--out", str(tmp_path / "out"))
     assert proc.returncode == 2
     # one line naming the option and where the help is, no box, no traceback
-    assert proc.stderr.splitlines() == [
-        "error: No such option: --bogus (Possible options: --out) (see 'omnirobot run --help')"
-    ]
+    (line,) = proc.stderr.splitlines()
+    assert line.startswith("error: No such option: --bogus (Possible options: ")
+    assert line.endswith("(see 'omnirobot run --help')")
     assert not (tmp_path / "out").exists()
 
 
@@ -384,7 +386,7 @@ def test_version():
 def test_demo_writes_every_run(tmp_path):
     result = runner.invoke(app, ["demo", "--duration", "0.2", "--out", str(tmp_path)])
     assert result.exit_code == 0, result.output
-    folders = sorted(p.name for p in tmp_path.iterdir())
+    folders = sorted(p.name for p in tmp_path.iterdir() if p.name != ".omnirobot.json")
     expected = sorted(
         f"{r}-{c}" for r in ("circle", "rose", "astroid", "eight") for c in ("smc", "asmc-rbf")
     )
@@ -454,3 +456,32 @@ def test_run_figures_writes_the_quick_look_figure(tmp_path):
     assert bad.output.strip().splitlines() == [
         "error: --figures: needs --out DIR (the folder the figure is written to)"
     ]
+
+
+def test_out_never_overwrites_what_is_not_asked_for(tmp_path):
+    """--out: a folder with files in it is refused unless --overwrite, naming whose the
+    files are; nothing of the user's is touched either way (issue: results and the
+    user's own files were overwritten silently)."""
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep")
+    (mine / "metrics.json").write_text("my own")
+    quick = ["--duration", "0.05"]
+    for cmd in (["run", *quick], ["demo", *quick], ["reproduce", "paper", "--no-figures"]):
+        res = runner.invoke(app, [*cmd, "--out", str(mine)])
+        assert res.exit_code == 2, (cmd, res.output)
+        (line,) = res.output.strip().splitlines()
+        assert line.startswith(f"error: --out: {mine} holds 2 entries that omnirobot did not")
+        assert sorted(p.name for p in mine.iterdir()) == ["metrics.json", "notes.txt"]
+        assert (mine / "metrics.json").read_text() == "my own"
+    out = tmp_path / "run1"
+    assert runner.invoke(app, ["run", *quick, "--out", str(out)]).exit_code == 0
+    again = runner.invoke(app, ["run", *quick, "--out", str(out)])
+    assert again.exit_code == 2
+    assert "holds the results of an earlier 'omnirobot run'" in again.output
+    assert runner.invoke(app, ["run", *quick, "--out", str(out), "--overwrite"]).exit_code == 0
+    # --overwrite into the user's folder replaces only the files of our names
+    res = runner.invoke(app, ["run", *quick, "--out", str(mine), "--overwrite"])
+    assert res.exit_code == 0 and (mine / "notes.txt").read_text() == "keep"
+    empty = runner.invoke(app, ["run", *quick, "--out", ""])
+    assert empty.exit_code == 2 and "--out: empty" in empty.output

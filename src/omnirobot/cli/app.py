@@ -220,10 +220,55 @@ def _console(min_width: int = 80):
 def _check_out(out: str | None) -> Path | None:
     if out is None:
         return None
+    if not out.strip():
+        raise _fail("--out: empty; give a folder, e.g. --out results/run1")
     path = Path(out)
     if path.exists() and not path.is_dir():
         raise _fail(f"--out: {path} exists and is not a folder")
     return path
+
+
+#: the mark a command leaves in the folder it wrote (``--out``): which command, when
+MARK = ".omnirobot.json"
+OVERWRITE_HELP = (
+    "Write into a folder that is not empty: replace the results of an earlier command "
+    "there (without it such a folder is refused, so nothing of yours is overwritten)."
+)
+
+
+def _claim_out(path: Path | None, command: str, overwrite: bool) -> Path | None:
+    """``--out`` before any work: an empty or new folder, or with ``overwrite`` any
+    folder (files of the names the command writes are replaced, nothing else is
+    touched).  A folder with files in it is refused otherwise, naming whose they
+    are: an earlier command's (its mark, :data:`MARK`) or the user's own."""
+    if path is None or overwrite or not path.is_dir():
+        return path
+    try:
+        entries = [p for p in path.iterdir() if p.name != MARK]
+    except OSError as exc:
+        raise _fail(f"--out: cannot read {path}: {exc.strerror or exc}") from None
+    if not entries:
+        return path
+    try:
+        mark = json.loads((path / MARK).read_text())
+        whose = f"the results of an earlier 'omnirobot {mark['command']}'"
+    except (OSError, ValueError, KeyError, TypeError):
+        n = len(entries)
+        whose = f"{n} {'entry' if n == 1 else 'entries'} that omnirobot did not write"
+    raise _fail(f"--out: {path} holds {whose}; add --overwrite to write into it anyway "
+                "(files of the same names are replaced), or choose another folder")  # fmt: skip
+
+
+def _mark_out(path: Path, command: str) -> None:
+    """Leave the mark of ``command`` in ``path`` (after its files are written)."""
+    from omnirobot.experiments.experiment import local_timestamp
+    from omnirobot.io import write_json
+
+    try:
+        write_json(path / MARK, {"command": command, "version": __version__,
+                                 "written": local_timestamp()})  # fmt: skip
+    except OSError:
+        pass  # the results are written; a missing mark only makes the next run ask
 
 
 # ---------------------------------------------------------------------------
@@ -360,6 +405,7 @@ def run(
             "variables) as DIR/quicklook.png and .svg (needs --out).",
         ),
     ] = False,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help=OVERWRITE_HELP)] = False,
     json_output: Annotated[
         bool,
         typer.Option(
@@ -417,6 +463,7 @@ def run(
         if print_config:
             typer.echo(config_to_toml(cfg, comments=True), nl=False)
             raise typer.Exit(0)
+        _claim_out(out_dir, "run", overwrite)
         if figures and out_dir is None:
             raise _fail("--figures: needs --out DIR (the folder the figure is written to)")
         result = _run_or_fail(run_config, cfg)
@@ -428,6 +475,7 @@ def run(
         _write_or_fail(result, out_dir, metrics)
         if figures:
             _quicklook_or_fail(result, out_dir)
+        _mark_out(out_dir, "run")
     warning = _physical_warning(metrics.get("physical") or {}, cfg.controller.type)
     if json_output:
         sys.stdout.write(json.dumps(metrics, indent=2) + "\n")
@@ -571,6 +619,7 @@ def demo(
             help="Print a JSON list of {reference, controller, metrics} instead of the table.",
         ),
     ] = False,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help=OVERWRITE_HELP)] = False,
 ) -> None:
     """Compare SMC and RBF-adaptive SMC on the circle, rose, astroid and eight.
 
@@ -597,7 +646,7 @@ def demo(
         ]  # fmt: skip
     except ConfigError as exc:
         raise _fail(str(exc)) from None
-    out_root = _check_out(out)
+    out_root = _claim_out(_check_out(out), "demo", overwrite)
 
     rows = []
     show_progress = sys.stderr.isatty() and not json_output
@@ -609,6 +658,8 @@ def demo(
         if out_root is not None:
             _write_or_fail(result, out_root / f"{ref}-{ctrl}", metrics)
         rows.append({"reference": ref, "controller": ctrl, "metrics": metrics})
+    if out_root is not None:
+        _mark_out(out_root, "demo")
 
     if json_output:
         sys.stdout.write(json.dumps(rows, indent=2) + "\n")
@@ -820,6 +871,7 @@ def reproduce(
             "NAME_OR_FILE.",
         ),
     ] = False,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help=OVERWRITE_HELP)] = False,
 ) -> None:
     """Run an experiment (default: the paper's) and write tables, figures and a report.
 
@@ -862,7 +914,7 @@ def reproduce(
     if print_config:
         typer.echo(exp.to_toml(), nl=False)
         raise typer.Exit(0)
-    out_dir = _check_out_writable(out)
+    out_dir = _claim_out(_check_out_writable(out), "reproduce", overwrite)
 
     import time
 
@@ -871,6 +923,7 @@ def reproduce(
         result = _run_with_progress(run_experiment, exp, out_dir, workers)
     except OSError as exc:
         raise _fail(f"cannot write results to {out_dir}: {exc.strerror or exc}", code=1) from None
+    _mark_out(out_dir, "reproduce")
     wall = time.perf_counter() - start
     n_runs, n_failed = len(result.records), len(result.failed)
     n_figs = sum(len(paths) for figs in result.figures.values() for paths in figs.values())
