@@ -248,3 +248,25 @@ def test_decimal_durations_are_whole_periods_and_end_at_the_duration():
                        duration=duration, dt=dt)  # fmt: skip
         assert len(r.t) == round(duration / dt) + 1
         assert r.t[-1] == pytest.approx(duration, rel=1e-12)
+
+
+def test_a_run_that_cannot_fit_in_memory_is_refused_before_anything_is_allocated():
+    """--duration 1e6 once tried to allocate about 400 GB: the estimate of
+    sim.result.check_memory refuses it at once, naming simulation.duration."""
+    from omnirobot.sim.result import check_memory
+
+    # 1e9 periods of the omni robot: 2 x 8 x (1e9 + 1) x (13*3 + 4*3 + 15 + 0 + 1) bytes
+    need = check_memory(10**9, 3, 3, 15, 0, available=10**15)
+    assert need == 2 * 8 * (10**9 + 1) * 67
+    with pytest.raises(ValueError, match=r"^simulation\.duration: a run of 1e\+09 periods"):
+        check_memory(10**9, 3, 3, 15, 0, available=64 * 2**30)
+
+    # refused before the reference or the noise of 1e9 rows would be computed: a
+    # reference that is asked for its samples fails the test
+    class Untouchable(o.CurveReference):
+        def evaluate(self, t):
+            raise AssertionError("the reference was evaluated before the memory check")
+
+    with pytest.raises(ValueError, match=r"^simulation\.duration: .* GiB of memory"):
+        o.simulate(o.OmniRobot(), o.AdaptiveRBFSlidingModeController(), Untouchable(),
+                   duration=1e6, noise=o.MeasurementNoise(0.01, 0.01))  # fmt: skip

@@ -64,6 +64,7 @@ from omnirobot.sim.result import (
     MeasurementNoise,
     SimulationDiverged,
     SimulationResult,
+    check_memory,
     check_timing,
     check_vector,
     divergence_message,
@@ -765,6 +766,11 @@ def prepare(
                 f"controller.model: the nominal model has {m_nom} inputs, the plant {m} (the "
                 "controller's model must be of the same platform as the true plant)"
             )
+    try:
+        nz = int(np.size(controller.initial_state()))
+    except Exception:  # noqa: BLE001 - a user's controller: its states are checked later
+        nz = 0
+    check_memory(n_periods, n, m, nz, extra_states(plant, _sensors.sensing_kind(sensors)))
     q0 = check_vector("simulation.q0", q0, n)
     qd0 = check_vector("simulation.qd0", qd0, n)
     scales = noise.scales(n)

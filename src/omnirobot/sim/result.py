@@ -7,6 +7,7 @@ every engine.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -18,6 +19,7 @@ __all__ = [
     "MeasurementNoise",
     "SimulationDiverged",
     "SimulationResult",
+    "check_memory",
     "check_timing",
     "check_vector",
     "divergence_message",
@@ -305,6 +307,40 @@ def whole_periods(duration: float, dt: float) -> int:
             f"e.g. {lo:.6g} or {hi:.6g} s"
         )
     return int(n)
+
+
+def physical_memory() -> int | None:
+    """This machine's physical memory (bytes), or ``None`` where it cannot be read."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, ValueError, OSError):  # pragma: no cover - not POSIX
+        return None
+
+
+def check_memory(n_periods: int, n: int, m: int, nz: int = 0, nx: int = 0,
+                 available: int | None = None) -> int:  # fmt: skip
+    """Refuse, before anything is allocated, a run whose record cannot fit in memory.
+
+    The estimate is what one run holds at once, one float64 per entry per row (``N +
+    1`` rows): the reference and its two derivatives and the time (``3 n + 1``), the
+    noise draws (``3 n``), the record of state, measurement and sliding variables
+    (``5 n``), of applied and commanded inputs (``2 m``), of the controller's and the
+    plant's extra states (``nz + nx``), the sensors' samples (``2 n + 2 m``), and as
+    much again for the result and its metrics: ``2 x 8 x (N + 1) x (13 n + 4 m + nz +
+    nx + 1)`` bytes.  Above 80 % of ``available`` (default: this machine's physical
+    memory) it raises ``ValueError`` naming ``simulation.duration``.  Returns the
+    estimate (bytes)."""
+    per_row = 13 * n + 4 * m + nz + nx + 1
+    need = 2 * 8 * (int(n_periods) + 1) * per_row
+    have = physical_memory() if available is None else available
+    if have is not None and need > 0.8 * have:
+        raise ValueError(
+            f"simulation.duration: a run of {n_periods:.4g} periods needs about "
+            f"{need / 2**30:.3g} GiB of memory for its record, more than this machine's "
+            f"{have / 2**30:.3g} GiB allows; shorten simulation.duration or lengthen "
+            "simulation.dt"
+        )
+    return need
 
 
 def check_timing(duration: float, dt: float, substeps: int) -> int:
