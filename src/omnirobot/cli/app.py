@@ -10,6 +10,9 @@
     a study (many runs over axes of parameters and seeds) into a result table;
 ``omnirobot compare``
     paired statistics of two controllers of a study, sentences and figures;
+``omnirobot tune``
+    gain tuning with Optuna over a set of scenarios (best.toml, Pareto front, held-out
+    scores); ``omnirobot tune-compare`` compares tuned controllers;
 ``omnirobot --version``.
 
 Bad input (an invalid value, an unknown name or key, a malformed ``--set``, a bad
@@ -1233,6 +1236,227 @@ def compare(
             err=True,
         )
     typer.echo(f"wrote {len(files)} files to {out_dir} ({out_dir / 'comparison.md'})")
+
+
+@app.command()
+def tune(
+    tuning_file: Annotated[
+        str | None,
+        typer.Argument(
+            metavar="NAME_OR_FILE",
+            help="A tuning TOML file, or the name of a shipped tuning (omnirobot tune --list).",
+        ),
+    ] = None,
+    out: Annotated[
+        str | None,
+        typer.Option(
+            "--out",
+            metavar="DIR",
+            help="Result folder (default results/tune/<tuning name>): study.db (the Optuna "
+            "storage), tuning.json, trials.csv, best.toml, pareto/NN.toml, heldout.csv, "
+            "heldout.md, figures/, tuning.md.",
+        ),
+    ] = None,
+    storage: Annotated[
+        str | None,
+        typer.Option(
+            "--storage",
+            metavar="URL",
+            help="Optuna storage URL (default sqlite:///DIR/study.db), e.g. "
+            "postgresql://USER:PASSWORD@HOST:5432/DB to share the trials across machines "
+            "(docs/tuning.md §4).",
+        ),
+    ] = None,
+    trials: Annotated[
+        str | None,
+        typer.Option(
+            "--trials",
+            metavar="N",
+            help="Finished trials in all (default the file's trials); a resumed tuning "
+            "runs only the missing ones.",
+        ),
+    ] = None,
+    timeout: Annotated[
+        str | None,
+        typer.Option(
+            "--timeout",
+            metavar="S",
+            help="Stop asking new trials after S seconds (default the file's timeout).",
+        ),
+    ] = None,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            "--resume/--fresh",
+            help="--resume (default): continue the Optuna study of this name in the "
+            "storage; --fresh: delete it and the outputs in DIR first.",
+        ),
+    ] = True,
+    workers: Annotated[
+        str | None,
+        typer.Option(
+            "--workers",
+            metavar="N",
+            help="Run N trials at a time on N local worker processes (each trial's runs on "
+            "one core), or the workers of --dask local. Without --workers and --dask: one "
+            "trial at a time, its runs over the cores in this process.",
+        ),
+    ] = None,
+    dask: Annotated[
+        str | None,
+        typer.Option(
+            "--dask",
+            metavar="ADDRESS",
+            help="Run the trials on a Dask distributed cluster: a scheduler address "
+            "(tcp://HOST:8786) or 'local'; one task per trial, as many trials at a time "
+            "as the cluster has workers.",
+        ),
+    ] = None,
+    connect_timeout: Annotated[
+        str,
+        typer.Option(
+            "--connect-timeout",
+            metavar="S",
+            help="Seconds to wait for the Dask scheduler and its first worker.",
+        ),
+    ] = "10",
+    no_figures: Annotated[bool, typer.Option("--no-figures", help="Skip the figures.")] = False,
+    list_files: Annotated[
+        bool, typer.Option("--list", help="List the shipped tuning files and exit.")
+    ] = False,
+    dry_run: Annotated[
+        bool,
+        typer.Option("--dry-run", help="Validate the file, print its search space and exit."),
+    ] = False,
+) -> None:
+    """Tune a controller's gains with Optuna over a set of scenarios (docs/tuning.md).
+
+    The tuning file names a base (an experiment condition or an inline run
+    configuration), the scenarios every trial runs (references, plant and model errors,
+    seeds), a search space over dotted configuration keys, objectives (a metric of
+    metrics.json aggregated by mean, quantile, CVaR or worst case) and constraints. The
+    whole file is validated before anything is written. A trial whose runs diverge is
+    FAILED with the reason. The same command resumes a stopped tuning without repeating
+    finished trials.
+
+    Exit codes: 0 done, 1 files could not be written, 2 bad input (one line).
+    """
+    from omnirobot.errors import ConfigError
+    from omnirobot.experiments.study import open_backend
+    from omnirobot.experiments.tune import (
+        check_out,
+        load_tuning,
+        open_storage,
+        run_tuning,
+        shipped_tunings,
+    )
+
+    if list_files:
+        from omnirobot.experiments.tune import find_tuning
+
+        for name in shipped_tunings():
+            from omnirobot.experiments.config import load_config_data
+
+            data = load_config_data(find_tuning(name))
+            typer.echo(f"{name}: {one_line(str(data.get('description', '')))}")
+        raise typer.Exit(0)
+    if tuning_file is None:
+        raise _fail("give a tuning file or a shipped tuning name (omnirobot tune --list)")
+    n_trials = _positive_int("--trials", trials)
+    n_workers = _positive_int("--workers", workers)
+    seconds = None
+    if timeout is not None:
+        try:
+            seconds = float(timeout)
+        except ValueError:
+            seconds = -1.0
+        if not seconds > 0:
+            raise _fail(f"--timeout: must be a number of seconds > 0 (got {timeout!r})")
+    try:
+        wait = float(connect_timeout)
+    except ValueError:
+        wait = -1.0
+    if not wait > 0:
+        raise _fail(f"--connect-timeout: must be a number of seconds > 0 (got {connect_timeout!r})")
+    try:
+        spec = load_tuning(tuning_file)
+    except ConfigError as exc:
+        raise _fail(str(exc)) from None
+    if dry_run:
+        typer.echo(f"tuning {spec.name} (hash {spec.hash}); base: {spec.base_source}")
+        for p in spec.params:
+            typer.echo(f"  {p.key}: {p.resolved()}")
+        for o in spec.objectives:
+            typer.echo(f"  objective: {o.direction} {o.how} of {o.name}")
+        for c in spec.constraints:
+            bound = f"<= {c.high:g}" if c.high is not None else f">= {c.low:g}"
+            typer.echo(f"  constraint: {c.how} of {c.name} {bound}")
+        typer.echo(
+            f"sampler {spec.sampler} (seed {spec.seed}); {len(spec.scenarios.runs)} runs per "
+            f"trial, {len(spec.heldout.runs)} held-out runs; budget {n_trials or spec.trials} "
+            "trials"
+        )
+        raise typer.Exit(0)
+    out_dir = Path(out) if out is not None else Path("results") / "tune" / spec.name
+    try:
+        check_out(out_dir)
+        if storage is not None:
+            open_storage(storage)
+    except ConfigError as exc:
+        raise _fail(str(exc)) from None
+    kind = "dask" if dask is not None else ("processes" if n_workers is not None else "local")
+    try:
+        backend = open_backend(kind, workers=n_workers, address=dask, timeout=wait)
+    except ConfigError as exc:
+        raise _fail(str(exc)) from None
+    try:
+        result = _tune_with_progress(
+            run_tuning, spec, out_dir, storage, backend, n_trials, seconds, resume, no_figures
+        )
+    except ConfigError as exc:
+        raise _fail(str(exc)) from None
+    except OSError as exc:
+        raise _fail(f"cannot write results to {out_dir}: {exc.strerror or exc}", code=1) from None
+    finally:
+        backend.close()
+    for warning in result.warnings:
+        typer.echo(f"warning: {warning}", err=True)
+    before = f", {result.done_before} done before" if result.done_before else ""
+    rate = f"{result.trials_per_second:.2f} trials/s" if result.ran else "nothing to run"
+    typer.echo(
+        f"{spec.name}: {result.complete + result.failed} trials ({result.failed} failed"
+        f"{before}); ran {result.ran} in {result.wall_time:.1f} s ({rate}; {result.backend})"
+    )
+    if result.best is not None:
+        params = ", ".join(f"{k} = {_short_value(v)}" for k, v in result.best["params"].items())
+        typer.echo(f"best: trial {result.best['number']}: {params}")
+        typer.echo(f"results: {out_dir / 'best.toml'}, {out_dir / 'tuning.md'}")
+
+
+def _tune_with_progress(run_tuning, spec, out_dir, storage, backend, n, seconds, resume, nofig):
+    """``run_tuning`` with a progress bar on stderr (when it is a terminal)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    console = Console(stderr=True)
+    columns = (TextColumn("{task.description:<20}"), BarColumn(), MofNCompleteColumn())
+    with Progress(*columns, console=console, disable=not console.is_terminal) as bar:
+        task = bar.add_task(f"{spec.name} trials", total=n or spec.trials)
+
+        def progress(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        return run_tuning(
+            spec,
+            out_dir,
+            storage=storage,
+            backend=backend,
+            trials=n,
+            timeout=seconds,
+            fresh=not resume,
+            figures=not nofig,
+            progress=progress,
+        )
 
 
 def main() -> None:

@@ -126,6 +126,7 @@ __all__ = [
     "code_fingerprint",
     "find_study",
     "load_study",
+    "lock_folder",
     "open_backend",
     "parse_study",
     "read_results",
@@ -411,7 +412,7 @@ def _versions() -> dict[str, Any]:
         "python": sys.version.split()[0],
         "platform": platform.platform(),
     }
-    for name in ("numpy", "numba", "scipy", "pyarrow", "dask", "distributed"):
+    for name in ("numpy", "numba", "scipy", "pyarrow", "dask", "distributed", "optuna"):
         mod = sys.modules.get(name)
         if mod is not None:
             out[name] = getattr(mod, "__version__", None)
@@ -1374,6 +1375,21 @@ def _diff(old: Any, new: Any, path: str = "") -> list[str]:
     return [] if old == new else [f"{path}: {format_number(old)} -> {format_number(new)}"]
 
 
+def lock_folder(path: Path, name: str, command: str):
+    """Create ``path`` and hold an exclusive lock on its file ``name`` (released when the
+    returned file is closed); a folder in use by another process is a ConfigError."""
+    import fcntl
+
+    path.mkdir(parents=True, exist_ok=True)
+    fh = open(path / name, "a+")  # noqa: SIM115 - held by the caller until closed
+    try:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.close()
+        raise ConfigError(f"{path} is in use by another `{command}` process") from None
+    return fh
+
+
 class StudyStore:
     """The result folder of a study (see the module docstring)."""
 
@@ -1455,18 +1471,7 @@ class StudyStore:
 
     # -- writing ------------------------------------------------------------
     def lock(self) -> None:
-        import fcntl
-
-        self.path.mkdir(parents=True, exist_ok=True)
-        fh = open(self.path / ".study.lock", "a+")  # noqa: SIM115 - held until unlock()
-        try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            fh.close()
-            raise ConfigError(
-                f"{self.path} is in use by another `omnirobot study` process"
-            ) from None
-        self._lock = fh
+        self._lock = lock_folder(self.path, ".study.lock", "omnirobot study")
 
     def unlock(self) -> None:
         if self._lock is not None:
