@@ -1459,6 +1459,69 @@ def _tune_with_progress(run_tuning, spec, out_dir, storage, backend, n, seconds,
         )
 
 
+@app.command("tune-compare")
+def tune_compare(
+    dirs: Annotated[
+        list[str],
+        typer.Argument(metavar="DIR...", help="Two or more tuning folders (omnirobot tune)."),
+    ],
+    out: Annotated[
+        str,
+        typer.Option(
+            "--out",
+            metavar="DIR",
+            help="Output folder: study/ (the held-out runs, a study folder), "
+            "comparison.md, comparison.csv.",
+        ),
+    ] = "results/tune/compare",
+    workers: Annotated[
+        str | None,
+        typer.Option("--workers", metavar="N", help="Run the study on N worker processes."),
+    ] = None,
+    n_boot: Annotated[
+        str, typer.Option("--n-boot", metavar="N", help="Bootstrap resamples.")
+    ] = "10000",
+    seed: Annotated[str, typer.Option("--seed", metavar="N", help="Seed of the bootstrap.")] = "0",
+) -> None:
+    """Compare tuned controllers at equal tuning effort (docs/tuning.md §7).
+
+    Runs the best configuration of every tuning folder on their common held-out design
+    (as one study with a controller axis) and compares each controller with the best
+    one pairwise over the same references, model errors and seeds: the mean difference
+    of the tuned objective with a bootstrap confidence interval and a Wilcoxon p-value.
+    Exit codes: 0 done, 1 files could not be written, 2 bad input.
+    """
+    from omnirobot.analysis.fair import compare_tunings, write_fair_comparison
+    from omnirobot.errors import ConfigError
+    from omnirobot.experiments.study import open_backend
+
+    boots = _positive_int("--n-boot", n_boot)
+    n_workers = _positive_int("--workers", workers)
+    try:
+        boot_seed = int(seed)
+    except ValueError:
+        boot_seed = -1
+    if boot_seed < 0:
+        raise _fail(f"--seed: must be an integer >= 0 (got {seed!r})")
+    try:
+        backend = open_backend("processes" if n_workers else "local", workers=n_workers)
+    except ConfigError as exc:
+        raise _fail(str(exc)) from None
+    try:
+        cmp = compare_tunings(dirs, out, backend=backend, n_boot=boots, seed=boot_seed)
+        files = write_fair_comparison(cmp, out)
+    except ConfigError as exc:
+        raise _fail(str(exc)) from None
+    except OSError as exc:
+        raise _fail(f"cannot write to {out}: {exc.strerror or exc}", code=1) from None
+    finally:
+        backend.close()
+    for row in cmp.summary:
+        typer.echo("  ".join(f"{k} = {_short_value(v)}" for k, v in row.items() if k != "type"))
+    typer.echo(cmp.answer)
+    typer.echo(f"wrote {len(files)} files to {out} ({Path(out) / 'comparison.md'})")
+
+
 def main() -> None:
     """Entry point of the ``omnirobot`` console script."""
     app(prog_name="omnirobot")

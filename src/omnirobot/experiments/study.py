@@ -422,10 +422,13 @@ def _versions() -> dict[str, Any]:
 class _Ctx:
     """What applying an axis value needs: the base experiment's controllers/conditions."""
 
-    def __init__(self, experiment=None):
+    def __init__(self, experiment=None, controllers: dict[str, dict[str, Any]] | None = None):
         self.experiment = experiment
+        self.controllers = controllers or {}
 
     def controller_set(self, name: Any) -> dict[str, Any] | None:
+        if isinstance(name, str) and name in self.controllers:
+            return dict(self.controllers[name])
         exp = self.experiment
         if exp is None or not isinstance(name, str):
             return None
@@ -745,7 +748,12 @@ def _parse_seeds(data: dict[str, Any]) -> list[int]:
 
 
 def parse_study(
-    data: dict[str, Any], *, source: str | None = None, folder: str | Path | None = None
+    data: dict[str, Any],
+    *,
+    source: str | None = None,
+    folder: str | Path | None = None,
+    controllers: dict[str, dict[str, Any]] | None = None,
+    labels: dict[str, str] | None = None,
 ) -> Study:
     """Validate a study mapping (parsed TOML) and expand its runs.
 
@@ -758,6 +766,10 @@ def parse_study(
     folder : path, optional
         Folder of the study file: a base experiment given as a relative file is also
         looked for there.
+    controllers : dict, optional
+        Named controllers for the ``controller`` axis beside the base experiment's:
+        name -> the dotted keys its value sets (e.g. the tuned controllers of
+        ``omnirobot tune-compare``, docs/tuning.md §7); ``labels`` their labels.
 
     Raises
     ------
@@ -766,12 +778,19 @@ def parse_study(
     """
     prefix = f"{source}: " if source else ""
     try:
-        return _parse(data, source or "<data>", Path(folder) if folder is not None else None)
+        where = Path(folder) if folder is not None else None
+        return _parse(data, source or "<data>", where, controllers, labels)
     except ConfigError as exc:
         raise ConfigError(prefix + str(exc)) from None
 
 
-def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Study:
+def _parse(
+    data: dict[str, Any],
+    source: str,
+    folder: Path | None,
+    controllers: dict[str, dict[str, Any]] | None = None,
+    extra_labels: dict[str, str] | None = None,
+) -> Study:
     from omnirobot.experiments.experiment import dotted_items
 
     if not isinstance(data, dict):
@@ -794,7 +813,7 @@ def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Study:
         raise ConfigError(f"seed: must be an integer >= 0 (got {format_number(design_seed)})")
 
     base, base_source, experiment = _load_base(data, folder)
-    ctx = _Ctx(experiment)
+    ctx = _Ctx(experiment, controllers)
     base = _validate(base, "base: ")
     sets = data.get("set", {})
     if not isinstance(sets, dict):
@@ -860,6 +879,7 @@ def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Study:
     labels = {}
     if experiment is not None:
         labels = {c.name: c.label for c in experiment.config.controllers}
+    labels.update(extra_labels or {})
     study = Study(
         name=name,
         description=description,
