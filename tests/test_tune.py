@@ -6,7 +6,9 @@ Tiny budgets: every run here is 1-3 s of simulated time, a trial one or two runs
 from __future__ import annotations
 
 import csv
+import json
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -280,3 +282,43 @@ def test_shipped_tunings_have_the_same_budget_and_scores(name):
     assert [c.resolved() for c in spec.constraints] == [c.resolved() for c in ref.constraints]
     assert spec.scenarios.resolved()["axes"] == ref.scenarios.resolved()["axes"]
     assert spec.heldout.resolved()["axes"] == ref.heldout.resolved()["axes"]
+
+
+def test_tune_compare_runs_the_tuned_controllers_on_the_heldout_design(tmp_path, backend):
+    from omnirobot.analysis.fair import compare_tunings, write_fair_comparison
+
+    text = TINY.replace('[[params]]\nkey = "controller.eta.2"\nlow = 1.0\nhigh = 40.0\n', "")
+    dirs = []
+    for ctrl in ("smc", "super-twisting"):
+        body = text.replace('type = "smc"', f'type = "{ctrl}"')
+        spec = _tuning(body, name=f"t-{ctrl}", trials=2)
+        run_tuning(spec, tmp_path / ctrl, backend=backend, figures=False)
+        dirs.append(tmp_path / ctrl)
+    cmp = compare_tunings(dirs, tmp_path / "cmp", backend=backend, n_boot=200)
+    files = write_fair_comparison(cmp, tmp_path / "cmp")
+    assert {r["controller"] for r in cmp.summary} == {"t-smc", "t-super-twisting"}
+    # the held-out design of TINY: 2 references x seed 1, per controller
+    assert cmp.n_runs == 4 and cmp.pairs[0]["n"] == 2
+    assert cmp.summary[0]["controller"] in cmp.answer and all(p.is_file() for p in files)
+    # the scores are those of the tunings' own held-out re-evaluation
+    for row in cmp.summary:
+        name = row["controller"].removeprefix("t-")
+        with open(tmp_path / name / "heldout.csv", newline="") as fh:
+            held = next(csv.DictReader(fh))
+        # same runs, same configuration: the same mean to the last digits printed (%.17g)
+        assert row["mean x.rmse + y.rmse"] == pytest.approx(
+            float(held["x.rmse + y.rmse (held-out)"]), rel=1e-12
+        )
+    # tunings on different bases are refused
+
+    shutil.copytree(dirs[1], tmp_path / "other")
+    meta = json.loads((tmp_path / "other" / "tuning.json").read_text())
+    meta["name"] = "t-other"
+    (tmp_path / "other" / "tuning.json").write_text(json.dumps(meta))
+    best = (tmp_path / "other" / "best.toml").read_text()
+    assert "duration = 1.0\n" in best
+    (tmp_path / "other" / "best.toml").write_text(
+        best.replace("duration = 1.0\n", "duration = 1.5\n")
+    )
+    with pytest.raises(ConfigError, match="differs from .* in simulation.duration"):
+        compare_tunings([dirs[0], tmp_path / "other"], tmp_path / "cmp2", backend=backend)

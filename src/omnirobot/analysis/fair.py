@@ -206,6 +206,7 @@ def compare_tunings(
                 "mean a - b": pd_.mean_diff,
                 "ci low": pd_.ci_low,
                 "ci high": pd_.ci_high,
+                "median a - b": pd_.median_diff,
                 "p (Wilcoxon)": pd_.p_value,
                 "verdict": pd_.verdict(),
                 "u_peak a - b": pu.mean_diff,
@@ -219,9 +220,9 @@ def compare_tunings(
         rel = p["mean a - b"] / p["mean b"] * 100 if p["mean b"] else math.nan
         sig = "significant" if p["verdict"] == "yes" else "not significant"
         parts.append(
-            f"{best} is lower than {p['a']} by {p['mean a - b']:.4g} m ({rel:.1f} %; {pct} % CI "
-            f"[{_g(p['ci low'])}, {_g(p['ci high'])}], Wilcoxon p = {_g(p['p (Wilcoxon)'])}, "
-            f"{sig}, {p['n']} pairs)"
+            f"{p['a']} - {best}: mean {p['mean a - b']:.4g} ({rel:.3g} % of {best}'s; {pct} % "
+            f"CI [{_g(p['ci low'])}, {_g(p['ci high'])}]), median {_g(p['median a - b'])}, "
+            f"Wilcoxon p = {_g(p['p (Wilcoxon)'])}, {sig}, {p['n']} pairs"
         )
     answer = (
         f"At equal tuning effort, {best} has the lowest mean {objective['name']} on the "
