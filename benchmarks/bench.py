@@ -314,6 +314,32 @@ def fmt_rate(x: float) -> str:
     return f"{x:,.0f}" if x >= 100 else f"{x:.1f}"
 
 
+def bench_tuning(trials: int = 12) -> dict:
+    """Trials per second of ``omnirobot tune fair-smc`` (8 runs of 10 s per trial) with
+    ``--workers 1`` and ``--workers 2`` (worker processes, started and warmed first);
+    the time is that of the whole tuning, the held-out re-evaluation of best.toml (24
+    runs) included, figures off."""
+    import tempfile
+
+    from omnirobot.experiments.study import open_backend
+    from omnirobot.experiments.tune import load_tuning, run_tuning
+
+    spec = load_tuning("fair-smc")
+    out = {}
+    for workers in (1, 2):
+        backend = open_backend("processes", workers=workers)
+        try:
+            with tempfile.TemporaryDirectory() as tmp:
+                run_tuning(spec, Path(tmp) / "warm", backend=backend, trials=workers,
+                           figures=False)  # fmt: skip
+                res = run_tuning(spec, Path(tmp) / "t", backend=backend, trials=trials,
+                                 figures=False)  # fmt: skip
+        finally:
+            backend.close()
+        out[workers] = res.ran / res.wall_time
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats, smaller batches")
@@ -581,6 +607,15 @@ def main() -> int:
         " with sign switching the continuous right-hand side is discontinuous and the"
         " adaptive solver crawls through the chattering, hence its speed."
     )
+    print(line)
+
+    # -- tuning -------------------------------------------------------------------------
+    tune_rates = bench_tuning()
+    print(
+        f"omnirobot tune fair-smc (12 trials of 8 runs of 10 s, held-out step included): "
+        f"{tune_rates[1]:.2f} trials/s on 1 worker, {tune_rates[2]:.2f} trials/s on 2 workers"
+    )
+    data["tune"] = {"trials_per_s_1": tune_rates[1], "trials_per_s_2": tune_rates[2]}
     print(line)
 
     # -- targets ------------------------------------------------------------------------
