@@ -126,6 +126,7 @@ __all__ = [
     "code_fingerprint",
     "find_study",
     "load_study",
+    "lock_folder",
     "open_backend",
     "parse_study",
     "read_results",
@@ -411,7 +412,7 @@ def _versions() -> dict[str, Any]:
         "python": sys.version.split()[0],
         "platform": platform.platform(),
     }
-    for name in ("numpy", "numba", "scipy", "pyarrow", "dask", "distributed"):
+    for name in ("numpy", "numba", "scipy", "pyarrow", "dask", "distributed", "optuna"):
         mod = sys.modules.get(name)
         if mod is not None:
             out[name] = getattr(mod, "__version__", None)
@@ -421,10 +422,13 @@ def _versions() -> dict[str, Any]:
 class _Ctx:
     """What applying an axis value needs: the base experiment's controllers/conditions."""
 
-    def __init__(self, experiment=None):
+    def __init__(self, experiment=None, controllers: dict[str, dict[str, Any]] | None = None):
         self.experiment = experiment
+        self.controllers = controllers or {}
 
     def controller_set(self, name: Any) -> dict[str, Any] | None:
+        if isinstance(name, str) and name in self.controllers:
+            return dict(self.controllers[name])
         exp = self.experiment
         if exp is None or not isinstance(name, str):
             return None
@@ -744,7 +748,12 @@ def _parse_seeds(data: dict[str, Any]) -> list[int]:
 
 
 def parse_study(
-    data: dict[str, Any], *, source: str | None = None, folder: str | Path | None = None
+    data: dict[str, Any],
+    *,
+    source: str | None = None,
+    folder: str | Path | None = None,
+    controllers: dict[str, dict[str, Any]] | None = None,
+    labels: dict[str, str] | None = None,
 ) -> Study:
     """Validate a study mapping (parsed TOML) and expand its runs.
 
@@ -757,6 +766,10 @@ def parse_study(
     folder : path, optional
         Folder of the study file: a base experiment given as a relative file is also
         looked for there.
+    controllers : dict, optional
+        Named controllers for the ``controller`` axis beside the base experiment's:
+        name -> the dotted keys its value sets (e.g. the tuned controllers of
+        ``omnirobot tune-compare``, docs/tuning.md §7); ``labels`` their labels.
 
     Raises
     ------
@@ -765,12 +778,19 @@ def parse_study(
     """
     prefix = f"{source}: " if source else ""
     try:
-        return _parse(data, source or "<data>", Path(folder) if folder is not None else None)
+        where = Path(folder) if folder is not None else None
+        return _parse(data, source or "<data>", where, controllers, labels)
     except ConfigError as exc:
         raise ConfigError(prefix + str(exc)) from None
 
 
-def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Study:
+def _parse(
+    data: dict[str, Any],
+    source: str,
+    folder: Path | None,
+    controllers: dict[str, dict[str, Any]] | None = None,
+    extra_labels: dict[str, str] | None = None,
+) -> Study:
     from omnirobot.experiments.experiment import dotted_items
 
     if not isinstance(data, dict):
@@ -793,7 +813,7 @@ def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Study:
         raise ConfigError(f"seed: must be an integer >= 0 (got {format_number(design_seed)})")
 
     base, base_source, experiment = _load_base(data, folder)
-    ctx = _Ctx(experiment)
+    ctx = _Ctx(experiment, controllers)
     base = _validate(base, "base: ")
     sets = data.get("set", {})
     if not isinstance(sets, dict):
@@ -859,6 +879,7 @@ def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Study:
     labels = {}
     if experiment is not None:
         labels = {c.name: c.label for c in experiment.config.controllers}
+    labels.update(extra_labels or {})
     study = Study(
         name=name,
         description=description,
@@ -1374,6 +1395,21 @@ def _diff(old: Any, new: Any, path: str = "") -> list[str]:
     return [] if old == new else [f"{path}: {format_number(old)} -> {format_number(new)}"]
 
 
+def lock_folder(path: Path, name: str, command: str):
+    """Create ``path`` and hold an exclusive lock on its file ``name`` (released when the
+    returned file is closed); a folder in use by another process is a ConfigError."""
+    import fcntl
+
+    path.mkdir(parents=True, exist_ok=True)
+    fh = open(path / name, "a+")  # noqa: SIM115 - held by the caller until closed
+    try:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.close()
+        raise ConfigError(f"{path} is in use by another `{command}` process") from None
+    return fh
+
+
 class StudyStore:
     """The result folder of a study (see the module docstring)."""
 
@@ -1455,18 +1491,7 @@ class StudyStore:
 
     # -- writing ------------------------------------------------------------
     def lock(self) -> None:
-        import fcntl
-
-        self.path.mkdir(parents=True, exist_ok=True)
-        fh = open(self.path / ".study.lock", "a+")  # noqa: SIM115 - held until unlock()
-        try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            fh.close()
-            raise ConfigError(
-                f"{self.path} is in use by another `omnirobot study` process"
-            ) from None
-        self._lock = fh
+        self._lock = lock_folder(self.path, ".study.lock", "omnirobot study")
 
     def unlock(self) -> None:
         if self._lock is not None:
