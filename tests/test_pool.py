@@ -94,3 +94,55 @@ def test_bad_arguments():
         WorkerPool(1, start_method="thread")
     with pytest.raises(ValueError, match="keys"):
         WorkerPool(1, in_process=True).map(abs, [1, 2], keys=["a"])
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux only")
+@pytest.mark.parametrize("start_method", ["fork", "spawn"])
+def test_workers_die_with_a_killed_parent_and_drop_its_locks(tmp_path, start_method):
+    """A parent killed with SIGKILL (no handler runs) takes its busy workers with it, and
+    a lock it held (registered with parent_only) is free at once: before, a forked
+    worker kept both for as long as its call ran."""
+    import fcntl
+    import signal
+    import subprocess
+    import time
+
+    lock = tmp_path / "lock"
+    pids = tmp_path / "pids"
+    script = f"""
+import fcntl, os, time
+from omnirobot.sim.pool import WorkerPool, parent_only
+fh = parent_only(open({str(lock)!r}, "a+"))
+fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+pool = WorkerPool(2, start_method={start_method!r})
+for _ in range(2):
+    pool.submit(time.sleep, 120)
+time.sleep(1.0)
+with open({str(pids)!r}, "w") as out:
+    out.write(" ".join(str(p) for p in pool._executor._processes))
+time.sleep(120)
+"""
+    proc = subprocess.Popen([sys.executable, "-c", script])
+    end = time.monotonic() + 120
+    while not (pids.exists() and pids.read_text().strip()) and time.monotonic() < end:
+        time.sleep(0.05)
+    workers = [int(p) for p in pids.read_text().split()]
+    assert len(workers) == 2
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+
+    def alive(pid: int) -> bool:
+        try:
+            with open(f"/proc/{pid}/stat") as fh:
+                return fh.read().split(")")[-1].split()[0] != "Z"  # a zombie is dead
+        except FileNotFoundError:
+            return False
+
+    end = time.monotonic() + 10
+    while any(alive(p) for p in workers) and time.monotonic() < end:
+        time.sleep(0.05)
+    # the kernel kills them with the parent: 10 s is ample even under load, against the
+    # 120 s their calls would run
+    assert not any(alive(p) for p in workers)
+    with open(lock, "a+") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)  # free: no OSError

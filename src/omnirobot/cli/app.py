@@ -1159,6 +1159,13 @@ def study(
         raise _fail(str(exc)) from None
     try:
         result = _study_with_progress(run_study, spec, out_dir, backend, not resume, chunk_size)
+    except KeyboardInterrupt:  # Ctrl-C, or SIGTERM (main turns it into this)
+        kept = _study_rows_kept(out_dir)
+        raise _fail(
+            f"interrupted: {kept} of {len(spec.runs)} runs are kept in {out_dir}; run the "
+            "same command again to resume",
+            code=130,
+        ) from None
     except ConfigError as exc:
         raise _fail(str(exc)) from None
     except OSError as exc:
@@ -1210,6 +1217,20 @@ def _short_value(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:.4g}"
     return str(v)
+
+
+def _study_rows_kept(out_dir: Path) -> int:
+    """Rows of the result parts a study has on disk in ``out_dir`` (an interrupted
+    study's kept runs; 0 if they cannot be read)."""
+    try:
+        import pyarrow.parquet as pq
+
+        from omnirobot.experiments.study import StudyStore
+
+        store = StudyStore(out_dir)
+        return sum(pq.ParquetFile(p).metadata.num_rows for p in store.parts())
+    except Exception:  # noqa: BLE001 - a count for a message only
+        return 0
 
 
 def _study_with_progress(run_study, spec, out_dir: Path, backend, fresh: bool, chunk_size):
@@ -1833,9 +1854,16 @@ def main(argv: list[str] | None = None) -> None:
     be written, or a study is unfinished; 2 a mistake in the input (nothing written); 130
     interrupted.
     """
+    import signal
+
+    def _terminate(signum, frame):  # SIGTERM stops as Ctrl-C does: cleanly, with its line
+        raise KeyboardInterrupt
+
+    if signal.getsignal(signal.SIGTERM) in (signal.SIG_DFL, None):
+        signal.signal(signal.SIGTERM, _terminate)
     try:
         code = app(prog_name="omnirobot", args=argv, standalone_mode=False)
-    except typer.Abort:
+    except (typer.Abort, KeyboardInterrupt):
         typer.echo("interrupted", err=True)
         sys.exit(130)
     except Exception as exc:

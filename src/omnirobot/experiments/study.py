@@ -1400,6 +1400,8 @@ def lock_folder(path: Path, name: str, command: str):
     returned file is closed); a folder in use by another process is a ConfigError."""
     import fcntl
 
+    from omnirobot.sim.pool import parent_only
+
     path.mkdir(parents=True, exist_ok=True)
     fh = open(path / name, "a+")  # noqa: SIM115 - held by the caller until closed
     try:
@@ -1407,7 +1409,9 @@ def lock_folder(path: Path, name: str, command: str):
     except OSError:
         fh.close()
         raise ConfigError(f"{path} is in use by another `{command}` process") from None
-    return fh
+    # the lock is this process's alone: forked workers drop their copy, so the kernel
+    # releases it when this process dies, however (sim/pool.py)
+    return parent_only(fh)
 
 
 class StudyStore:

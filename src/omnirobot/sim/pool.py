@@ -64,6 +64,14 @@ A worker that dies
     lives across rounds recovers by itself.  An exception raised by ``fn`` is only
     that call's outcome (``error``); the workers go on.
 
+Workers die with their parent
+    Each worker asks the kernel (Linux ``prctl(PR_SET_PDEATHSIG, SIGKILL)``) to be
+    killed when the process that started it dies, however it dies (SIGKILL included),
+    and exits at once if that happened before it asked.  A forked worker also closes
+    its copies of the files the parent registered with :func:`parent_only` (the
+    folder locks of studies and tunings), so a lock is the parent's alone: when the
+    parent dies the kernel releases it, and the same command resumes.
+
 Ordering
     :meth:`take`, :meth:`ready`, :meth:`map` and :meth:`drain` (default) give outcomes
     in submission order, whatever order the workers finish in; ``ordered=False``
@@ -73,15 +81,58 @@ Ordering
 from __future__ import annotations
 
 import multiprocessing
+import os
+import signal
+import sys
+import weakref
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Outcome", "WorkerPool"]
+__all__ = ["Outcome", "WorkerPool", "parent_only"]
 
 START_METHODS = ("spawn", "fork", "forkserver")
+
+#: open files that forked workers must not keep (see "Workers die with their parent")
+_PARENT_ONLY: weakref.WeakSet = weakref.WeakSet()
+
+
+def parent_only(fh: Any) -> Any:
+    """Register the open file ``fh`` as the parent's alone: a forked worker closes its
+    copy as it starts (e.g. a folder lock, which the worker would otherwise keep held
+    after the parent died).  Returns ``fh``."""
+    _PARENT_ONLY.add(fh)
+    return fh
+
+
+def _die_with_parent(parent: int) -> None:
+    """In a worker: be killed when ``parent`` dies (Linux), or exit if it is gone."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):  # pragma: no cover - no prctl: the check below
+            pass
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
+
+
+def _worker_start(parent: int, initializer: Callable[..., Any] | None, initargs: tuple) -> None:
+    """The first thing a worker runs: die with ``parent``, drop the parent's files, then
+    the user's ``initializer``."""
+    _die_with_parent(parent)
+    for fh in list(_PARENT_ONLY):
+        try:
+            if not fh.closed:
+                os.close(fh.fileno())  # this process's descriptor only; the parent's stays
+        except (OSError, ValueError):
+            pass
+    if initializer is not None:
+        initializer(*initargs)
 
 
 @dataclass(frozen=True)
@@ -140,8 +191,8 @@ class WorkerPool:
         return ProcessPoolExecutor(
             max_workers=self.workers,
             mp_context=multiprocessing.get_context(self.start_method),
-            initializer=self.initializer,
-            initargs=self.initargs,
+            initializer=_worker_start,
+            initargs=(os.getpid(), self.initializer, self.initargs),
         )
 
     def _discard_executor(self) -> None:

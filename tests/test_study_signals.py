@@ -1,0 +1,119 @@
+"""A study killed or stopped part-way (issue: forked workers outlived a killed parent and
+held the folder lock, so no rerun could resume): workers die with their parent, the lock
+goes with it, SIGTERM stops with one line, and the same command resumes to the table an
+uninterrupted run makes.  Real processes: that is the point here."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pandas as pd
+from cli_process import SRC
+
+STUDY = textwrap.dedent(
+    """
+    name = "t-signals"
+    description = "many short runs in many chunks, to be interrupted"
+    base = "paper"
+    condition = "noise"
+    repetitions = 60
+    keep = ["e_ss", "rmse"]
+
+    [set]
+    "simulation.duration" = 2.0
+
+    [[axes]]
+    key = "reference"
+    values = ["circle", "rose"]
+
+    [[axes]]
+    key = "controller"
+    values = ["smc", "asmc-rbf"]
+    """
+)
+N_RUNS = 2 * 2 * 60
+
+
+def _start(study: Path, out: Path) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(SRC), os.environ.get("PYTHONPATH", "")]))
+    return subprocess.Popen(
+        [sys.executable, "-m", "omnirobot.cli", "study", str(study), "--out", str(out),
+         "--workers", "2", "--chunk", "2"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    )  # fmt: skip
+
+
+def _wait_for_parts(out: Path, proc: subprocess.Popen, timeout: float = 240.0) -> None:
+    """Until the study has written its first result part (compiling comes first)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if any((out / "rows").glob("part-*.parquet")):
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    raise AssertionError("no result part written in time")
+
+
+def _processes_of(out: Path) -> list[int]:
+    """Processes whose command line names ``out`` (the parent and its forked workers)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if str(out).encode() in (entry / "cmdline").read_bytes():
+                    pids.append(int(entry.name))
+            except OSError:
+                pass
+    return pids
+
+
+def _rows(out: Path) -> pd.DataFrame:
+    return pd.read_parquet(out / "results.parquet").sort_values("run_id").reset_index(drop=True)
+
+
+def test_killed_and_terminated_studies_resume_to_the_same_table(tmp_path):
+    study = tmp_path / "signals.toml"
+    study.write_text(STUDY)
+    killed, stopped, straight = tmp_path / "killed", tmp_path / "stopped", tmp_path / "straight"
+
+    # SIGKILL: no handler runs; the workers must go with the parent, and the lock too
+    proc = _start(study, killed)
+    _wait_for_parts(killed, proc)
+    proc.kill()
+    proc.wait(timeout=30)
+    end = time.monotonic() + 10.0
+    while _processes_of(killed) and time.monotonic() < end:
+        time.sleep(0.05)
+    # the kernel kills each worker as its parent dies (PR_SET_PDEATHSIG): within 10 s
+    # even on a loaded machine, where before they ran on for the whole study
+    assert _processes_of(killed) == []
+    resumed = _start(study, killed)
+    out, err = resumed.communicate(timeout=600)
+    assert resumed.returncode == 0, err
+    assert "done before" in out and "in use by another" not in err
+
+    # SIGTERM: a clean stop with one line that says what is kept and how to resume
+    proc = _start(study, stopped)
+    _wait_for_parts(stopped, proc)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("error: interrupted: ") and f"of {N_RUNS} runs are kept" in last
+    assert "run the same command again to resume" in last and "Traceback" not in err
+    resumed = _start(study, stopped)
+    assert resumed.communicate(timeout=600)[0] and resumed.returncode == 0
+
+    # both equal an uninterrupted run, row for row
+    whole = _start(study, straight)
+    assert whole.communicate(timeout=600) and whole.returncode == 0
+    reference = _rows(straight)
+    assert len(reference) == N_RUNS
+    for folder in (killed, stopped):
+        pd.testing.assert_frame_equal(_rows(folder), reference, check_exact=True)
