@@ -1,4 +1,4 @@
-"""A study killed or stopped part-way (issue: forked workers outlived a killed parent and
+"""A study killed, stopped or damaged part-way (issue: forked workers outlived a killed parent and
 held the folder lock, so no rerun could resume): workers die with their parent, the lock
 goes with it, SIGTERM stops with one line, and the same command resumes to the table an
 uninterrupted run makes.  Real processes: that is the point here."""
@@ -117,3 +117,60 @@ def test_killed_and_terminated_studies_resume_to_the_same_table(tmp_path):
     assert len(reference) == N_RUNS
     for folder in (killed, stopped):
         pd.testing.assert_frame_equal(_rows(folder), reference, check_exact=True)
+
+
+SMALL = textwrap.dedent(
+    """
+    name = "t-damaged"
+    description = "a small study whose files get damaged"
+    base = "paper"
+    condition = "noise"
+    repetitions = 4
+    keep = ["e_ss"]
+
+    [set]
+    "simulation.duration" = 0.5
+
+    [[axes]]
+    key = "controller"
+    values = ["smc", "ctc"]
+    """
+)
+
+
+def test_damaged_parts_are_run_again_and_a_damaged_table_is_named(tmp_path):
+    """A truncated, empty or garbage part file (a study killed while writing one, a bad
+    disk) once stopped the resume with a pyarrow traceback: it is removed with a warning
+    and its runs are run again, to the same table; a damaged results.parquet is named
+    by compare, with what to do."""
+    from typer.testing import CliRunner
+
+    from omnirobot.cli.app import app
+    from omnirobot.experiments.study import load_study, run_study
+
+    study_file = tmp_path / "small.toml"
+    study_file.write_text(SMALL)
+    study = load_study(str(study_file))
+    reference = tmp_path / "reference"
+    run_study(study, reference, chunk_size=2)
+    expected = _rows(reference)
+    out = tmp_path / "out"
+    run_study(study, out, chunk_size=2)
+    parts = sorted((out / "rows").glob("part-*.parquet"))
+    assert len(parts) == 4
+    parts[0].write_bytes(parts[0].read_bytes()[:100])  # truncated
+    parts[1].write_bytes(b"")  # empty
+    parts[2].write_bytes(b"not a parquet file at all")  # garbage
+    (out / "results.parquet").unlink()
+    result = run_study(study, out, chunk_size=2)
+    damaged = [w for w in result.warnings if "unreadable" in w]
+    assert len(damaged) == 3 and all("removed, its runs are run again" in w for w in damaged)
+    assert result.complete and result.ran == 6 and result.done_before == 2
+    pd.testing.assert_frame_equal(_rows(out), expected, check_exact=True)
+
+    (out / "results.parquet").write_bytes(b"PAR1 truncated")
+    res = CliRunner().invoke(app, ["compare", str(out), "--no-figures"])
+    assert res.exit_code == 2
+    (line,) = res.output.strip().splitlines()
+    assert line.startswith(f"error: {out / 'results.parquet'}: unreadable (")
+    assert "delete it and run the same `omnirobot study` command again" in line

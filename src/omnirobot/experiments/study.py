@@ -1440,11 +1440,45 @@ class StudyStore:
             return []
         return sorted(p for p in self.rows.glob("part-*.parquet") if p.is_file())
 
+    @staticmethod
+    def unreadable(path: Path) -> str | None:
+        """Why the Parquet file ``path`` cannot be read (empty, truncated, not Parquet),
+        or ``None`` if its footer and schema read."""
+        import pyarrow.parquet as pq
+
+        try:
+            pq.ParquetFile(path).schema_arrow  # noqa: B018 - reads footer and schema
+        except Exception as exc:  # noqa: BLE001 - pyarrow's errors of a bad file vary
+            return one_line(str(exc))[:160] or type(exc).__name__
+        return None
+
+    def drop_unreadable_parts(self) -> list[str]:
+        """Remove the result parts that cannot be read (a study killed while one was
+        written, a damaged disk); their runs are then run again.  Returns one warning
+        per part removed.  The parts are this study's own files (``rows/part-*``)."""
+        warnings = []
+        for part in self.parts():
+            why = self.unreadable(part)
+            if why is not None:
+                part.unlink()
+                warnings.append(
+                    f"{part}: unreadable ({why}); removed, its runs are run again"
+                )  # fmt: skip
+        return warnings
+
     def read_rows(self, columns: Sequence[str] | None = None):
-        """Every finished row (a pandas DataFrame, design order, each run once)."""
+        """Every finished row (a pandas DataFrame, design order, each run once); an
+        unreadable part is a ConfigError naming it."""
         import pandas as pd
         import pyarrow.parquet as pq
 
+        for part in self.parts():
+            why = self.unreadable(part)
+            if why is not None:
+                raise ConfigError(
+                    f"{part}: unreadable ({why}); run the same `omnirobot study` command "
+                    "again: it removes the part and runs its runs again"
+                )
         tables = [pq.read_table(p, columns=columns).to_pandas() for p in self.parts()]
         if not tables:
             return pd.DataFrame(columns=list(columns or []))
@@ -1685,6 +1719,7 @@ def run_study(
         if fresh:
             store.reset()
         warnings = store.begin(study)
+        warnings += store.drop_unreadable_parts()
         finished = store.finished()
         done_before = sum(r.run_id in finished for r in study.runs)
         pending = [r for r in study.runs if r.run_id not in finished]
@@ -1815,5 +1850,11 @@ def read_results(out_dir: str | os.PathLike[str]):
     meta = read_study_meta(out_dir)
     final = store.path / "results.parquet"
     if final.exists():
+        why = store.unreadable(final)
+        if why is not None:
+            raise ConfigError(
+                f"{final}: unreadable ({why}); delete it and run the same `omnirobot "
+                "study` command again: it rebuilds the table from the result parts"
+            )
         return pd.read_parquet(final), meta
     return store.read_rows(), meta
