@@ -120,3 +120,16 @@ def test_sentence_of_a_higher_metric_quotes_a_positive_interval():
     assert m, text
     x, lo, hi = map(float, m.groups())
     assert 0 < lo <= x <= hi
+
+
+def test_holm_adjustment_by_hand():
+    from omnirobot.analysis.stats import holm
+
+    # m = 4 tests: sorted 0.01, 0.02, 0.03, 0.5 -> 4*0.01, max(.04, 3*.02), max(.06, 2*.03),
+    # max(.06, 1*.5); the order of the input is kept and None stays out of the family
+    got = holm([0.03, 0.5, None, 0.01, 0.02])
+    assert got[2] is None
+    np.testing.assert_allclose([got[0], got[1], got[3], got[4]], [0.06, 0.5, 0.04, 0.06],
+                               rtol=1e-15)  # fmt: skip
+    assert holm([0.4, 0.6]) == [0.8, 0.8] and holm([0.9, 0.8]) == [1.0, 1.0]
+    assert holm([]) == []

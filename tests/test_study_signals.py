@@ -158,6 +158,16 @@ def test_damaged_parts_are_run_again_and_a_damaged_table_is_named(tmp_path):
     run_study(study, out, chunk_size=2)
     parts = sorted((out / "rows").glob("part-*.parquet"))
     assert len(parts) == 4
+    # an unfinished study (a part and the table gone): compare says so, and goes on
+    (out / "results.parquet").unlink()
+    kept = parts[3].read_bytes()
+    parts[3].unlink()
+    res = CliRunner().invoke(app, ["compare", str(out), "--no-figures", "--a", "smc", "--b",
+                                   "ctc", "--n-boot", "200"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "warning: the study is unfinished: 6 of 8 runs" in res.output
+    parts[3].write_bytes(kept)
+    run_study(study, out, chunk_size=2)  # nothing to run: rebuilds the table
     parts[0].write_bytes(parts[0].read_bytes()[:100])  # truncated
     parts[1].write_bytes(b"")  # empty
     parts[2].write_bytes(b"not a parquet file at all")  # garbage

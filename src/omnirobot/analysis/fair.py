@@ -18,13 +18,13 @@ import copy
 import json
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from omnirobot.analysis.stats import paired_difference
+from omnirobot.analysis.stats import holm, paired_difference
 from omnirobot.errors import ConfigError
 from omnirobot.markdown import md_table
 
@@ -208,12 +208,17 @@ def compare_tunings(
                 "ci high": pd_.ci_high,
                 "median a - b": pd_.median_diff,
                 "p (Wilcoxon)": pd_.p_value,
-                "verdict": pd_.verdict(),
+                "_diff": pd_,
                 "u_peak a - b": pu.mean_diff,
                 "u_peak ci low": pu.ci_low,
                 "u_peak ci high": pu.ci_high,
             }
         )
+    # the comparisons with the best are one family: Holm-adjusted p-values, and the
+    # verdicts on them (as omnirobot compare does, analysis.stats.holm)
+    for p, p_adj in zip(pairs, holm([p["p (Wilcoxon)"] for p in pairs]), strict=True):
+        p["p (Holm)"] = p_adj
+        p["verdict"] = replace(p.pop("_diff"), p_value=p_adj).verdict()
     pct = int(round(confidence * 100))
     parts = []
     for p in pairs:
@@ -222,7 +227,8 @@ def compare_tunings(
         parts.append(
             f"{p['a']} - {best}: mean {p['mean a - b']:.4g} ({rel:.3g} % of {best}'s; {pct} % "
             f"CI [{_g(p['ci low'])}, {_g(p['ci high'])}]), median {_g(p['median a - b'])}, "
-            f"Wilcoxon p = {_g(p['p (Wilcoxon)'])}, {sig}, {p['n']} pairs"
+            f"Wilcoxon p = {_g(p['p (Wilcoxon)'])} (Holm-adjusted {_g(p['p (Holm)'])}), {sig}, "
+            f"{p['n']} pairs"
         )
     answer = (
         f"At equal tuning effort, {best} has the lowest mean {objective['name']} on the "

@@ -35,7 +35,7 @@ import math
 import os
 import re
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -298,7 +298,7 @@ def _sentence(lb: str, la: str, metric: str, where: str, r: dict[str, Any]) -> s
         return f"{what}: not evaluated (no pair of finished runs)."
     diff = r["mean_diff"]
     ci = f"{conf} CI {_sig3(r['ci_low'])} to {_sig3(r['ci_high'])}{u}"
-    tail = f"Wilcoxon p = {_p(r['p_value'])}, {r['n']} pairs"
+    tail = f"Wilcoxon p = {_p(r['p_value'])}, Holm-adjusted {_p(r.get('p_holm'))}, {r['n']} pairs"
     fails = []
     if r["failed_a"]:
         fails.append(f"{r['failed_a']} {la} runs failed")
@@ -357,12 +357,32 @@ def _pairs(df, ctrl: str, a: str, b: str, keys: list[str]):
     return A.merge(B, on=keys, suffixes=("_a", "_b"), how="inner")
 
 
+def holm(p_values: Sequence[float | None]) -> list[float | None]:
+    """Holm's step-down adjustment of a family of p-values (``None``: not tested, left
+    out of the family): with the ``m`` p-values sorted, ``p_(1) <= ... <= p_(m)``, the
+    adjusted ``p~_(i) = max_{j <= i} min(1, (m - j + 1) p_(j))``.  Rejecting where
+    ``p~ < alpha`` keeps the family-wise error rate at ``alpha`` for any dependence
+    between the tests (Holm 1979, "A simple sequentially rejective multiple test
+    procedure", Scand. J. Statist. 6)."""
+    tested = [(p, i) for i, p in enumerate(p_values) if p is not None and p == p]
+    out: list[float | None] = [None] * len(p_values)
+    m = len(tested)
+    running = 0.0
+    for rank, (p, i) in enumerate(sorted(tested)):
+        running = max(running, min(1.0, (m - rank) * p))
+        out[i] = running
+    return out
+
+
 def _compare_groups(
     pairs, by, metrics, n_boot, seed, confidence, ref_col, la, lb, sentences: list | None
 ):
+    """One row per group and metric; the verdicts use the Holm-adjusted p-values of the
+    whole table (``p_holm``, :func:`holm`; ``p_value`` is the test's own)."""
     import pandas as pd
 
     rows = []
+    tests = []
     groups = [((), pairs)] if not by else pairs.groupby(by, sort=False, dropna=False)
     for values, sub in groups:
         values = values if isinstance(values, tuple) else (values,)
@@ -380,18 +400,18 @@ def _compare_groups(
             )
             row = dict(zip(by, values, strict=True))
             row.update(metric=m, unit=_unit(m), **asdict(res))
-            row.update(
-                verdict=res.verdict(),
-                failed_a=failed_a,
-                failed_b=failed_b,
-                pairs=int(len(sub)),
-            )
+            row.update(failed_a=failed_a, failed_b=failed_b, pairs=int(len(sub)))
             row.pop("n_boot", None)
-            if sentences is not None:
-                sentence = _sentence(lb, la, m, where, row)
-                row["sentence"] = sentence
-                sentences.append(sentence)
             rows.append(row)
+            tests.append((res, where))
+    adjusted = holm([res.p_value for res, _ in tests])
+    for row, (res, where), p_adj in zip(rows, tests, adjusted, strict=True):
+        row["p_holm"] = p_adj
+        row["verdict"] = replace(res, p_value=p_adj).verdict()
+        if sentences is not None:
+            sentence = _sentence(lb, la, row["metric"], where, row)
+            row["sentence"] = sentence
+            sentences.append(sentence)
     return pd.DataFrame(rows)
 
 
@@ -728,7 +748,8 @@ def paper_claims(cmp: Comparison) -> list[dict[str, Any]]:
 
 _CELL_STAT_COLUMNS = {
     "metric", "unit", "n", "mean_a", "mean_b", "mean_diff", "median_diff", "ci_low",
-    "ci_high", "p_value", "confidence", "verdict", "failed_a", "failed_b", "pairs", "sentence",
+    "ci_high", "p_value", "p_holm", "confidence", "verdict", "failed_a", "failed_b", "pairs",
+    "sentence",
 }  # fmt: skip
 
 
@@ -807,9 +828,14 @@ def _markdown(cmp: Comparison, figures: Sequence[str]) -> str:
             for r in cmp.physical
         ]  # fmt: skip
         lines += _table(head, rows) + [""]
-    lines += ["## Table", ""]
+    n_tests = int(cmp.table["p_holm"].notna().sum()) if "p_holm" in cmp.table else 0
+    lines += ["## Table", "",
+              f"The p-values are Holm-adjusted over the {n_tests} tests of this table "
+              f"(family-wise error rate {100 * (1 - cmp.confidence):g} %); a verdict needs "
+              "the adjusted p below it and a confidence interval that excludes 0. "
+              "comparison.csv has both p-values (`p_value`, `p_holm`).", ""]  # fmt: skip
     head = [*cmp.by, "metric", "n", f"mean {cmp.label_a}", f"mean {cmp.label_b}",
-            "mean d", "median d", f"{conf} CI", "Wilcoxon p", f"{cmp.label_b} lower",
+            "mean d", "median d", f"{conf} CI", "Wilcoxon p", "Holm p", f"{cmp.label_b} lower",
             f"failed {cmp.label_a}", f"failed {cmp.label_b}"]  # fmt: skip
     rows = []
     for r in cmp.table.to_dict("records"):
@@ -818,7 +844,8 @@ def _markdown(cmp: Comparison, figures: Sequence[str]) -> str:
             [*(_fmt_value(r[k]) for k in cmp.by), _label(r["metric"]) + unit, r["n"],
              _sig3(r["mean_a"]), _sig3(r["mean_b"]), _sig3(r["mean_diff"]),
              _sig3(r["median_diff"]), f"{_sig3(r['ci_low'])} to {_sig3(r['ci_high'])}",
-             _p(r["p_value"]), r["verdict"], r["failed_a"], r["failed_b"]]
+             _p(r["p_value"]), _p(r.get("p_holm")), r["verdict"], r["failed_a"],
+             r["failed_b"]]
         )  # fmt: skip
     lines += _table(head, rows) + [""]
     failed = df[df["status"] != "ok"]

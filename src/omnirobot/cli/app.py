@@ -1350,6 +1350,13 @@ def compare(
         )
     except ConfigError as exc:
         raise _fail(str(exc)) from None
+    planned, have = cmp.meta.get("n_runs"), len(cmp.data)
+    if isinstance(planned, int) and have < planned:
+        typer.echo(
+            f"warning: the study is unfinished: {have} of {planned} runs; this compares the "
+            "runs it has (run the same `omnirobot study` command to finish it)",
+            err=True,
+        )
     out_dir = Path(out) if out is not None else Path(study_dir) / "compare"
     if out_dir.exists() and not out_dir.is_dir():
         raise _fail(f"--out: {out_dir} exists and is not a folder")
