@@ -485,3 +485,13 @@ def test_out_never_overwrites_what_is_not_asked_for(tmp_path):
     assert res.exit_code == 0 and (mine / "notes.txt").read_text() == "keep"
     empty = runner.invoke(app, ["run", *quick, "--out", ""])
     assert empty.exit_code == 2 and "--out: empty" in empty.output
+
+
+def test_an_out_that_cannot_be_a_folder_is_refused_before_the_run(tmp_path, monkeypatch):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    ran = []
+    monkeypatch.setattr("omnirobot.experiments.config.run_config", lambda cfg: ran.append(cfg))
+    res = runner.invoke(app, ["run", "--duration", "0.05", "--out", str(blocker / "sub")])
+    assert res.exit_code == 2 and ran == []
+    assert res.output.strip().splitlines() == [f"error: --out: {blocker} is not a folder"]

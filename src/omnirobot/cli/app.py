@@ -24,6 +24,7 @@ run that diverges exits with code 1.  Nothing is written unless the run succeeds
 
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Annotated, Any
@@ -228,6 +229,15 @@ def _check_out(out: str | None) -> Path | None:
     path = Path(out)
     if path.exists() and not path.is_dir():
         raise _fail(f"--out: {path} exists and is not a folder")
+    # found before any work, not after the simulation: the nearest existing ancestor
+    # must be a folder this process can write in
+    probe = path
+    while not probe.exists() and probe.parent != probe:
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise _fail(f"--out: {probe} is not a folder")
+    if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
+        raise _fail(f"--out: cannot write in {probe} (permission denied)")
     return path
 
 
@@ -709,23 +719,11 @@ def _robot_override(robot: str | None) -> list[str]:
 
 
 def _check_out_writable(out: str | None) -> Path:
-    """The output folder, checked before anything is written: not a file, and the
-    nearest existing ancestor is a writable folder."""
-    import os
-
+    """The output folder, checked before anything is written (:func:`_check_out`), and
+    required."""
     if out is None:
         raise _fail("--out: missing; give the output folder, e.g. --out results/paper")
-    path = _check_out(out)
-    probe = path
-    while not probe.exists():
-        if probe.parent == probe:
-            break
-        probe = probe.parent
-    if probe.exists() and not probe.is_dir():
-        raise _fail(f"--out: {probe} is not a folder")
-    if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
-        raise _fail(f"--out: cannot write in {probe} (permission denied)")
-    return path
+    return _check_out(out)
 
 
 @app.command("list")
