@@ -13,13 +13,16 @@ against its thresholds with :func:`grade`, so that the two cannot word a claim o
 verdict differently.
 
 The physical check of a run (docs/metrics.md §7.3) is worded here too,
-:func:`physical_flag`, for the report, ``omnirobot compare`` and ``omnirobot run``: a
+:func:`physical_flag`, for the report, ``omnirobot compare``, ``omnirobot run`` and the
+app (``omnirobot serve``), with the one-line summary and warning of a run,
+:func:`physical_line` and :func:`physical_warning`: a
 result that needs a voltage no robot has is not a win, and every place that shows it
 says so in the same words.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -39,6 +42,8 @@ __all__ = [
     "paper_claim",
     "physical_consequence",
     "physical_flag",
+    "physical_line",
+    "physical_warning",
 ]
 
 REPRODUCED = "reproduced"
@@ -214,3 +219,57 @@ def physical_consequence(runs: Runs) -> str | None:
     if any(r.get("over_limit") for r in rows):
         kinds.append(OVER_LIMIT_MEANS)
     return "; ".join(kinds) if kinds else None
+
+
+def _fmt(value: Any, spec: str) -> str:
+    if value is None:
+        return "n/a"
+    if isinstance(value, float) and not math.isfinite(value):
+        return "n/a"
+    return format(value, spec)
+
+
+def physical_line(phys: Mapping[str, Any], volts: bool = True) -> str:
+    """The one line of the physical figures of a run (docs/metrics.md §7), as
+    ``omnirobot run`` prints it and the app shows it.
+
+    Parameters
+    ----------
+    phys : mapping
+        The ``"physical"`` table of the run's metrics.
+    volts : bool
+        Whether the inputs are voltages (written ``132 V``, ``1.64 kV``).
+    """
+
+    def u(key: str) -> str:
+        value = phys.get(key)
+        if value is None:
+            return "n/a"
+        return format_volts(value) if volts else format(value, ".3g")
+
+    parts = [
+        f"peak u {u('u_peak')} (commanded {u('u_cmd_peak')})",
+        f"RMS u {u('u_rms')}",
+        f"peak speed {_fmt(phys.get('speed_peak'), '.3g')} m/s",
+        f"peak wheel speed {_fmt(phys.get('wheel_speed_peak'), '.3g')} rad/s",
+    ]
+    if phys.get("u_max") is None:
+        parts.append("saturated n/a (no limit)")
+    else:
+        parts.append(f"saturated {_fmt(phys.get('saturated_time'), '.3g')} s")
+    if phys.get("current_peak") is not None:
+        parts.append(f"peak current {_fmt(phys.get('current_peak'), '.3g')} A")
+        parts.append(f"energy {_fmt(phys.get('energy'), '.3g')} J")
+    return "physical: " + ", ".join(parts)
+
+
+def physical_warning(phys: Mapping[str, Any], controller: str) -> str | None:
+    """The one warning line of a run over its limit or the supply (docs/metrics.md
+    §7.3), as ``omnirobot run`` prints it and the app shows it, or ``None``."""
+    flag = physical_flag(phys)
+    if flag is None:
+        return None
+    return (
+        f"warning: {controller} {flag}: {physical_consequence(phys)} ([metrics] "
+        "supply_check, plant.u_max; docs/metrics.md §7)"
+    )

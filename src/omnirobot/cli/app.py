@@ -10,6 +10,9 @@
     a study (many runs over axes of parameters and seeds) into a result table;
 ``omnirobot compare``
     paired statistics of two controllers of a study, sentences and figures;
+``omnirobot serve``
+    the web app (docs/app.md): pick a robot, a reference, controllers and their gains
+    and see the runs at once;
 ``omnirobot --version``.
 
 Bad input (an invalid value, an unknown name or key, a malformed ``--set``, a bad
@@ -155,30 +158,9 @@ def _metrics_table(metrics: dict[str, Any], title: str):
 
 def _physical_line(phys: dict[str, Any], record: dict[str, Any]) -> str:
     """One line of the physical figures of a run (docs/metrics.md §7)."""
-    from omnirobot.analysis.claims import format_volts
+    from omnirobot.analysis.claims import physical_line
 
-    volts = _input_unit(record) == "V"
-
-    def u(key: str) -> str:
-        value = phys.get(key)
-        if value is None:
-            return "n/a"
-        return format_volts(value) if volts else format(value, ".3g")
-
-    parts = [
-        f"peak u {u('u_peak')} (commanded {u('u_cmd_peak')})",
-        f"RMS u {u('u_rms')}",
-        f"peak speed {_fmt(phys.get('speed_peak'), '.3g')} m/s",
-        f"peak wheel speed {_fmt(phys.get('wheel_speed_peak'), '.3g')} rad/s",
-    ]
-    if phys.get("u_max") is None:
-        parts.append("saturated n/a (no limit)")
-    else:
-        parts.append(f"saturated {_fmt(phys.get('saturated_time'), '.3g')} s")
-    if phys.get("current_peak") is not None:
-        parts.append(f"peak current {_fmt(phys.get('current_peak'), '.3g')} A")
-        parts.append(f"energy {_fmt(phys.get('energy'), '.3g')} J")
-    return "physical: " + ", ".join(parts)
+    return physical_line(phys, volts=_input_unit(record) == "V")
 
 
 def _input_unit(record: dict[str, Any]) -> str | None:
@@ -193,15 +175,9 @@ def _input_unit(record: dict[str, Any]) -> str | None:
 def _physical_warning(phys: dict[str, Any], controller: str) -> str | None:
     """The one warning line of a run over its limit or the supply (docs/metrics.md §7.3),
     or None."""
-    from omnirobot.analysis.claims import physical_consequence, physical_flag
+    from omnirobot.analysis.claims import physical_warning
 
-    flag = physical_flag(phys)
-    if flag is None:
-        return None
-    return (
-        f"warning: {controller} {flag}: {physical_consequence(phys)} ([metrics] "
-        "supply_check, plant.u_max; docs/metrics.md §7)"
-    )
+    return physical_warning(phys, controller)
 
 
 def _console(min_width: int = 80):
@@ -1233,6 +1209,74 @@ def compare(
             err=True,
         )
     typer.echo(f"wrote {len(files)} files to {out_dir} ({out_dir / 'comparison.md'})")
+
+
+@app.command()
+def serve(
+    port: Annotated[
+        str,
+        typer.Option(
+            "--port",
+            metavar="P",
+            help="TCP port, an integer in 0..65535; 0 picks a free port (the printed "
+            "address tells which).",
+        ),
+    ] = "5006",
+    host: Annotated[
+        str,
+        typer.Option(
+            "--host",
+            metavar="H",
+            help="Address to listen on (default 127.0.0.1: this machine only; 0.0.0.0: "
+            "every interface, any machine that reaches this one can use the app).",
+        ),
+    ] = "127.0.0.1",
+    no_browser: Annotated[
+        bool, typer.Option("--no-browser", help="Do not open the page in a web browser.")
+    ] = False,
+    study: Annotated[
+        str | None,
+        typer.Option(
+            "--study",
+            metavar="DIR",
+            help="A study folder (omnirobot study ... --out DIR) to open in the Study tab.",
+        ),
+    ] = None,
+) -> None:
+    """Serve the web app: pick a robot, a reference, two controllers and their gains, the
+    plant errors, noise and actuator limit, and see the runs within a fraction of a
+    second of each change (docs/app.md). Prints its address; Ctrl+C stops it.
+    Needs the app extra: pip install 'omnirobot[app]'. Exit codes: 0 stopped, 2 bad
+    input (or the address cannot be listened on).
+    """
+    try:
+        number = int(port)
+    except ValueError:
+        number = -1
+    if not 0 <= number <= 65535:
+        raise _fail(f"--port: must be an integer in 0..65535 (got {port!r})")
+    try:
+        import bokeh  # noqa: F401
+        import panel  # noqa: F401
+    except ImportError as exc:
+        raise _fail(
+            f"serve: the web app needs Panel ({exc.name} is not installed): "
+            "pip install 'omnirobot[app]'"
+        ) from None
+    from omnirobot.app.server import serve as serve_app
+
+    try:
+        serve_app(
+            port=number,
+            host=host,
+            open_browser=not no_browser,
+            study=study,
+            echo=lambda line: typer.echo(line),
+        )
+    except OSError as exc:
+        raise _fail(
+            f"--host/--port: cannot listen on {host}:{number}: {exc.strerror or exc}"
+        ) from None
 
 
 def main() -> None:
