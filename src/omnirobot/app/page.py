@@ -169,7 +169,6 @@ class Explorer:
             css_classes=["f-extra"],
         )
         self.extra.param.watch(lambda _e: self.request(), "value")
-        self.world_error = pn.pane.HTML("", css_classes=["app-error", "error-world"])
 
         # -- the controllers ----------------------------------------------------
         self.slots = {s: _Slot(s, DEFAULT_CONTROLLERS[s], self.request) for s in ("A", "B")}
@@ -457,12 +456,13 @@ class Explorer:
         for s in self.slots:
             if s not in self.active():
                 self._clear(s)
-        if cancelled:
-            self.status.object = "cancelled (the plots show the last finished run)"
-        else:
-            self.status.object = "ran " + ", ".join(parts) if parts else "no run finished"
         self._draw()
         self.updates += 1
+        if cancelled:
+            self.status.object = f"#{self.updates} cancelled (the plots show the last finished run)"
+        else:
+            done = "ran " + ", ".join(parts) if parts else "no run finished"
+            self.status.object = f"#{self.updates} {done}"
 
     def _store(self, s: str, data: dict[str, Any], out: Outcome) -> None:
         cfg = form.validate(data)
@@ -597,7 +597,6 @@ class Explorer:
         world = pn.Card(
             pn.FlexBox(*self.world.values(), flex_wrap="wrap"),
             self.extra,
-            self.world_error,
             title="Robot, reference, plant, simulation",
             collapsible=True,
         )
