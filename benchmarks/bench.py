@@ -14,6 +14,9 @@ Prints one table, everything measured in this run:
 * cold and warm wall time of ``omnirobot run`` (20 s, no plot, no output files);
 * peak memory of a 1,000-run batch that keeps only metrics, and the memory a
   batch that keeps full time series needs per run;
+* the web app's response time, from a field change to the updated plot for 10 s runs,
+  in the system Chromium (``benchmarks/app_bench.py``; skipped without Chromium or
+  Playwright);
 
 with ratios against (b), (c) and (d), a check that (a), (b) and (c) agree on the
 trajectory, and the issue's targets marked met or missed.  Timings are best-of-N
@@ -475,7 +478,12 @@ def main() -> int:
     print("  memory done", flush=True)
     measure_a()  # third pass
     warm_default = min([warm_default] + [time_command(cmd, dict(os.environ)) for _ in range(5)])
-    print("  (a) and warm CLI measured again\n", flush=True)
+    print("  (a) and warm CLI measured again", flush=True)
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from app_bench import describe, measure_app
+
+    app_times = measure_app(5 if quick else 10)
+    print("  app done\n", flush=True)
     for name in reversed(list(LAWS)):
         rows.insert(0, ("(a) compiled engine, warm", name, *best_a[name], DURATION))
     rows.sort(key=lambda r: r[0][:3])
@@ -581,6 +589,7 @@ def main() -> int:
         " with sign switching the continuous right-hand side is discontinuous and the"
         " adaptive solver crawls through the chattering, hence its speed."
     )
+    print(describe(app_times))
     print(line)
 
     # -- targets ------------------------------------------------------------------------
@@ -598,6 +607,11 @@ def main() -> int:
         ("(a), (b), (c) agree on the trajectory", 1.0 if all(d == 0 for d in agree.values())
          else 0.0, 1.0, "bit for bit" if all(d == 0 for d in agree.values()) else str(agree)),
     ]  # fmt: skip
+    if "median" in app_times:
+        targets.append(
+            ("app: field change to updated plot, 10 s runs, < 0.3 s (median)",
+             0.3 / app_times["median"], 1.0, f"{app_times['median'] * 1e3:.0f} ms")
+        )  # fmt: skip
     for text, value, goal, shown in targets:
         met = value >= goal
         print(f"target {'MET   ' if met else 'MISSED'} {text}: {shown}")
@@ -607,6 +621,7 @@ def main() -> int:
     data["batch"] = {"runs": n_batch, "runs_per_s": batch_rate}
     data["cli"] = {"cold_s": cold, "warm_s": warm, "warm_default_s": warm_default}
     data["memory"] = {"metrics": mem_metrics, "full": mem_full, "full_mb_per_run": full_mb}
+    data["app"] = app_times
     data["machine"]["loadavg_end"] = load
     data["maxrss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     if args.json:

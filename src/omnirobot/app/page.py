@@ -148,7 +148,7 @@ class Explorer:
     def __init__(self, runner: Runner, study: str | None = None) -> None:
         self.runner = runner
         self.doc = pn.state.curdoc
-        self._pending: dict[str, dict[str, Any]] | None = None
+        self._pending: dict[str, tuple[dict[str, Any], Any]] | None = None
         self._busy = False
         self._job = 0
         self._started = 0.0
@@ -370,19 +370,19 @@ class Explorer:
     def request(self) -> None:
         """Validate the page's configurations; run the valid ones (after the run going,
         if any); show the CLI's line for a bad value."""
-        jobs: dict[str, dict[str, Any]] = {}
+        jobs: dict[str, tuple[dict[str, Any], Any]] = {}
         for s in self.slots:
             if s not in self.active():
                 self.errors[s].object = ""
                 continue
             try:
                 data = self._data(s)
-                form.validate(data)
+                cfg = form.validate(data)
             except ConfigError as exc:
                 self.errors[s].object = html.escape(form.check_message(exc))
                 continue
             self.errors[s].object = ""
-            jobs[s] = data
+            jobs[s] = (data, cfg)
         if not jobs:
             self.status.object = "not run: a value is refused (see the message)"
             return
@@ -397,18 +397,19 @@ class Explorer:
         try:
             while self._pending:
                 jobs, self._pending = self._pending, None
+                cfgs = {s: cfg for s, (_, cfg) in jobs.items()}
                 self._job += 1
                 job = self._job
                 self._started = time.perf_counter()
                 self.doc.add_timeout_callback(partial(self._running, job), int(BUSY_AFTER * 1000))
                 order = list(jobs)
                 futures = [
-                    loop.run_in_executor(_THREADS, self.runner.run, i, jobs[s], self)
+                    loop.run_in_executor(_THREADS, self.runner.run, i, jobs[s][0], self)
                     for i, s in enumerate(order)
                 ]
                 outcomes = dict(zip(order, await asyncio.gather(*futures), strict=True))
                 if self._pending is None:  # a newer change runs next: skip drawing this one
-                    self.doc.add_next_tick_callback(partial(self._show, job, jobs, outcomes))
+                    self.doc.add_next_tick_callback(partial(self._show, job, cfgs, outcomes))
         finally:
             self._busy = False
 
@@ -441,13 +442,21 @@ class Explorer:
         self.status.object = "cancelled" if ended else self.status.object
 
     # ------------------------------------------------------------------ results
-    def _show(self, job: int, jobs: dict[str, dict], outcomes: dict[str, Outcome]) -> None:
+    def _show(self, job: int, cfgs: dict[str, Any], outcomes: dict[str, Outcome]) -> None:
+        # every change of the figures goes to the browser in one message
+        self.doc.hold("combine")
+        try:
+            self._show_held(cfgs, outcomes)
+        finally:
+            self.doc.unhold()
+
+    def _show_held(self, cfgs: dict[str, Any], outcomes: dict[str, Outcome]) -> None:
         self._idle()
         parts = []
         cancelled = False
         for s, out in outcomes.items():
             if out.ok:
-                self._store(s, jobs[s], out)
+                self._store(s, cfgs[s], out)
                 parts.append(f"{s}: {self.slots[s].kind} in {out.seconds:.3f} s")
             elif out.status == "cancelled":
                 cancelled = True
@@ -464,8 +473,7 @@ class Explorer:
             done = "ran " + ", ".join(parts) if parts else "no run finished"
             self.status.object = f"#{self.updates} {done}"
 
-    def _store(self, s: str, data: dict[str, Any], out: Outcome) -> None:
-        cfg = form.validate(data)
+    def _store(self, s: str, cfg: Any, out: Outcome) -> None:
         res = out.result
         self._runs[s] = {
             "cfg": cfg,
@@ -484,7 +492,8 @@ class Explorer:
         if first is None:
             return
         res0 = first["result"]
-        self.src_ref.data = {"x": res0.q_ref[:, 0], "y": res0.q_ref[:, 1]}
+        ref = views.sample_index(res0.t.size)
+        self.src_ref.data = {"x": res0.q_ref[ref, 0], "y": res0.q_ref[ref, 1]}
         self.x_range.start, self.x_range.end = float(res0.t[0]), float(res0.t[-1])
         supply = float(first["cfg"].metrics.supply_check or 0.0)
         self.colour.low, self.colour.high = (-supply, supply) if supply > 0 else (-24.0, 24.0)

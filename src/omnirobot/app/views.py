@@ -39,7 +39,7 @@ __all__ = [
 ]
 
 #: largest number of points of one curve of the page (docs/app.md §5)
-MAX_POINTS = 2000
+MAX_POINTS = 1000
 #: frames per second of simulated time of the player (docs/app.md §5)
 FRAME_RATE = 20.0
 
