@@ -315,7 +315,6 @@ def test_gain_change_shows_the_direct_simulation(page):
 
 def test_bad_value_shows_the_cli_message_and_the_server_keeps_serving(page, server, browser):
     proc, url = server
-    n = _runs(page)
     _set(page, "f-A-controller-eta", "-1")
     cli_line = cli("run", "--set", "controller.eta=-1").stderr.strip()
     err = page.locator(".error-A div").first
@@ -329,8 +328,12 @@ def test_bad_value_shows_the_cli_message_and_the_server_keeps_serving(page, serv
     page.wait_for_timeout(500)
     assert proc.poll() is None  # the server lives
     _set(page, "f-extra", "")
+    n = _runs(page)  # B ran meanwhile (its values are good): count from here
     _set(page, "f-A-controller-eta", "[20.0, 20.0, 20.0]")
-    _wait_run(page, n)
+    deadline = time.monotonic() + RUN_MS / 1000
+    while "ran A" not in _wait_run(page, n) and time.monotonic() < deadline:
+        n = _runs(page)
+    assert "ran A" in _status(page)
     assert page.locator(".error-A div").first.inner_text().strip() == ""
     other = browser.new_page()  # and serves a new session
     other.goto(url)
