@@ -396,6 +396,41 @@ def test_player_moves_the_robot(page):
     assert np.array_equal(body_x, expected[:, 0]) and np.array_equal(body_y, expected[:, 1])
 
 
+def test_study_tab_shows_a_study_folder(page, tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figures = tmp_path / "compare" / "figures"
+    figures.mkdir(parents=True)
+    fig, ax = plt.subplots(figsize=(3, 2))
+    ax.imshow(np.arange(12.0).reshape(3, 4))
+    fig.savefig(figures / "heat_e_ss_x.png")
+    plt.close(fig)
+    (tmp_path / "study.json").write_text(json.dumps({"name": "tiny", "n_runs": 4}))
+    (tmp_path / "compare" / "comparison.md").write_text("# Comparison\n\nSMC beats nobody.\n")
+    page.locator(".bk-tab", has_text="Study").click()
+    try:
+        _set(page, "f-study", str(tmp_path / "nowhere"))
+        page.locator(".open button").click()
+        summary = page.locator(".study-summary div").first
+        deadline = time.monotonic() + 20
+        while "is not a folder" not in summary.inner_text() and time.monotonic() < deadline:
+            page.wait_for_timeout(50)
+        assert summary.inner_text() == f"error: study: {tmp_path / 'nowhere'} is not a folder"
+        _set(page, "f-study", str(tmp_path))
+        page.locator(".open button").click()
+        text = page.locator(".study-text div").first
+        while "SMC beats nobody." not in text.inner_text() and time.monotonic() < deadline:
+            page.wait_for_timeout(50)
+        assert summary.inner_text() == "study tiny: 4 runs"
+        assert "SMC beats nobody." in text.inner_text()  # compare/comparison.md, rendered
+        page.locator(".study-image img").wait_for(timeout=20_000)  # the heat map
+    finally:
+        page.locator(".bk-tab", has_text="Explore").click()
+
+
 def test_screenshot_is_not_blank(page):
     import matplotlib.image as mpimg
 
