@@ -243,9 +243,16 @@ def page(browser, server):
     what it changed."""
     _, url = server
     pg = browser.new_page(viewport={"width": 1500, "height": 1250}, accept_downloads=True)
+    requests: list[str] = []
+    pg.on("request", lambda r: requests.append(r.url))
     pg.goto(url)
     pg.locator(".status").wait_for(timeout=60_000)
     _wait_run(pg, 0, FIRST_RUN_MS)
+    # the page loads everything from the app's server (Panel serves its JavaScript):
+    # it works on a machine without internet access
+    local = (url, "data:", "blob:" + url)  # blob: URLs are made by the page itself
+    outside = [u for u in requests if not u.startswith(local)]
+    assert outside == []
     yield pg
     pg.close()
 
