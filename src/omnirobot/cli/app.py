@@ -10,6 +10,8 @@
     a study (many runs over axes of parameters and seeds) into a result table;
 ``omnirobot compare``
     paired statistics of two controllers of a study, sentences and figures;
+``omnirobot animate``
+    an MP4 or GIF of runs written by ``omnirobot run --out`` (docs/animation.md);
 ``omnirobot serve``
     the web app (docs/app.md): pick a robot, a reference, controllers and their gains
     and see the runs at once;
@@ -37,7 +39,9 @@ app = typer.Typer(
     name="omnirobot",
     help="Simulate, compare and tune trajectory-tracking controllers (SMC, RBF-adaptive "
     "SMC, super-twisting SMC, computed torque, and plug-ins) of omnidirectional mobile "
-    "robots.",
+    "robots.\n\nExit codes: 0 done; 1 a run diverged, results could not be written, or a "
+    "study is unfinished (run it again to resume); 2 a mistake in the input (one line "
+    "naming it; nothing written); 130 interrupted.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -324,6 +328,14 @@ def run(
             "if needed). Without it nothing is written.",
         ),
     ] = None,
+    figures: Annotated[
+        bool,
+        typer.Option(
+            "--figures",
+            help="Also write the quick-look figure (path, errors, voltages, sliding "
+            "variables) as DIR/quicklook.png and .svg (needs --out).",
+        ),
+    ] = False,
     json_output: Annotated[
         bool,
         typer.Option(
@@ -381,6 +393,8 @@ def run(
         if print_config:
             typer.echo(config_to_toml(cfg, comments=True), nl=False)
             raise typer.Exit(0)
+        if figures and out_dir is None:
+            raise _fail("--figures: needs --out DIR (the folder the figure is written to)")
         result = _run_or_fail(run_config, cfg)
     except ConfigError as exc:
         raise _fail(str(exc)) from None
@@ -388,6 +402,8 @@ def run(
     metrics = result.metrics(band=cfg.metrics.band, ss_fraction=cfg.metrics.ss_fraction)
     if out_dir is not None:
         _write_or_fail(result, out_dir, metrics)
+        if figures:
+            _quicklook_or_fail(result, out_dir)
     warning = _physical_warning(metrics.get("physical") or {}, cfg.controller.type)
     if json_output:
         sys.stdout.write(json.dumps(metrics, indent=2) + "\n")
@@ -407,7 +423,8 @@ def run(
     if warning:
         typer.echo(warning, err=True)
     if out_dir is not None:
-        console.print(f"wrote timeseries.csv, metrics.json, config.json to {out_dir}")
+        also = ", quicklook.png/.svg" if figures else ""
+        console.print(f"wrote timeseries.csv, metrics.json, config.json{also} to {out_dir}")
 
 
 def _is_valid(data: dict[str, Any]) -> bool:
@@ -474,6 +491,25 @@ def _run_or_fail(run_config, cfg):
         raise _fail(message, code=1) from None
     except ValueError as exc:  # a value the simulation rejects (named by its message)
         raise _fail(str(exc)) from None
+
+
+def _quicklook_or_fail(result, out_dir: Path) -> None:
+    """``result.plot()`` as ``out_dir/quicklook.png`` and ``.svg`` (``run --figures``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from omnirobot.figures.plotting import save_figure
+
+    fig = result.plot()
+    try:
+        save_figure(fig, out_dir / "quicklook")
+    except OSError as exc:
+        message = f"cannot write the figure to {out_dir}: {exc.strerror or exc}"
+        raise _fail(message, code=1) from None
+    finally:
+        plt.close(fig)
 
 
 def _write_or_fail(result, out_dir: Path, metrics: dict[str, Any]) -> None:
@@ -835,8 +871,33 @@ def _over(metrics: dict[str, Any] | None) -> bool:
     return bool(phys.get("over_limit") or phys.get("over_supply"))
 
 
+class _LineProgress:
+    """Progress as plain lines on stderr when it is not a terminal (a log, CI, ``make``
+    piped): ``simulations: 40 of 80 (12 s)``, at most one line per ``every`` seconds
+    per task, and always its last one."""
+
+    def __init__(self, enabled: bool, every: float = 10.0) -> None:
+        import time
+
+        self.enabled, self.every, self.clock = enabled, every, time.monotonic
+        self.start = self.clock()
+        self.last: dict[str, float] = {}
+
+    def __call__(self, name: str, done: int, total: int) -> None:
+        if not self.enabled or total <= 0:
+            return
+        now = self.clock()
+        if done < total and now - self.last.get(name, self.start) < self.every:
+            return
+        if done >= total and self.last.get(name) == float("inf"):
+            return  # its last line is out
+        self.last[name] = float("inf") if done >= total else now
+        typer.echo(f"{name}: {done} of {total} ({now - self.start:.0f} s)", err=True)
+
+
 def _run_with_progress(run_experiment, exp, out_dir: Path, workers: int | None):
-    """``run_experiment`` with a rich progress bar on stderr (when it is a terminal)."""
+    """``run_experiment`` with a rich progress bar on stderr (when it is a terminal;
+    else progress lines, :class:`_LineProgress`)."""
     from rich.console import Console
     from rich.progress import (
         BarColumn,
@@ -865,8 +926,12 @@ def _run_with_progress(run_experiment, exp, out_dir: Path, workers: int | None):
             ),
         }
 
+        lines = _LineProgress(not console.is_terminal)
+        names = {"runs": "simulations", "files": "figures and files" if figures else "run files"}
+
         def progress(task: str, done: int, total: int) -> None:
             bar.update(tasks[task], completed=done, total=total)
+            lines(names[task], done, total)
 
         return run_experiment(exp, out_dir, workers=workers, progress=progress, argv=sys.argv)
 
@@ -1068,7 +1133,8 @@ def _short_value(v: Any) -> str:
 
 
 def _study_with_progress(run_study, spec, out_dir: Path, backend, fresh: bool, chunk_size):
-    """``run_study`` with a rich progress bar and an ETA on stderr (when it is a terminal)."""
+    """``run_study`` with a rich progress bar and an ETA on stderr (when it is a terminal;
+    else progress lines, :class:`_LineProgress`)."""
     from rich.console import Console
     from rich.progress import (
         BarColumn,
@@ -1092,9 +1158,11 @@ def _study_with_progress(run_study, spec, out_dir: Path, backend, fresh: bool, c
     )
     with Progress(*columns, console=console, disable=not console.is_terminal) as bar:
         task = bar.add_task(f"{spec.name} runs", total=len(spec.runs))
+        lines = _LineProgress(not console.is_terminal)
 
         def progress(done: int, total: int) -> None:
             bar.update(task, completed=done, total=total)
+            lines(f"{spec.name} runs", done, total)
 
         return run_study(
             spec, out_dir, backend=backend, fresh=fresh, chunk_size=chunk_size, progress=progress
@@ -1211,6 +1279,181 @@ def compare(
     typer.echo(f"wrote {len(files)} files to {out_dir} ({out_dir / 'comparison.md'})")
 
 
+# ---------------------------------------------------------------------------
+# omnirobot animate
+# ---------------------------------------------------------------------------
+
+
+def _real_option(option: str, text: str, allowed: str, ok) -> float:
+    """``text`` as a number that passes ``ok``, else the one-line error naming ``option``."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and ok(value)):
+        raise _fail(f"{option}: must be {allowed} (got {text!r})")
+    return value
+
+
+@app.command()
+def animate(
+    run_dirs: Annotated[
+        list[str],
+        typer.Argument(
+            metavar="RUN_DIR...",
+            help="Run folders written by omnirobot run --out DIR (config.json and "
+            "timeseries.csv or .npz); several are drawn together.",
+        ),
+    ],
+    out: Annotated[
+        str | None,
+        typer.Option(
+            "--out",
+            metavar="FILE",
+            help="The animation: FILE.mp4 (H.264, through the ffmpeg of imageio-ffmpeg) or "
+            "FILE.gif (Pillow); with --frame, FILE.png. A sidecar FILE.mp4.json records "
+            "what produced it.",
+        ),
+    ] = None,
+    frame: Annotated[
+        str | None,
+        typer.Option(
+            "--frame",
+            metavar="T",
+            help="Write only the frame showing the simulated time T (s from the start), "
+            "as FILE.png.",
+        ),
+    ] = None,
+    speed: Annotated[
+        str | None,
+        typer.Option(
+            "--speed",
+            metavar="S",
+            help="Simulated seconds per second of video, > 0 (default 1: real time).",
+        ),
+    ] = None,
+    fps: Annotated[
+        str | None,
+        typer.Option("--fps", metavar="F", help="Frames per second, in [1, 60] (default 25)."),
+    ] = None,
+    layout: Annotated[
+        str,
+        typer.Option(
+            "--layout",
+            metavar="LAYOUT",
+            help="Several runs: overlay (one axes, a legend) or side (side by side, one "
+            "axes per run, the same limits).",
+        ),
+    ] = "overlay",
+    u_scale: Annotated[
+        str | None,
+        typer.Option(
+            "--u-scale",
+            metavar="V",
+            help="Voltage at the ends of the wheels' colour map, > 0 (default: the input "
+            "limit if every run has one, else the largest peak |u|).",
+        ),
+    ] = None,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace FILE (and its sidecar) if it exists.")
+    ] = False,
+) -> None:
+    """Animate runs: the robot to scale on its path, the reference, the
+    tracking error, each wheel's voltage as a colour, a time stamp.
+
+    Frame j shows the simulated time j*S/F (each run's sample nearest to
+    it); the animation has floor(T*F/S) + 1 frames, T the longest run's
+    length, at most 20000. Nothing is simulated again: the robot comes from
+    config.json, the poses and voltages from the time series.
+    See docs/animation.md. Exit codes: 0 written, 1 the file could not be
+    written, 2 bad input.
+    """
+    from omnirobot.figures import animation as an
+
+    if out is None:
+        raise _fail("--out: missing; give the output file, e.g. --out run.mp4 or --out run.gif")
+    path = Path(out)
+    suffix = path.suffix.lower()
+    if frame is not None and suffix != ".png":
+        raise _fail(f"--out: with --frame the suffix must be .png (got {out!r})")
+    if frame is None and suffix not in an.FORMATS:
+        raise _fail(
+            f"--out: the suffix must be one of {', '.join(an.FORMATS)}, or .png with --frame "
+            f"(got {path.suffix or 'none'!r} in {out!r})"
+        )
+    frame_time = None
+    if frame is not None:
+        frame_time = _real_option("--frame", frame, "a time >= 0 in s", lambda v: v >= 0)
+    lo, hi = an.FPS_RANGE
+    rate: dict[str, float] = {}
+    if fps is not None:
+        rate["fps"] = _real_option("--fps", fps, f"a number in [{lo:g}, {hi:g}]",
+                                   lambda v: lo <= v <= hi)  # fmt: skip
+    if speed is not None:
+        rate["speed"] = _real_option("--speed", speed, "a number > 0 (1: real time)",
+                                     lambda v: v > 0)  # fmt: skip
+    if u_scale is not None:
+        rate["u_scale"] = _real_option("--u-scale", u_scale, "a number > 0 (V)", lambda v: v > 0)
+    if layout not in an.LAYOUTS:
+        raise _fail(f"--layout: must be one of {', '.join(an.LAYOUTS)} (got {layout!r})")
+    sidecar = path.with_name(path.name + ".json")
+    for p in (path, sidecar):
+        if p.exists() and p.is_dir():
+            raise _fail(f"--out: {p} is a folder; give a file name")
+        if p.exists() and not overwrite:
+            raise _fail(f"--out: {p} exists; pass --overwrite to replace it")
+    if suffix == ".mp4":
+        try:
+            import imageio_ffmpeg  # noqa: F401
+        except ModuleNotFoundError:
+            raise _fail(
+                "--out: MP4 needs the package imageio-ffmpeg (pip install "
+                "'omnirobot[animate]'); or write a .gif"
+            ) from None
+    runs = []
+    for folder in run_dirs:
+        try:
+            runs.append(an.animation_run(folder))
+        except ValueError as exc:
+            raise _fail(f"RUN_DIR: {exc}") from None
+    try:
+        anim = an.animate(runs, layout=layout, **rate)
+    except ValueError as exc:
+        message = str(exc)
+        if message.startswith("fps, speed:"):
+            message = "--fps, --speed:" + message[len("fps, speed:") :]
+        raise _fail(message) from None
+    if frame_time is not None:
+        try:
+            j = an.frame_at(anim, frame_time)
+        except ValueError as exc:
+            raise _fail("--" + str(exc)) from None
+        try:
+            files = an.save_frame(anim, path, frame_time, overwrite=overwrite)
+        except OSError as exc:
+            raise _fail(f"cannot write {path}: {exc.strerror or exc}", code=1) from None
+        typer.echo(
+            f"wrote {files[0]} (frame {j} at t = {anim.times[j] - anim.times[0]:g} s, "
+            f"{anim.size[0]}x{anim.size[1]} px) and {files[1].name}"
+        )
+        return
+    if suffix == ".gif" and anim.n_frames > an.MAX_GIF_FRAMES:
+        raise _fail(
+            f"--fps, --speed: a GIF holds at most {an.MAX_GIF_FRAMES} frames, this one would "
+            f"have {anim.n_frames}; raise --speed, lower --fps or write an .mp4"
+        )
+    try:
+        files = an.save_animation(anim, path, overwrite=overwrite)
+    except OSError as exc:
+        raise _fail(f"cannot write {path}: {exc.strerror or exc}", code=1) from None
+    except Exception as exc:  # ffmpeg failing (matplotlib raises CalledProcessError)
+        raise _fail(f"cannot write {path}: {exc}", code=1) from None
+    typer.echo(
+        f"wrote {files[0]} ({anim.n_frames} frames, {anim.size[0]}x{anim.size[1]} px, "
+        f"{anim.fps:g} fps, speed {anim.speed:g}) and {files[1].name}"
+    )
+
+
 @app.command()
 def serve(
     port: Annotated[
@@ -1279,9 +1522,38 @@ def serve(
         ) from None
 
 
-def main() -> None:
-    """Entry point of the ``omnirobot`` console script."""
-    app(prog_name="omnirobot")
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``omnirobot`` console script.
+
+    Every mistake on the command line (an unknown option, a missing value, an extra
+    argument, a value the option's type refuses) is one line on stderr, ``error: ...
+    (see 'omnirobot CMD --help')``, and exit code 2, as the configuration's errors are.
+    Exit codes (also in ``omnirobot --help``): 0 done; 1 a run diverged, results could not
+    be written, or a study is unfinished; 2 a mistake in the input (nothing written); 130
+    interrupted.
+    """
+    try:
+        code = app(prog_name="omnirobot", args=argv, standalone_mode=False)
+    except typer.Abort:
+        typer.echo("interrupted", err=True)
+        sys.exit(130)
+    except Exception as exc:
+        # click's exceptions, by name: typer vendors its own copy of click
+        kinds = {cls.__name__ for cls in type(exc).__mro__}
+        if "NoArgsIsHelpError" in kinds:
+            exc.show()  # 'omnirobot' alone, or a group without its command: the help
+            sys.exit(exc.exit_code)
+        if "UsageError" in kinds:
+            ctx = getattr(exc, "ctx", None)
+            where = ctx.command_path if ctx is not None else "omnirobot"
+            typer.echo(f"error: {one_line(exc.format_message())} (see '{where} --help')",
+                       err=True)  # fmt: skip
+            sys.exit(2)
+        if "ClickException" in kinds:
+            typer.echo("error: " + one_line(exc.format_message()), err=True)
+            sys.exit(exc.exit_code)
+        raise
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":
