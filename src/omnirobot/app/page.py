@@ -419,19 +419,23 @@ class Explorer:
             self.spinner.visible = True
             self.cancel.visible = True
             self._tick(job)
+            self._stop_ticker()  # a ticker of an earlier job of this drain
             self._ticker = self.doc.add_periodic_callback(partial(self._tick, job), 250)
 
     def _tick(self, job: int) -> None:
         if self._job == job and self._busy:
             self.status.object = f"running ({time.perf_counter() - self._started:.1f} s)..."
 
-    def _idle(self) -> None:
+    def _stop_ticker(self) -> None:
         if self._ticker is not None:
             try:
                 self.doc.remove_periodic_callback(self._ticker)
             except ValueError:
                 pass
             self._ticker = None
+
+    def _idle(self) -> None:
+        self._stop_ticker()
         self.spinner.value = False
         self.spinner.visible = False
         self.cancel.visible = False
