@@ -211,6 +211,13 @@ def test_several_objectives_write_the_pareto_front(tmp_path, backend):
         assert not any(w != v and w[0] <= v[0] and w[1] <= v[1] for w in front)
     assert (tmp_path / "t" / "figures" / "pareto.png").is_file()
     assert "Held-out" in (tmp_path / "t" / "tuning.md").read_text()
+    # the web app's folder browser lists a tuning folder: its Pareto front first
+    from omnirobot.app.studies import open_study
+
+    folder = open_study(tmp_path / "t")
+    assert folder.kind == "tuning" and folder.figures[0] == "figures/pareto.png"
+    assert folder.tables[0] == "tuning.md" and "trials.csv" in folder.tables
+    assert folder.summary.startswith("tuning tiny")
 
 
 def test_choose_best_is_the_normalised_compromise():

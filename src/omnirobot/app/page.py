@@ -667,12 +667,13 @@ def _json_text(metrics: dict[str, Any]) -> str:
 
 
 class _StudyBrowser:
-    """The Study tab: a folder of ``omnirobot study``, its figures and tables."""
+    """The Study tab: a folder of ``omnirobot study`` or ``omnirobot tune``, its figures
+    and tables."""
 
     def __init__(self, path: str | None) -> None:
         self.folder = None
         self.path = pn.widgets.TextInput(
-            name="study folder (omnirobot study ... --out DIR)",
+            name="study or tuning folder (omnirobot study|tune ... --out DIR)",
             value=path or "",
             width=480,
             css_classes=["f-study"],

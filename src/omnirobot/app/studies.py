@@ -1,4 +1,9 @@
-"""The files of a study folder, for the app's study browser (docs/app.md §6).
+"""The files of a study or tuning folder, for the app's browser (docs/app.md §6).
+
+A tuning folder is what ``omnirobot tune ... --out DIR`` writes (``tuning.json``,
+``tuning.md``, ``trials.csv``, ``heldout.md``, ``best.toml``, ``pareto/`` and
+``figures/``: the optimisation history, the parameter importances and, with several
+objectives, the Pareto front); it is listed the same way.
 
 A study folder is what ``omnirobot study ... --out DIR`` writes (``study.json``,
 ``results.csv``, ...) and what ``omnirobot compare DIR`` adds (``DIR/compare``:
@@ -48,10 +53,22 @@ class StudyFolder:
     meta: dict[str, Any]
     figures: list[str] = field(default_factory=list)
     tables: list[str] = field(default_factory=list)
+    kind: str = "study"
 
     @property
     def summary(self) -> str:
-        """One line: name, number of runs, description; whether it was compared."""
+        """One line: name, number of runs (trials), description; whether it was
+        compared."""
+        if self.kind == "tuning":
+            name = self.meta.get("name", self.path.name)
+            budget = (self.meta.get("budget") or {}).get("trials")
+            text = f"tuning {name}" + (f": {budget} trials" if budget is not None else "")
+            desc = self.meta.get("description")
+            if desc:
+                text += f". {desc}"
+            if (self.path / "best.toml").is_file():
+                text += f" Best configuration: {self.path / 'best.toml'}"
+            return text
         name = self.meta.get("name", self.path.name)
         runs = self.meta.get("n_runs")
         text = f"study {name}"
@@ -90,35 +107,43 @@ def _listed(root: Path, suffixes: tuple[str, ...]) -> list[str]:
 
 def _figure_order(rel: str) -> tuple[int, str]:
     name = Path(rel).name
-    return (0 if name.startswith("heat_") else 1 if name.startswith("dist_") else 2, rel)
+    first = ("heat_", "pareto")
+    return (0 if name.startswith(first) else 1 if name.startswith(("dist_", "history")) else 2,
+            rel)  # fmt: skip
 
 
 def _table_order(rel: str) -> tuple[int, str]:
-    return (0 if rel.endswith("comparison.md") else 1 if rel.endswith(".md") else 2, rel)
+    first = rel.endswith(("comparison.md", "tuning.md"))
+    return (0 if first else 1 if rel.endswith(".md") else 2, rel)
 
 
 def open_study(path: str | Path) -> StudyFolder:
-    """List a study folder.
+    """List a study or tuning folder.
 
     Parameters
     ----------
     path : path
-        A folder written by ``omnirobot study ... --out DIR``.
+        A folder written by ``omnirobot study ... --out DIR`` or ``omnirobot tune ...
+        --out DIR``.
 
     Raises
     ------
     ConfigError
-        The folder does not exist, or holds no readable ``study.json``.
+        The folder does not exist, or holds no readable ``study.json`` or
+        ``tuning.json``.
     """
     root = Path(str(path).strip()).expanduser()
     if not str(path).strip():
         raise ConfigError("study: give the folder of a study (omnirobot study ... --out DIR)")
     if not root.is_dir():
         raise ConfigError(f"study: {root} is not a folder")
-    meta_path = root / "study.json"
+    meta_path, kind = root / "study.json", "study"
+    if not meta_path.is_file() and (root / "tuning.json").is_file():
+        meta_path, kind = root / "tuning.json", "tuning"
     if not meta_path.is_file():
         raise ConfigError(
-            f"study: {root} holds no study.json (not a folder of omnirobot study ... --out DIR)"
+            f"study: {root} holds no study.json or tuning.json (not a folder of omnirobot "
+            "study ... --out DIR or omnirobot tune ... --out DIR)"
         )
     try:
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
@@ -128,4 +153,4 @@ def open_study(path: str | Path) -> StudyFolder:
         raise ConfigError(f"study: {meta_path} is not a JSON object")
     figures = sorted(_listed(root, FIGURE_SUFFIXES), key=_figure_order)
     tables = sorted(_listed(root, TABLE_SUFFIXES), key=_table_order)
-    return StudyFolder(root, meta, figures, tables)
+    return StudyFolder(root, meta, figures, tables, kind)
