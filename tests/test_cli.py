@@ -495,3 +495,22 @@ def test_an_out_that_cannot_be_a_folder_is_refused_before_the_run(tmp_path, monk
     res = runner.invoke(app, ["run", "--duration", "0.05", "--out", str(blocker / "sub")])
     assert res.exit_code == 2 and ran == []
     assert res.output.strip().splitlines() == [f"error: --out: {blocker} is not a folder"]
+
+
+def test_run_mat_holds_every_column_of_the_time_series(tmp_path):
+    import scipy.io
+
+    out = tmp_path / "out"
+    res = runner.invoke(app, ["run", "--duration", "0.2", "--mat", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    mat = scipy.io.loadmat(out / "run.mat")
+    csv = np.genfromtxt(out / "timeseries.csv", delimiter=",", names=True)
+    assert set(csv.dtype.names) <= set(mat)
+    for name in csv.dtype.names:
+        # the .mat holds the full float64 values, the CSV 10 significant digits
+        # (omnirobot.io.CSV_FORMAT): equal to 5e-10 relative, plus 1e-12 for zeros
+        np.testing.assert_allclose(mat[name].ravel(), csv[name], rtol=5e-10, atol=1e-12,
+                                   err_msg=name)  # fmt: skip
+    assert json.loads(str(mat["metrics_json"][0])) == json.loads((out / "metrics.json").read_text())
+    bad = runner.invoke(app, ["run", "--duration", "0.2", "--mat"])
+    assert bad.exit_code == 2 and "--mat: needs --out DIR" in bad.output

@@ -5,6 +5,7 @@ uninterrupted run makes.  Real processes: that is the point here."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -13,6 +14,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 from cli_process import SRC
 
@@ -184,3 +186,24 @@ def test_damaged_parts_are_run_again_and_a_damaged_table_is_named(tmp_path):
     (line,) = res.output.strip().splitlines()
     assert line.startswith(f"error: {out / 'results.parquet'}: unreadable (")
     assert "delete it and run the same `omnirobot study` command again" in line
+
+
+def test_study_mat_holds_the_result_table(tmp_path):
+    import scipy.io
+    from typer.testing import CliRunner
+
+    from omnirobot.cli.app import app
+
+    study_file = tmp_path / "small.toml"
+    study_file.write_text(SMALL)
+    out = tmp_path / "out"
+    res = CliRunner().invoke(app, ["study", str(study_file), "--out", str(out), "--mat"])
+    assert res.exit_code == 0, res.output
+    mat = scipy.io.loadmat(out / "results.mat")
+    table = _rows(out).sort_values("index").reset_index(drop=True)
+    names = [str(c[0]) for c in mat["columns"].ravel()]
+    assert names == [str(c) for c in pd.read_parquet(out / "results.parquet").columns]
+    order = mat["index"].ravel().argsort(kind="stable")
+    np.testing.assert_array_equal(mat["e_ss_x"].ravel()[order], table["e_ss_x"].to_numpy())
+    assert [str(v[0]) for v in mat["controller"].ravel()[order]] == list(table["controller"])
+    assert json.loads(str(mat["study_json"][0]))["name"] == "t-damaged"

@@ -394,6 +394,14 @@ def run(
             "variables) as DIR/quicklook.png and .svg (needs --out).",
         ),
     ] = False,
+    mat: Annotated[
+        bool,
+        typer.Option(
+            "--mat",
+            help="Also write the run as a MATLAB DIR/run.mat (every time-series column, "
+            "config_json, metrics_json; scipy.io.savemat; needs --out).",
+        ),
+    ] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help=OVERWRITE_HELP)] = False,
     json_output: Annotated[
         bool,
@@ -455,6 +463,8 @@ def run(
         _claim_out(out_dir, "run", overwrite)
         if figures and out_dir is None:
             raise _fail("--figures: needs --out DIR (the folder the figure is written to)")
+        if mat and out_dir is None:
+            raise _fail("--mat: needs --out DIR (the folder run.mat is written to)")
         result = _run_or_fail(run_config, cfg)
     except ConfigError as exc:
         raise _fail(str(exc)) from None
@@ -464,6 +474,14 @@ def run(
         _write_or_fail(result, out_dir, metrics)
         if figures:
             _quicklook_or_fail(result, out_dir)
+        if mat:
+            from omnirobot.experiments.experiment import write_mat
+
+            try:
+                write_mat(result, out_dir / "run.mat", metrics=metrics)
+            except OSError as exc:
+                message = f"cannot write {out_dir / 'run.mat'}: {exc.strerror or exc}"
+                raise _fail(message, code=1) from None
         _mark_out(out_dir, "run")
     warning = _physical_warning(metrics.get("physical") or {}, cfg.controller.type)
     if json_output:
@@ -484,7 +502,7 @@ def run(
     if warning:
         typer.echo(warning, err=True)
     if out_dir is not None:
-        also = ", quicklook.png/.svg" if figures else ""
+        also = (", quicklook.png/.svg" if figures else "") + (", run.mat" if mat else "")
         console.print(f"wrote timeseries.csv, metrics.json, config.json{also} to {out_dir}")
 
 
@@ -1078,6 +1096,15 @@ def study(
             help="Validate the study, print its design (axes, runs, hash) and exit.",
         ),
     ] = False,
+    mat: Annotated[
+        bool,
+        typer.Option(
+            "--mat",
+            help="When the study is complete, also write its table as a MATLAB "
+            "DIR/results.mat (a column vector per column, text as cell arrays, columns, "
+            "study_json).",
+        ),
+    ] = False,
     robot: Annotated[
         str | None,
         typer.Option(
@@ -1155,7 +1182,19 @@ def study(
         f"in {result.wall_time:.1f} s ({rate}; {result.backend})"
     )
     if result.complete:
-        typer.echo(f"results: {out_dir / 'results.parquet'}, {out_dir / 'results.csv'}")
+        files = f"{out_dir / 'results.parquet'}, {out_dir / 'results.csv'}"
+        if mat:
+            from omnirobot.experiments.experiment import write_table_mat
+            from omnirobot.experiments.study import read_results
+
+            try:
+                table, meta = read_results(out_dir)
+                write_table_mat(table, out_dir / "results.mat", meta)
+            except OSError as exc:
+                message = f"cannot write {out_dir / 'results.mat'}: {exc.strerror or exc}"
+                raise _fail(message, code=1) from None
+            files += f", {out_dir / 'results.mat'}"
+        typer.echo(f"results: {files}")
     if result.failed:
         typer.echo(
             f"warning: {result.failed} of {result.n_runs} runs failed (status 'failed', "

@@ -1035,6 +1035,50 @@ def _write_group(job: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, s
     return figures, images
 
 
+def write_table_mat(table: Any, path: str | os.PathLike[str], meta: dict | None = None) -> Path:
+    """Write a study's result table (pandas, one row per run) as a MATLAB ``.mat`` file,
+    atomically: each column as a column vector under its name with the characters MATLAB
+    does not allow in a name replaced by ``_`` (``model_error.M`` -> ``model_error_M``),
+    numbers as doubles (a missing value is NaN), text and booleans as a cell array of
+    strings; ``columns`` (the original names, in order) and ``study_json`` (``meta``).
+    """
+    import re
+
+    import numpy as np
+    import pandas as pd
+    import scipy.io
+
+    from omnirobot.io import atomic_write, json_default, nan_to_none
+
+    data: dict[str, Any] = {}
+    names = []
+    for name in table.columns:
+        key = re.sub(r"[^0-9A-Za-z_]", "_", str(name))
+        key = key if key[:1].isalpha() else f"c_{key}"
+        while key in data:
+            key += "_"
+        col = table[name]
+        if pd.api.types.is_numeric_dtype(col) and not pd.api.types.is_bool_dtype(col):
+            data[key] = col.to_numpy(dtype=float, na_value=np.nan).reshape(-1, 1)
+        else:
+            cells = np.empty((len(col), 1), dtype=object)
+            cells[:, 0] = ["" if v is None else str(v) for v in col.tolist()]
+            data[key] = cells
+        names.append(str(name))
+    cells = np.empty((len(names), 1), dtype=object)
+    cells[:, 0] = names
+    data["columns"] = cells
+    if meta is not None:
+        data["study_json"] = json.dumps(nan_to_none(meta), default=json_default)
+    target = Path(path)
+    atomic_write(
+        target,
+        lambda fh: scipy.io.savemat(fh, data, do_compression=True, oned_as="column"),
+        binary=True,
+    )
+    return target
+
+
 def write_mat(result: Any, path: str | os.PathLike[str], metrics: dict | None = None) -> Path:
     """Write a run as a MATLAB ``.mat`` file (``scipy.io.savemat``), atomically.
 
