@@ -1035,6 +1035,21 @@ def _write_group(job: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, s
     return figures, images
 
 
+def _save_mat(path: str | os.PathLike[str], data: dict[str, Any]) -> Path:
+    """``scipy.io.savemat`` of ``data`` to ``path``, compressed, atomically."""
+    import scipy.io
+
+    from omnirobot.io import atomic_write
+
+    target = Path(path)
+    atomic_write(
+        target,
+        lambda fh: scipy.io.savemat(fh, data, do_compression=True, oned_as="column"),
+        binary=True,
+    )
+    return target
+
+
 def write_table_mat(table: Any, path: str | os.PathLike[str], meta: dict | None = None) -> Path:
     """Write a study's result table (pandas, one row per run) as a MATLAB ``.mat`` file,
     atomically: each column as a column vector under its name with the characters MATLAB
@@ -1046,9 +1061,8 @@ def write_table_mat(table: Any, path: str | os.PathLike[str], meta: dict | None 
 
     import numpy as np
     import pandas as pd
-    import scipy.io
 
-    from omnirobot.io import atomic_write, json_default, nan_to_none
+    from omnirobot.io import json_default, nan_to_none
 
     data: dict[str, Any] = {}
     names = []
@@ -1070,13 +1084,7 @@ def write_table_mat(table: Any, path: str | os.PathLike[str], meta: dict | None 
     data["columns"] = cells
     if meta is not None:
         data["study_json"] = json.dumps(nan_to_none(meta), default=json_default)
-    target = Path(path)
-    atomic_write(
-        target,
-        lambda fh: scipy.io.savemat(fh, data, do_compression=True, oned_as="column"),
-        binary=True,
-    )
-    return target
+    return _save_mat(path, data)
 
 
 def write_mat(result: Any, path: str | os.PathLike[str], metrics: dict | None = None) -> Path:
@@ -1087,19 +1095,12 @@ def write_mat(result: Any, path: str | os.PathLike[str], metrics: dict | None = 
     ``config_json`` and ``metrics_json``.
     """
     import numpy as np
-    import scipy.io
 
-    from omnirobot.io import atomic_write, json_default, nan_to_none
+    from omnirobot.io import json_default, nan_to_none
 
     cols = result.columns()
     data: dict[str, Any] = {n: np.asarray(v, dtype=float).reshape(-1, 1) for n, v in cols.items()}
     data["config_json"] = json.dumps(nan_to_none(result.config), default=json_default)
     if metrics is not None:
         data["metrics_json"] = json.dumps(nan_to_none(metrics))
-    target = Path(path)
-    atomic_write(
-        target,
-        lambda fh: scipy.io.savemat(fh, data, do_compression=True, oned_as="column"),
-        binary=True,
-    )
-    return target
+    return _save_mat(path, data)
