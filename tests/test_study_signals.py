@@ -62,17 +62,26 @@ def _wait_for_parts(out: Path, proc: subprocess.Popen, timeout: float = 240.0) -
     raise AssertionError("no result part written in time")
 
 
-def _processes_of(out: Path) -> list[int]:
-    """Processes whose command line names ``out`` (the parent and its forked workers)."""
+def _children_of(parent: int) -> list[int]:
+    """The processes whose parent is ``parent`` (a study's workers: spawned ones have
+    a command line of their own, so they are found by their parent)."""
     pids = []
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
             try:
-                if str(out).encode() in (entry / "cmdline").read_bytes():
-                    pids.append(int(entry.name))
+                stat = (entry / "stat").read_text()
             except OSError:
-                pass
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == parent:
+                pids.append(int(entry.name))
     return pids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
 
 
 def _rows(out: Path) -> pd.DataFrame:
@@ -87,14 +96,17 @@ def test_killed_and_terminated_studies_resume_to_the_same_table(tmp_path):
     # SIGKILL: no handler runs; the workers must go with the parent, and the lock too
     proc = _start(study, killed)
     _wait_for_parts(killed, proc)
+    workers = _children_of(proc.pid)
+    assert len(workers) >= 2  # the two workers (and the pool's resource tracker)
     proc.kill()
     proc.wait(timeout=30)
     end = time.monotonic() + 10.0
-    while _processes_of(killed) and time.monotonic() < end:
+    while any(_alive(p) for p in workers) and time.monotonic() < end:
         time.sleep(0.05)
     # the kernel kills each worker as its parent dies (PR_SET_PDEATHSIG): within 10 s
-    # even on a loaded machine, where before they ran on for the whole study
-    assert _processes_of(killed) == []
+    # even on a loaded machine; before, idle spawned workers stayed for good (seen: two
+    # left for 50 minutes after a killed study)
+    assert [p for p in workers if _alive(p)] == []
     resumed = _start(study, killed)
     out, err = resumed.communicate(timeout=600)
     assert resumed.returncode == 0, err
