@@ -4,7 +4,9 @@
   is one line naming the dotted key (the CLI prints it and exits with code 2);
 * :func:`one_line` -- any text on one line;
 * :func:`format_number` -- the short text of a value quoted in a message
-  (``-5.0`` -> ``-5``).
+  (``-5.0`` -> ``-5``);
+* :func:`format_or_na` -- a value of a table, ``n/a`` when it is missing or not finite;
+* :func:`t_ss_text` -- the settling-time cell of a metrics row.
 
 Also importable as ``omnirobot.experiments.config.ConfigError``.
 """
@@ -14,7 +16,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["ConfigError", "format_number", "one_line"]
+__all__ = ["ConfigError", "format_number", "format_or_na", "one_line", "t_ss_text"]
 
 
 class ConfigError(ValueError):
@@ -42,3 +44,22 @@ def format_number(value: Any) -> str:
         return str(value)
     text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
+
+
+def format_or_na(value: Any, spec: str) -> str:
+    """``format(value, spec)``, or ``"n/a"`` for ``None`` and a float that is not finite
+    (the cells of the CLI's tables and of the physical line)."""
+    if value is None:
+        return "n/a"
+    if isinstance(value, float) and not math.isfinite(value):
+        return "n/a"
+    return format(value, spec)
+
+
+def t_ss_text(row: dict[str, Any]) -> str:
+    """The settling time of a metrics row (s, 3 decimals), ``n/a`` where it is undefined
+    (a note says why), ``not settled`` where the error never settles (the CLI's tables
+    and the app's)."""
+    if row.get("t_ss") is not None:
+        return format(row["t_ss"], ".3f")
+    return "n/a" if row.get("note") else "not settled"

@@ -107,6 +107,24 @@ def atomic_write(path: Path, write: Callable[[IO[Any]], None], binary: bool = Fa
         raise
 
 
+def check_out_folder(path: Path) -> None:
+    """Refuse, before anything is written, an output path that cannot be a folder this
+    process writes in: an existing file, a path under a file, or a nearest existing
+    folder without write permission.  A ``ConfigError`` naming ``--out`` otherwise
+    (``run``, ``demo``, ``reproduce``, ``study`` and ``tune`` all check this way)."""
+    from omnirobot.errors import ConfigError
+
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"--out: {path} exists and is not a folder")
+    probe = path
+    while not probe.exists() and probe.parent != probe:
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise ConfigError(f"--out: {probe} is not a folder")
+    if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
+        raise ConfigError(f"--out: cannot write in {probe} (permission denied)")
+
+
 def write_json(path: Path, data: Any) -> None:
     """Write ``data`` as strict, indented JSON (non-finite floats as null), atomically."""
     text = json.dumps(nan_to_none(data), indent=2, allow_nan=False, default=json_default) + "\n"

@@ -22,11 +22,11 @@ says so in the same words.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from omnirobot.errors import format_or_na as _fmt
 from omnirobot.experiments.paper import TABLE_NUMBERS
 
 __all__ = [
@@ -219,14 +219,6 @@ def physical_consequence(runs: Runs) -> str | None:
     if any(r.get("over_limit") for r in rows):
         kinds.append(OVER_LIMIT_MEANS)
     return "; ".join(kinds) if kinds else None
-
-
-def _fmt(value: Any, spec: str) -> str:
-    if value is None:
-        return "n/a"
-    if isinstance(value, float) and not math.isfinite(value):
-        return "n/a"
-    return format(value, spec)
 
 
 def physical_line(phys: Mapping[str, Any], volts: bool = True) -> str:

@@ -24,6 +24,7 @@ from omnirobot import registry
 from omnirobot.errors import ConfigError
 from omnirobot.experiments.config import (
     RunConfig,
+    _unwrap,
     apply_overrides,
     parse_value,
     run_config_class,
@@ -31,6 +32,7 @@ from omnirobot.experiments.config import (
     toml_value,
     validate_config,
 )
+from omnirobot.experiments.config import _is_model as _is_table  # the schema's own
 
 __all__ = [
     "CHOICES",
@@ -111,24 +113,6 @@ class Field:
     default: str | bool
     options: tuple[str, ...]
     help: str
-
-
-def _unwrap(tp: Any) -> Any:
-    """``tp`` without ``Annotated`` and ``Optional``."""
-    while True:
-        origin = typing.get_origin(tp)
-        if origin is typing.Annotated:
-            tp = typing.get_args(tp)[0]
-            continue
-        args = typing.get_args(tp)
-        if args and type(None) in args and len(args) == 2:
-            tp = next(a for a in args if a is not type(None))
-            continue
-        return tp
-
-
-def _is_table(tp: Any) -> bool:
-    return isinstance(tp, type) and issubclass(tp, BaseModel)
 
 
 def _unit(info: Any) -> str:

@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 
 from omnirobot.analysis.claims import physical_line, physical_warning
+from omnirobot.errors import format_or_na as _fmt
+from omnirobot.errors import t_ss_text as _t_ss
 from omnirobot.figures.robot_shape import RobotShape
 from omnirobot.schema import AXES, POSE_UNITS
 
@@ -147,18 +149,6 @@ def robot_patches(shape: RobotShape, pose: np.ndarray, u: np.ndarray) -> dict[st
 # ---------------------------------------------------------------------------
 # the metrics table
 # ---------------------------------------------------------------------------
-
-
-def _fmt(value: Any, spec: str) -> str:
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return "n/a"
-    return format(value, spec)
-
-
-def _t_ss(row: dict[str, Any]) -> str:
-    if row.get("t_ss") is not None:
-        return format(row["t_ss"], ".3f")
-    return "n/a" if row.get("note") else "not settled"
 
 
 def metrics_cells(metrics: dict[str, Any]) -> list[list[str]]:

@@ -27,7 +27,6 @@ run that diverges exits with code 1.  Nothing is written unless the run succeeds
 
 import json
 import math
-import os
 import sys
 from pathlib import Path
 from typing import Annotated, Any
@@ -36,7 +35,9 @@ import typer
 
 from omnirobot import registry
 from omnirobot._version import __version__
+from omnirobot.errors import format_or_na as _fmt
 from omnirobot.errors import one_line
+from omnirobot.errors import t_ss_text as _t_ss_text
 from omnirobot.schema import AXES, POSE_UNITS
 
 app = typer.Typer(
@@ -121,20 +122,6 @@ def _root(
 # ---------------------------------------------------------------------------
 
 
-def _fmt(value: Any, spec: str) -> str:
-    if value is None:
-        return "n/a"
-    if isinstance(value, float) and not math.isfinite(value):
-        return "n/a"
-    return format(value, spec)
-
-
-def _t_ss_text(row: dict[str, Any]) -> str:
-    if row.get("t_ss") is not None:
-        return format(row["t_ss"], ".3f")
-    return "n/a" if row.get("note") else "not settled"
-
-
 def _metrics_table(metrics: dict[str, Any], title: str):
     from rich.table import Table
 
@@ -202,18 +189,14 @@ def _check_out(out: str | None) -> Path | None:
         return None
     if not out.strip():
         raise _fail("--out: empty; give a folder, e.g. --out results/run1")
+    from omnirobot.errors import ConfigError
+    from omnirobot.io import check_out_folder
+
     path = Path(out)
-    if path.exists() and not path.is_dir():
-        raise _fail(f"--out: {path} exists and is not a folder")
-    # found before any work, not after the simulation: the nearest existing ancestor
-    # must be a folder this process can write in
-    probe = path
-    while not probe.exists() and probe.parent != probe:
-        probe = probe.parent
-    if probe.exists() and not probe.is_dir():
-        raise _fail(f"--out: {probe} is not a folder")
-    if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
-        raise _fail(f"--out: cannot write in {probe} (permission denied)")
+    try:  # before any work, not after the simulation
+        check_out_folder(path)
+    except ConfigError as exc:
+        raise _fail(str(exc)) from None
     return path
 
 

@@ -1496,15 +1496,9 @@ class StudyStore:
     # -- checking -----------------------------------------------------------
     def check(self, study: Study, fresh: bool = False) -> None:
         """Refuse a folder that is not a folder, or holds another study (unless fresh)."""
-        if self.path.exists() and not self.path.is_dir():
-            raise ConfigError(f"--out: {self.path} exists and is not a folder")
-        probe = self.path
-        while not probe.exists() and probe.parent != probe:
-            probe = probe.parent
-        if probe.exists() and not probe.is_dir():
-            raise ConfigError(f"--out: {probe} is not a folder")
-        if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
-            raise ConfigError(f"--out: cannot write in {probe} (permission denied)")
+        from omnirobot.io import check_out_folder
+
+        check_out_folder(self.path)
         if fresh:
             return
         meta = self.meta()

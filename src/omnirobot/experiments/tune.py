@@ -841,16 +841,11 @@ def _clean_outputs(out: Path) -> None:
 
 
 def check_out(out_dir: Path) -> None:
-    """Refuse an output path that is not a writable folder (nothing written)."""
-    if out_dir.exists() and not out_dir.is_dir():
-        raise ConfigError(f"--out: {out_dir} exists and is not a folder")
-    probe = out_dir
-    while not probe.exists() and probe.parent != probe:
-        probe = probe.parent
-    if probe.exists() and not probe.is_dir():
-        raise ConfigError(f"--out: {probe} is not a folder")
-    if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
-        raise ConfigError(f"--out: cannot write in {probe} (permission denied)")
+    """Refuse an output path that is not a writable folder (nothing written):
+    :func:`omnirobot.io.check_out_folder`."""
+    from omnirobot.io import check_out_folder
+
+    check_out_folder(out_dir)
 
 
 def run_tuning(
