@@ -1,12 +1,19 @@
 """The web app's response time (``make bench``; docs/app.md §7).
 
 Starts ``omnirobot serve --port 0`` in a subprocess, opens the page in the system
-Chromium (Playwright), and times, in the page, each change of controller A's ``eta``
-field (Enter pressed in the field) to the first frame painted after the path's data
-arrived: the server validated both configurations, ran both 10 s runs (SMC and
-ASMC-RBF, the page's default pair, in two worker processes), sent the figures' data,
-and the browser drew them.  The clock is the page's ``performance.now()``; "painted" is
-two animation frames after the data source changed.
+Chromium (Playwright), and times, in the page, each change of a field (Enter pressed
+in it) to the first frame painted after the path's data arrived.  Two kinds of change
+are timed:
+
+* controller A's ``eta``: the server validates both configurations, runs A's 10 s SMC
+  run in a worker (B's configuration is the one on show, so B is not run again:
+  docs/app.md §4), sends A's curves, and the browser draws them;
+* the world's ``model_error.M``: both 10 s runs (SMC and ASMC-RBF, the page's default
+  pair) run side by side in the two workers and every figure is redrawn.
+
+The clock is the page's ``performance.now()``; "painted" is two animation frames after
+the data source changed (every change of one update arrives in the same burst of
+messages, before that frame).
 
 Usage: ``python benchmarks/app_bench.py [--repeats N]``.
 """
@@ -53,9 +60,17 @@ def _status(page) -> str:
     return page.locator(".status div").first.inner_text()
 
 
+#: the timed changes: name, the field's CSS class, the two values it alternates between
+CHANGES = (
+    ("gain of A", "f-A-controller-eta", ("[15, 20, 20]", "[20, 20, 20]")),
+    ("world (both run)", "f-model_error-M", ("0.1", "0.0")),
+)
+
+
 def measure_app(repeats: int = 10) -> dict:
-    """Response times (s) of ``repeats`` field changes: ``{"times": [...], "median",
-    "best", "worst", "worker_s": [...]}``, or ``{"skipped": reason}``."""
+    """Response times (s) of ``repeats`` changes of each of :data:`CHANGES`: ``{name:
+    {"times": [...], "median", "best", "worst", "worker_s": [...]}}``, or ``{"skipped":
+    reason}``."""
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
@@ -80,26 +95,10 @@ def measure_app(repeats: int = 10) -> dict:
             deadline = time.monotonic() + 300
             while not _status(page).startswith("#") and time.monotonic() < deadline:
                 page.wait_for_timeout(100)
-            page.evaluate(_HOOK)
-            box = page.locator(".f-A-controller-eta input").first
-            worker = []
-            for i in range(repeats + 1):  # the first change is a warm-up, not counted
-                before = page.evaluate("() => window.__lat.length")
-                n = int(re.match(r"#(\d+)", _status(page)).group(1))
-                box.fill(f"[{15 + (i % 2) * 5}, 20, 20]")
-                box.press("Enter")
-                deadline = time.monotonic() + 60
-                while page.evaluate("() => window.__lat.length") == before:
-                    if time.monotonic() > deadline:
-                        raise RuntimeError(f"no update after change {i}: {_status(page)!r}")
-                    page.wait_for_timeout(5)
-                while not _status(page).startswith(f"#{n + 1} "):
-                    page.wait_for_timeout(5)
-                found = re.findall(r"in ([0-9.]+) s", _status(page))
-                if i:
-                    worker.append(max(float(x) for x in found))
-                page.wait_for_timeout(200)
-            times = [t / 1000 for t in page.evaluate("() => window.__lat")[1:]]
+            out = {}
+            for name, css, values in CHANGES:
+                page.evaluate(_HOOK)
+                out[name] = _changes(page, css, values, repeats)
             browser.close()
     finally:
         proc.terminate()
@@ -107,6 +106,25 @@ def measure_app(repeats: int = 10) -> dict:
             proc.wait(timeout=20)
         except subprocess.TimeoutExpired:
             proc.kill()
+    return out
+
+
+def _changes(page, css: str, values: tuple[str, str], repeats: int) -> dict:
+    box = page.locator(f".{css} input").first
+    worker = []
+    for i in range(repeats + 1):  # the first change is a warm-up, not counted
+        before = page.evaluate("() => window.__lat.length")
+        n = int(re.match(r"#(\d+)", _status(page)).group(1))
+        box.fill(values[i % 2])
+        box.press("Enter")
+        page.wait_for_function(f"() => window.__lat.length > {before}", timeout=60_000)
+        while not _status(page).startswith(f"#{n + 1} "):
+            page.wait_for_timeout(5)
+        found = re.findall(r"in ([0-9.]+) s", _status(page))
+        if i:
+            worker.append(max(float(x) for x in found))
+        page.wait_for_timeout(200)
+    times = [t / 1000 for t in page.evaluate("() => window.__lat")[1:]]
     return {
         "times": times,
         "median": statistics.median(times),
@@ -117,16 +135,19 @@ def measure_app(repeats: int = 10) -> dict:
 
 
 def describe(r: dict) -> str:
-    """One line of the measurement, in bench.py's style."""
+    """The lines of the measurement, in bench.py's style."""
     if "skipped" in r:
         return f"app (omnirobot serve): skipped: {r['skipped']}"
-    return (
-        f"app (omnirobot serve): field change to updated plot, 10 s SMC + ASMC-RBF runs "
-        f"side by side, in Chromium: median {r['median'] * 1e3:.0f} ms over "
-        f"{len(r['times'])} changes (best {r['best'] * 1e3:.0f} ms, worst "
-        f"{r['worst'] * 1e3:.0f} ms); of which the slower worker's run "
-        f"{statistics.median(r['worker_s']) * 1e3:.0f} ms (median)"
-    )
+    lines = []
+    for name, m in r.items():
+        lines.append(
+            f"app (omnirobot serve): {name}: field change to updated plot (10 s runs, "
+            f"Chromium): median {m['median'] * 1e3:.0f} ms over {len(m['times'])} changes "
+            f"(best {m['best'] * 1e3:.0f} ms, worst {m['worst'] * 1e3:.0f} ms); of which "
+            f"the slower worker's run {statistics.median(m['worker_s']) * 1e3:.0f} ms "
+            "(median)"
+        )
+    return "\n".join(lines)
 
 
 def main() -> int:

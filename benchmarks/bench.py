@@ -642,10 +642,10 @@ def main() -> int:
         ("(a), (b), (c) agree on the trajectory", 1.0 if all(d == 0 for d in agree.values())
          else 0.0, 1.0, "bit for bit" if all(d == 0 for d in agree.values()) else str(agree)),
     ]  # fmt: skip
-    if "median" in app_times:
+    for name, m in ({} if "skipped" in app_times else app_times).items():
         targets.append(
-            ("app: field change to updated plot, 10 s runs, < 0.3 s (median)",
-             0.3 / app_times["median"], 1.0, f"{app_times['median'] * 1e3:.0f} ms")
+            (f"app: {name}: field change to updated plot, 10 s runs, < 0.3 s (median)",
+             0.3 / m["median"], 1.0, f"{m['median'] * 1e3:.0f} ms")
         )  # fmt: skip
     for text, value, goal, shown in targets:
         met = value >= goal

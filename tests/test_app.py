@@ -13,6 +13,7 @@ import io
 import json
 import math
 import os
+import pickle
 import re
 import subprocess
 import sys
@@ -111,6 +112,19 @@ def test_runner_runs_as_the_cli_and_cancels():
         ok = runner.run(0, {"controller": {"type": "smc"}, "simulation": {"duration": 0.5}})
         direct = run_config(validate_config({"simulation": {"duration": 0.5}}))
         assert ok.ok and metrics_text(ok.metrics) == metrics_text(direct.metrics())
+        # the page's data of the same run: the direct run's rows, a small fraction of
+        # the bytes (the 0.5 s run has 501 rows of about 30 columns; the page keeps
+        # every row below MAX_POINTS, so the saving here is the columns it does not draw)
+        shown = runner.run(0, {"simulation": {"duration": 0.5}}, page=True)
+        assert shown.ok and shown.result is None and shown.metrics == ok.metrics
+        direct_page = views.page_data(direct)
+        for key in ("t", "x", "y", "ex", "ey", "ephi"):
+            assert np.array_equal(shown.page.path[key], direct_page.path[key])
+        assert np.array_equal(shown.page.path["x"], direct.q[views.sample_index(501), 0])
+        for a, b in zip(shown.page.u["ys"], direct_page.u["ys"], strict=True):
+            assert np.array_equal(a, b)
+        assert np.array_equal(shown.page.frames["q"], direct.q[views.frame_index(direct.t)])
+        assert len(pickle.dumps(shown)) < len(pickle.dumps(ok)) / 2
         bad = runner.run(0, {"simulation": {"duration": -5}})
         assert bad.status == "error" and bad.code == 2
         assert bad.message == "error: simulation.duration: must be > 0 s (got -5)"
@@ -336,12 +350,16 @@ def test_bad_value_shows_the_cli_message_and_the_server_keeps_serving(page, serv
     assert proc.poll() is None  # the server lives
     _set(page, "f-extra", "")
     n = _runs(page)  # B ran meanwhile (its values are good): count from here
-    _set(page, "f-A-controller-eta", "[20.0, 20.0, 20.0]")
+    # a good value that differs from the run on show (which is not run again)
+    _set(page, "f-A-controller-eta", "[19.0, 20.0, 20.0]")
     deadline = time.monotonic() + RUN_MS / 1000
     while "ran A" not in _wait_run(page, n) and time.monotonic() < deadline:
         n = _runs(page)
     assert "ran A" in _status(page)
     assert page.locator(".error-A div").first.inner_text().strip() == ""
+    n = _runs(page)
+    _set(page, "f-A-controller-eta", "[20.0, 20.0, 20.0]")
+    _wait_run(page, n)
     other = browser.new_page()  # and serves a new session
     other.goto(url)
     other.locator(".status").wait_for(timeout=60_000)
@@ -377,8 +395,45 @@ def test_long_run_shows_progress_and_cancels(page):
     status = _wait_run(page, n)
     assert "cancelled" in status
     _set(page, "f-extra", "")
-    _wait_run(page, n + 1, FIRST_RUN_MS)  # the new workers run again
-    assert "ran A" in _status(page)
+    # the configuration of the run on show again: nothing runs, the plots stay
+    assert "A: smc unchanged" in _wait_run(page, n + 1, FIRST_RUN_MS)
+    n = _runs(page)
+    _set(page, "f-A-controller-eta", "[19.0, 20.0, 20.0]")
+    assert "ran A" in _wait_run(page, n, FIRST_RUN_MS)  # the new workers run
+    n = _runs(page)
+    _set(page, "f-A-controller-eta", "[20.0, 20.0, 20.0]")
+    _wait_run(page, n)
+
+
+def test_unchanged_controller_is_not_run_or_sent_again(page):
+    """A change of A's gain runs A only: B's configuration is the one on show, its run
+    is deterministic, and its curves are not sent to the browser again; a change of
+    the world runs both."""
+    mark = """() => { for (const name of ['path_A', 'path_B', 'u_B'])
+                        Bokeh.documents[0].get_model_by_name(name).data.__mark = 1; }"""
+    marked = """(name) => Bokeh.documents[0].get_model_by_name(name).data.__mark === 1"""
+    page.evaluate(mark)
+    n = _runs(page)
+    _set(page, "f-A-controller-eta", "[12.0, 20.0, 20.0]")
+    status = _wait_run(page, n)
+    assert "ran A: smc" in status and "B: asmc-rbf unchanged (not run again)" in status
+    # the page's data object of a resent source is a new one (the mark is gone)
+    assert not page.evaluate(marked, "path_A")
+    assert page.evaluate(marked, "path_B") and page.evaluate(marked, "u_B")
+    n = _runs(page)
+    _set(page, "f-simulation-duration", "6")
+    status = _wait_run(page, n)
+    assert "ran A: smc" in status and "B: asmc-rbf in" in status
+    assert not page.evaluate(marked, "path_B")
+    _, res_b, _ = _direct({"controller": {"type": "asmc-rbf"}, "simulation": {"duration": 6}})
+    assert np.array_equal(_cds(page, "path_B", "x"), res_b.q[views.sample_index(res_b.t.size), 0])
+    for key, value in (
+        ("f-simulation-duration", "10.0"),
+        ("f-A-controller-eta", "[20.0, 20.0, 20.0]"),
+    ):
+        n = _runs(page)
+        _set(page, key, value)
+        _wait_run(page, n)
 
 
 def test_player_moves_the_robot(page):

@@ -4,8 +4,9 @@ One :class:`Explorer` per browser session.  Every change of a field validates th
 page's configurations at once (:mod:`omnirobot.app.form`); a bad value shows the
 CLI's line under its controller and nothing runs.  Valid configurations run in the
 server's workers (:class:`omnirobot.app.runner.Runner`, controllers A and B side by
-side, the same world and seed); a change made while a run is going waits for it and
-then runs (only the latest change); a run longer than :data:`BUSY_AFTER` shows that it
+side, the same world and seed; a controller whose configuration is the one of the run
+on show is not run again); a change made while a run is going waits for it and then
+runs (only the latest change); a run longer than :data:`BUSY_AFTER` shows that it
 is running and offers to cancel it.  The figures are drawn from the runs'
 own samples (:mod:`omnirobot.app.views`), the robot from
 :func:`omnirobot.figures.robot_shape.robot_shape`.
@@ -148,7 +149,7 @@ class Explorer:
     def __init__(self, runner: Runner, study: str | None = None) -> None:
         self.runner = runner
         self.doc = pn.state.curdoc
-        self._pending: dict[str, tuple[dict[str, Any], Any]] | None = None
+        self._pending: tuple[dict[str, tuple[dict[str, Any], Any]], list[str]] | None = None
         self._busy = False
         self._job = 0
         self._started = 0.0
@@ -371,6 +372,7 @@ class Explorer:
         """Validate the page's configurations; run the valid ones (after the run going,
         if any); show the CLI's line for a bad value."""
         jobs: dict[str, tuple[dict[str, Any], Any]] = {}
+        unchanged: list[str] = []
         for s in self.slots:
             if s not in self.active():
                 self.errors[s].object = ""
@@ -382,11 +384,17 @@ class Explorer:
                 self.errors[s].object = html.escape(form.check_message(exc))
                 continue
             self.errors[s].object = ""
-            jobs[s] = (data, cfg)
-        if not jobs:
+            shown = self._runs.get(s)
+            if shown is not None and shown["data"] == data:
+                # the plots show this configuration's run already: a run is
+                # deterministic (same seed), so it is not run again (docs/app.md §4)
+                unchanged.append(s)
+            else:
+                jobs[s] = (data, cfg)
+        if not jobs and not unchanged:
             self.status.object = "not run: a value is refused (see the message)"
             return
-        self._pending = jobs
+        self._pending = (jobs, unchanged)
         if not self._busy:
             self._busy = True
             self.doc.add_next_tick_callback(self._drain)
@@ -395,21 +403,23 @@ class Explorer:
     async def _drain(self) -> None:
         loop = asyncio.get_running_loop()
         try:
-            while self._pending:
-                jobs, self._pending = self._pending, None
-                cfgs = {s: cfg for s, (_, cfg) in jobs.items()}
+            while self._pending is not None:
+                (jobs, unchanged), self._pending = self._pending, None
+                todo = {s: (data, cfg) for s, (data, cfg) in jobs.items()}
                 self._job += 1
                 job = self._job
                 self._started = time.perf_counter()
                 self.doc.add_timeout_callback(partial(self._running, job), int(BUSY_AFTER * 1000))
                 order = list(jobs)
                 futures = [
-                    loop.run_in_executor(_THREADS, self.runner.run, i, jobs[s][0], self)
+                    loop.run_in_executor(_THREADS, self.runner.run, i, jobs[s][0], self, True)
                     for i, s in enumerate(order)
                 ]
                 outcomes = dict(zip(order, await asyncio.gather(*futures), strict=True))
                 if self._pending is None:  # a newer change runs next: skip drawing this one
-                    self.doc.add_next_tick_callback(partial(self._show, job, cfgs, outcomes))
+                    self.doc.add_next_tick_callback(
+                        partial(self._show, job, todo, outcomes, unchanged)
+                    )
         finally:
             self._busy = False
 
@@ -446,26 +456,39 @@ class Explorer:
         self.status.object = "cancelled" if ended else self.status.object
 
     # ------------------------------------------------------------------ results
-    def _show(self, job: int, cfgs: dict[str, Any], outcomes: dict[str, Outcome]) -> None:
-        # every change of the figures goes to the browser in one message
+    def _show(
+        self,
+        job: int,
+        jobs: dict[str, tuple[dict[str, Any], Any]],
+        outcomes: dict[str, Outcome],
+        unchanged: list[str],
+    ) -> None:
+        # the changes of the figures are sent to the browser together
         self.doc.hold("combine")
         try:
-            self._show_held(cfgs, outcomes)
+            self._show_held(jobs, outcomes, unchanged)
         finally:
             self.doc.unhold()
 
-    def _show_held(self, cfgs: dict[str, Any], outcomes: dict[str, Outcome]) -> None:
+    def _show_held(
+        self,
+        jobs: dict[str, tuple[dict[str, Any], Any]],
+        outcomes: dict[str, Outcome],
+        unchanged: list[str],
+    ) -> None:
         self._idle()
         parts = []
         cancelled = False
         for s, out in outcomes.items():
             if out.ok:
-                self._store(s, cfgs[s], out)
+                data, cfg = jobs[s]
+                self._store(s, data, cfg, out)
                 parts.append(f"{s}: {self.slots[s].kind} in {out.seconds:.3f} s")
             elif out.status == "cancelled":
                 cancelled = True
             else:
                 self.errors[s].object = html.escape(out.message)
+        kept = [f"{s}: {self.slots[s].kind} unchanged (not run again)" for s in unchanged]
         for s in self.slots:
             if s not in self.active():
                 self._clear(s)
@@ -474,14 +497,14 @@ class Explorer:
         if cancelled:
             self.status.object = f"#{self.updates} cancelled (the plots show the last finished run)"
         else:
-            done = "ran " + ", ".join(parts) if parts else "no run finished"
-            self.status.object = f"#{self.updates} {done}"
+            done = "ran " + ", ".join(parts) if parts else ("" if kept else "no run finished")
+            self.status.object = f"#{self.updates} " + "; ".join(x for x in (done, *kept) if x)
 
-    def _store(self, s: str, cfg: Any, out: Outcome) -> None:
-        res = out.result
+    def _store(self, s: str, data: dict[str, Any], cfg: Any, out: Outcome) -> None:
         self._runs[s] = {
+            "data": data,
             "cfg": cfg,
-            "result": res,
+            "page": out.page,
             "metrics": out.metrics,
             "shape": robot_shape(cfg.robot),
             "kind": cfg.controller.type,
@@ -495,10 +518,9 @@ class Explorer:
         first = next(iter(runs.values()), None)
         if first is None:
             return
-        res0 = first["result"]
-        ref = views.sample_index(res0.t.size)
-        self.src_ref.data = {"x": res0.q_ref[ref, 0], "y": res0.q_ref[ref, 1]}
-        self.x_range.start, self.x_range.end = float(res0.t[0]), float(res0.t[-1])
+        page0 = first["page"]
+        _update(self.src_ref, page0.ref)
+        self.x_range.start, self.x_range.end = page0.t_span
         supply = float(first["cfg"].metrics.supply_check or 0.0)
         self.colour.low, self.colour.high = (-supply, supply) if supply > 0 else (-24.0, 24.0)
         for s in self.slots:
@@ -506,25 +528,21 @@ class Explorer:
             if run is None:
                 self._empty(s)
                 continue
-            res = run["result"]
-            n = res.t.size
-            idx = views.sample_index(n)
-            self.src_path[s].data = {"x": res.q[idx, 0], "y": res.q[idx, 1], "t": res.t[idx]}
-            e = res.e
-            self.src_err[s].data = {
-                "t": res.t[idx],
-                "ex": e[idx, 0],
-                "ey": e[idx, 1],
-                "ephi": e[idx, 2],
-            }
-            self.src_u[s].data = self._lines(res.t, res.u, list(res.input_names))
-            z = res.z if res.z.size else np.zeros((n, 0))
-            zl = self._lines(res.t, z, list(res.state_labels))
-            self.src_z[s].data = {"xs": zl["xs"], "ys": zl["ys"], "c": zl["c"]}
-            names = ", ".join(res.state_labels[:4]) + (", ..." if len(res.state_labels) > 4 else "")
+            pg = run["page"]
+            path = pg.path
+            _update(self.src_path[s], {"x": path["x"], "y": path["y"], "t": path["t"]})
+            _update(
+                self.src_err[s],
+                {"t": path["t"], "ex": path["ex"], "ey": path["ey"], "ephi": path["ephi"]},
+            )
+            _update(self.src_u[s], self._lines(pg.u, list(pg.input_names)))
+            zl = self._lines(pg.z, list(pg.state_labels))
+            _update(self.src_z[s], {"xs": zl["xs"], "ys": zl["ys"], "c": zl["c"]})
+            labels = pg.state_labels
+            names = ", ".join(labels[:4]) + (", ..." if len(labels) > 4 else "")
             self.fig_z[s].title.text = (
                 f"{s}: {run['kind']} states ({names})"
-                if res.state_labels
+                if labels
                 else f"{s}: {run['kind']} has no states"
             )
             self.fig_u[s].title.text = f"{s}: {run['kind']}, applied wheel inputs u (V)"
@@ -542,53 +560,50 @@ class Explorer:
         self.metrics.object = views.metrics_html(
             [(s, r["kind"], r["metrics"]) for s, r in runs.items()]
         )
-        self._frames = views.frame_index(res0.t)
-        end = max(int(self._frames.size) - 1, 1)
+        frames = max(int(r["page"].frames["t"].size) for r in runs.values())
+        end = max(frames - 1, 1)
         value = min(int(self.player.value), end)
         self.player.end = end
         self._frame(value, force=True)
 
     def _empty(self, s: str) -> None:
-        self.src_path[s].data = {"x": [], "y": [], "t": []}
-        self.src_err[s].data = {"t": [], "ex": [], "ey": [], "ephi": []}
-        self.src_u[s].data = {"xs": [], "ys": [], "c": [], "label": []}
-        self.src_z[s].data = {"xs": [], "ys": [], "c": []}
+        _update(self.src_path[s], {"x": [], "y": [], "t": []})
+        _update(self.src_err[s], {"t": [], "ex": [], "ey": [], "ephi": []})
+        _update(self.src_u[s], {"xs": [], "ys": [], "c": [], "label": []})
+        _update(self.src_z[s], {"xs": [], "ys": [], "c": []})
         for part, src in self.src_robot[s].items():
-            src.data = {"xs": [], "ys": [], **({"u": []} if part == "wheels" else {})}
+            _update(src, {"xs": [], "ys": [], **({"u": []} if part == "wheels" else {})})
         self.json[s].object = ""
         self.downloads[s].disabled = True
         for sp in self.limits[s]:
             sp.visible = False
 
     @staticmethod
-    def _lines(t: np.ndarray, y: np.ndarray, labels: list[str]) -> dict[str, list]:
-        xs, ys, cs = [], [], []
-        for j in range(y.shape[1]):
-            idx = views.envelope(y[:, j])
-            xs.append(t[idx])
-            ys.append(y[idx, j])
-            cs.append(LINE_COLOURS[j % len(LINE_COLOURS)])
-        return {"xs": xs, "ys": ys, "c": cs, "label": labels[: y.shape[1]]}
+    def _lines(lines: dict[str, list], labels: list[str]) -> dict[str, list]:
+        n = len(lines["xs"])
+        colours = [LINE_COLOURS[j % len(LINE_COLOURS)] for j in range(n)]
+        return {"xs": lines["xs"], "ys": lines["ys"], "c": colours, "label": labels[:n]}
 
     def _frame(self, value: int, force: bool = False) -> None:
         if not force:
             self.doc.add_next_tick_callback(partial(self._frame, value, True))
             return
-        if not self._runs or self._frames.size == 0:
-            return
-        k = int(self._frames[min(max(int(value), 0), self._frames.size - 1)])
         t = None
         for s in self.slots:
             run = self._runs.get(s)
             if run is None:
                 continue
-            res = run["result"]
-            kk = min(k, res.t.size - 1)
-            t = float(res.t[kk])
-            parts = views.robot_patches(run["shape"], res.q[kk], res.u[kk])
+            fr = run["page"].frames
+            if fr["t"].size == 0:
+                continue
+            j = min(max(int(value), 0), fr["t"].size - 1)
+            parts = views.robot_patches(run["shape"], fr["q"][j], fr["u"][j])
             for part, data in parts.items():
-                self.src_robot[s][part].data = data
-            self.src_target.data = {"x": [float(res.q_ref[kk, 0])], "y": [float(res.q_ref[kk, 1])]}
+                _update(self.src_robot[s][part], data)
+            if t is None:  # the first run's time and reference point
+                t = float(fr["t"][j])
+                q_ref = fr["q_ref"][j]
+                _update(self.src_target, {"x": [float(q_ref[0])], "y": [float(q_ref[1])]})
         if t is not None:
             for sp in self.cursors:
                 sp.location = t
@@ -657,6 +672,30 @@ class Explorer:
         )
         explore = pn.Row(sidebar, plots)
         return pn.Column(head, pn.Tabs(("Explore", explore), ("Study", self.study.view())))
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Whether two columns of a data source hold the same values (arrays, lists of
+    arrays, numbers)."""
+    if a is b:
+        return True
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        if a.shape != b.shape or a.dtype.kind != b.dtype.kind:
+            return False
+        return bool(np.array_equal(a, b, equal_nan=a.dtype.kind == "f"))
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    return bool(a == b)
+
+
+def _update(src: ColumnDataSource, data: dict[str, Any]) -> None:
+    """Set ``src.data`` unless it holds ``data`` already: an unchanged curve is not
+    sent to the browser again, nor drawn again there (docs/app.md §7)."""
+    old = src.data
+    if set(old) == set(data) and all(_same(old[k], v) for k, v in data.items()):
+        return
+    src.data = data
 
 
 def _json_text(metrics: dict[str, Any]) -> str:

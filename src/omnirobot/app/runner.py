@@ -20,7 +20,7 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any
 
@@ -39,7 +39,7 @@ class Outcome:
         1 the run diverged); ``cancelled``: :meth:`Runner.cancel` ended it; ``lost``:
         the worker died (``message`` says how).
     result : SimulationResult or None
-        The run.
+        The run (``None`` when the call asked for ``page`` data only).
     metrics : dict or None
         ``result.metrics(band, ss_fraction)`` of the run's ``[metrics]`` table: what
         ``omnirobot run`` writes to ``metrics.json``.
@@ -49,6 +49,9 @@ class Outcome:
         The CLI's exit code of the outcome (0 ok).
     seconds : float
         Wall time of the run in the worker (configuration, simulation and metrics), s.
+    page : PageData or None
+        What the app's page draws of the run (:func:`omnirobot.app.views.page_data`),
+        when the call asked for it.
     """
 
     status: str
@@ -57,7 +60,7 @@ class Outcome:
     message: str = ""
     code: int = 0
     seconds: float = 0.0
-    extra: dict[str, Any] = field(default_factory=dict)
+    page: Any = None
 
     @property
     def ok(self) -> bool:
@@ -65,13 +68,17 @@ class Outcome:
         return self.status == "ok"
 
 
-def run_job(data: dict[str, Any]) -> Outcome:
+def run_job(data: dict[str, Any], page: bool = False) -> Outcome:
     """Run one configuration mapping as ``omnirobot run`` runs it.
 
     Parameters
     ----------
     data : dict
         The tables of a run configuration (unvalidated).
+    page : bool
+        Return the page's data of the run (``Outcome.page``) instead of the result
+        (``Outcome.result`` is ``None``): the curves a browser draws, cut in the
+        worker, so that the pipe carries kilobytes instead of the whole run.
 
     Returns
     -------
@@ -98,6 +105,11 @@ def run_job(data: dict[str, Any]) -> Outcome:
     except ValueError as exc:
         return Outcome("error", message="error: " + one_line(str(exc)), code=2)
     metrics = result.metrics(band=cfg.metrics.band, ss_fraction=cfg.metrics.ss_fraction)
+    if page:
+        from omnirobot.app.views import page_data
+
+        shown = page_data(result)
+        return Outcome("ok", metrics=metrics, seconds=time.perf_counter() - start, page=shown)
     return Outcome("ok", result=result, metrics=metrics, seconds=time.perf_counter() - start)
 
 
@@ -117,11 +129,11 @@ def _worker_main(conn: Any, warm: bool) -> None:
     conn.send("ready")
     while True:
         try:
-            data = conn.recv()
+            data, page = conn.recv()
         except (EOFError, OSError):
             return
         try:
-            outcome = run_job(data)
+            outcome = run_job(data, page)
         except Exception as exc:  # noqa: BLE001 - a bug must not end the worker silently
             outcome = Outcome("error", message=f"error: {type(exc).__name__}: {exc}", code=1)
         conn.send(outcome)
@@ -164,11 +176,12 @@ class Worker:
         """Whether the process runs."""
         return self._proc.poll() is None
 
-    def call(self, data: dict[str, Any], owner: Any = None) -> Outcome:
+    def call(self, data: dict[str, Any], owner: Any = None, page: bool = False) -> Outcome:
         """Run ``data`` in the worker and wait for its outcome (one call at a time;
         another caller waits for the lock).
 
-        ``owner`` marks the call, so that :meth:`Runner.cancel` ends only its owner's.
+        ``owner`` marks the call, so that :meth:`Runner.cancel` ends only its owner's;
+        ``page`` asks for the page's data instead of the result (:func:`run_job`).
         """
         with self._lock:
             self.owner = owner
@@ -177,7 +190,7 @@ class Worker:
                     if self._recv.recv() != "ready":  # pragma: no cover - protocol
                         raise EOFError
                     self._ready = True
-                self._send.send(data)
+                self._send.send((data, page))
                 return self._recv.recv()
             except (EOFError, OSError):
                 if self._cancelled:
@@ -233,10 +246,12 @@ class Runner:
                 self._workers[slot] = w
             return w
 
-    def run(self, slot: int, data: dict[str, Any], owner: Any = None) -> Outcome:
+    def run(
+        self, slot: int, data: dict[str, Any], owner: Any = None, page: bool = False
+    ) -> Outcome:
         """Run ``data`` in slot ``slot``'s worker and wait for the outcome (blocking:
-        call it from a thread)."""
-        return self._worker(slot).call(data, owner)
+        call it from a thread); ``page`` as in :func:`run_job`."""
+        return self._worker(slot).call(data, owner, page)
 
     def cancel(self, owner: Any) -> int:
         """End the runs of ``owner``: their workers are killed (their calls return

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import html
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -32,10 +33,12 @@ __all__ = [
     "FRAME_RATE",
     "MAX_POINTS",
     "PHYSICAL_ROWS",
+    "PageData",
     "envelope",
     "frame_index",
     "metrics_cells",
     "metrics_html",
+    "page_data",
     "robot_patches",
     "sample_index",
 ]
@@ -113,6 +116,80 @@ def frame_index(t: np.ndarray, rate: float = FRAME_RATE) -> np.ndarray:
     idx = np.where(closer, before, idx)
     idx = np.unique(np.append(idx, t.size - 1))
     return idx.astype(np.int64)
+
+
+@dataclass
+class PageData:
+    """What the page draws of one run: its curves cut by :func:`sample_index` and
+    :func:`envelope`, and the rows of the player's frames (:func:`frame_index`).
+
+    A worker of the app makes it from the run (:func:`page_data`) and sends it instead
+    of the whole result, so that a change of a field moves kilobytes, not the
+    megabytes of a 10 s run's time series (docs/app.md §5, §7).
+
+    Attributes
+    ----------
+    path : dict
+        ``t``, ``x``, ``y`` and the tracking errors ``ex``, ``ey``, ``ephi`` at the rows
+        :func:`sample_index` picks.
+    ref : dict
+        The reference's ``x``, ``y`` at the same rows.
+    u, z : dict
+        ``xs``, ``ys``: per wheel input (per controller state) its :func:`envelope`
+        rows' times and values.
+    input_names, state_labels : tuple of str
+        The labels of the inputs and of the controller's states.
+    frames : dict
+        At the rows of :func:`frame_index`: ``t`` (n,), ``q`` and ``q_ref`` (n, 3),
+        ``u`` (n, m).
+    t_span : (float, float)
+        The run's first and last time, s.
+    """
+
+    path: dict[str, np.ndarray]
+    ref: dict[str, np.ndarray]
+    u: dict[str, list]
+    z: dict[str, list]
+    input_names: tuple[str, ...]
+    state_labels: tuple[str, ...]
+    frames: dict[str, np.ndarray]
+    t_span: tuple[float, float] = (0.0, 0.0)
+
+
+def _envelopes(t: np.ndarray, y: np.ndarray) -> dict[str, list]:
+    xs, ys = [], []
+    for j in range(y.shape[1]):
+        idx = envelope(y[:, j])
+        xs.append(t[idx])
+        ys.append(y[idx, j])
+    return {"xs": xs, "ys": ys}
+
+
+def page_data(result: Any) -> PageData:
+    """The :class:`PageData` of a :class:`~omnirobot.sim.result.SimulationResult`."""
+    t = np.asarray(result.t, dtype=float)
+    n = t.size
+    idx = sample_index(n)
+    q, e, q_ref = result.q, result.e, result.q_ref
+    z = result.z if result.z.size else np.zeros((n, 0))
+    rows = frame_index(t)
+    return PageData(
+        path={
+            "t": t[idx],
+            "x": q[idx, 0],
+            "y": q[idx, 1],
+            "ex": e[idx, 0],
+            "ey": e[idx, 1],
+            "ephi": e[idx, 2],
+        },
+        ref={"x": q_ref[idx, 0], "y": q_ref[idx, 1]},
+        u=_envelopes(t, result.u),
+        z=_envelopes(t, z),
+        input_names=tuple(result.input_names),
+        state_labels=tuple(result.state_labels),
+        frames={"t": t[rows], "q": q[rows], "q_ref": q_ref[rows], "u": result.u[rows]},
+        t_span=(float(t[0]), float(t[-1])) if n else (0.0, 0.0),
+    )
 
 
 def robot_patches(shape: RobotShape, pose: np.ndarray, u: np.ndarray) -> dict[str, dict]:
