@@ -360,11 +360,14 @@ def _run_cli(tmp_path, name: str, band: float, ss_fraction: float):
     return metrics, {name: data[:, j] for j, name in enumerate(header)}
 
 
-def _indicators(t, e, y_ref, band, ss_fraction):
+def _indicators(t, e, y_ref, band, ss_fraction, full=1.0):
     """t_ss and e_ss of docs/metrics.md §1 from the error e = y - y_ref, written out here
-    with plain NumPy."""
+    with plain NumPy; ``full`` is the reference's own amplitude (the default circle's
+    radius, 1 m), which scales the band when the run covers less than 99.9 % of it."""
     err = np.abs(e)
     amplitude = 0.5 * (y_ref.max() - y_ref.min())
+    if amplitude < 0.999 * full:  # 2 s of a circle of period 2 pi s: x covers 71 %
+        amplitude = full
     inside = err <= band * amplitude
     if not inside[-1]:
         t_ss = None
@@ -402,11 +405,11 @@ def test_metrics_options_in_a_config_file_change_metrics_json_as_defined(tmp_pat
             found[label, axis] = (t_ss, e_ss)
         # 2 s at 1 ms: the window holds round(frac * 2000) + 1 samples (inclusive bound)
         assert n_window == round(frac * 2000) + 1
-        _, e_phi, _ = _indicators(t, cols["e_phi"], cols["phi_ref"], band, frac)
+        _, e_phi, _ = _indicators(t, cols["e_phi"], cols["phi_ref"], band, frac, full=0.0)
         assert metrics["phi"]["e_ss"] == pytest.approx(e_phi, rel=1e-9)
         assert metrics["phi"]["t_ss"] is None  # zero heading amplitude
     # x starts 1 m off and settles in ~1.3 s: the 20 % band is met much earlier than the
-    # 0.5 % one (measured t_ss 1.113 s against 1.340 s), and the 60 % window (t >= 0.8 s)
+    # 0.5 % one (measured t_ss 1.040 s against 1.325 s), and the 60 % window (t >= 0.8 s)
     # still holds the transient (e_ss 8.1e-2 m against 2.8e-4 m)
     assert found["wide", "x"][0] < found["tight", "x"][0] - 0.1, found
     assert found["wide", "x"][1] > 10 * found["tight", "x"][1], found

@@ -77,12 +77,17 @@ def test_metrics_json_matches_metrics_recomputed_from_the_csv(runs):
     t = cols["t"]
     q = np.column_stack([cols[a] for a in ("x", "y", "phi")])
     q_ref = np.column_stack([cols[a + "_ref"] for a in ("x", "y", "phi")])
-    again = compute_metrics(t, q, q_ref, band=0.02, ss_fraction=0.1)
+    # the reference's own amplitude, for the coverage rule (docs/metrics.md §1), from the
+    # resolved configuration the run recorded
+    reference = validate_config(files.config["config"]).reference.build()
+    again = compute_metrics(
+        t, q, q_ref, band=0.02, ss_fraction=0.1, reference_amplitude=reference.amplitudes()
+    )
     # Tolerances: %.10g keeps 10 significant digits, a relative error <= 5e-10 per
     # value; positions are <= ~1.1 m (rad), so each of y, y_ref is off by <= 6e-10
     # and e = y - y_ref by <= 1.2e-9.  e_ss (a mean of |e|) is then off by <= 1.2e-9;
-    # POT = 100 * beyond / A with A ~ 0.5 m is off by <= 100 * (1.2e-9 + 6e-10) / 0.5
-    # ~ 4e-7 %.  t_ss can only move if some |e| lies within 1.2e-9 of the band edge
+    # POT = 100 * beyond / A with A = 1 m (the circle's) is off by <= 100 * (1.2e-9 +
+    # 6e-10) / 1 ~ 2e-7 %.  t_ss can only move if some |e| lies within 1.2e-9 of the band edge
     # (checked below not to be the case), and the times themselves are multiples of
     # 1 ms, exact to 10 digits.
     for axis, j in (("x", 0), ("y", 1), ("phi", 2)):
@@ -514,3 +519,20 @@ def test_run_mat_holds_every_column_of_the_time_series(tmp_path):
     assert json.loads(str(mat["metrics_json"][0])) == json.loads((out / "metrics.json").read_text())
     bad = runner.invoke(app, ["run", "--duration", "0.2", "--mat"])
     assert bad.exit_code == 2 and "--mat: needs --out DIR" in bad.output
+
+
+def test_help_fits_80_columns():
+    """Every command's --help on an 80-column terminal has no line wider than 80
+    characters (the help wraps to the terminal, not to a fixed width of its own)."""
+    import typer.main
+
+    names = sorted(typer.main.get_command(app).commands)  # type: ignore[attr-defined]
+    assert {"run", "study", "reproduce", "serve", "tune"} <= set(names)
+    for name in ["", *names]:
+        args = [name, "--help"] if name else ["--help"]
+        result = runner.invoke(app, args, env={"COLUMNS": "80", "TERM": "dumb"})
+        assert result.exit_code == 0, (name, result.output)
+        lines = result.stdout.splitlines()
+        assert len(lines) > 5, name
+        wide = [line for line in lines if len(line) > 80]
+        assert wide == [], (name, wide[:3])

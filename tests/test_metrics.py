@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from omnirobot.analysis.metrics import (
+    AMPLITUDE_FLOOR,
+    COVERAGE_FULL,
     ZERO_AMPLITUDE_NOTE,
     chattering_index,
     compute_metrics,
@@ -314,6 +316,92 @@ def test_zero_amplitude_reference() -> None:
     assert ind["note"] == ZERO_AMPLITUDE_NOTE
     tail = t >= 4.5 - 1e-12
     assert ind["e_ss"] == pytest.approx(np.mean(0.1 * np.exp(-t[tail])), rel=1e-12)
+
+
+def test_amplitude_below_the_floor_has_no_pot() -> None:
+    """A reference of 1e-300 m used to give POT 4e298 %: below AMPLITUDE_FLOOR the
+    amplitude is treated as zero (with its value in the note); just above, POT is the
+    formula's."""
+    t = np.linspace(0.0, 2 * np.pi, 629)
+    for scale, defined in ((1e-300, False), (0.5 * AMPLITUDE_FLOOR, False), (2e-9, True)):
+        y_ref = scale * np.sin(t)
+        y = y_ref + 1e-10
+        ind = tracking_indicators(t, y, y_ref)
+        if defined:
+            assert ind["note"] is None
+            amp = 0.5 * (y_ref.max() - y_ref.min())
+            assert ind["POT"] == pytest.approx(100 * 1e-10 / amp, rel=1e-9)  # round-off
+        else:
+            assert ind["POT"] is None and ind["t_ss"] is None
+            assert "is below 1e-09: POT and t_ss undefined" in ind["note"]
+            assert ind["e_ss"] == pytest.approx(1e-10, rel=1e-6)  # e_ss stays given
+
+
+def test_run_covering_part_of_the_reference_is_scaled_by_all_of_it() -> None:
+    """POT and t_ss are scaled by the run's amplitude when the run covers the
+    reference's own amplitude (COVERAGE_FULL of it: the paper's rule), else by the
+    reference's own amplitude, so a short run's POT is a fraction of the whole curve."""
+    t = np.linspace(0.0, 1.0, 1001)
+    full = 1.0
+    for cover in (0.4, COVERAGE_FULL * 0.9999, COVERAGE_FULL, 1.0):
+        y_ref = cover * full * (2 * t - 1)  # half-range = cover * full
+        y = y_ref + 0.01 * (t > 0.5)  # beyond the top by 0.01 from t = 0.5 on
+        ind = tracking_indicators(t, y, y_ref, full_amplitude=full)
+        plain = tracking_indicators(t, y, y_ref)  # no full amplitude known: the run's
+        assert plain["amplitude"] == pytest.approx(cover, rel=1e-12)
+        scale = full if cover < COVERAGE_FULL else plain["amplitude"]
+        assert ind["amplitude"] == scale and ind["note"] is None
+        assert ind["POT"] == pytest.approx(100 * 0.01 / scale, rel=1e-9)  # round-off
+        # the band is 2 % of that amplitude: 0.01 is outside it for A < 0.5, inside for 1
+        assert (ind["t_ss"] is None) == (0.02 * scale < 0.01)
+        assert ind["e_ss"] == plain["e_ss"]
+    # NaN (an unbounded axis, e.g. a turning heading): the run's amplitude
+    assert tracking_indicators(t, y, y_ref, full_amplitude=math.nan) == plain
+
+
+def test_reference_amplitudes_closed_forms() -> None:
+    """Reference.amplitudes: half the range over the whole course, against the curves'
+    closed forms (circle: A, A; eight: A, A/2; astroid: A, A), a step's half-jump and a
+    heading's own amplitude; the run of one full period covers all of it."""
+    from omnirobot.plant.references import CurveReference, Heading, StepReference
+
+    for curve, expected in (("circle", (2.0, 2.0)), ("eight", (2.0, 1.0)), ("astroid", (2.0, 2.0))):
+        ref = CurveReference(curve, amplitude=2.0, omega=0.7, phase=0.3)
+        amp = ref.amplitudes()
+        # the sampled extremes: 4096 points per period put them within (pi/2048)^2 / 2
+        # of the peak, relative, for these curves (cos near its maximum)
+        assert amp[:2] == pytest.approx(expected, rel=2e-6)
+        assert amp[2] == 0.0
+    swing = CurveReference("circle", heading=Heading("sinusoid", amplitude=0.4))
+    assert swing.amplitudes()[2] == 0.4
+    assert math.isnan(CurveReference("circle", heading=Heading("ramp", rate=0.1)).amplitudes()[2])
+    step = StepReference(target=(1.0, -3.0, 0.5), start=(0.0, 1.0, 0.5))
+    assert step.amplitudes().tolist() == [0.5, 2.0, 0.0]
+
+
+def test_short_run_pot_is_relative_to_the_whole_curve() -> None:
+    """0.1 s of the circle (period 2 pi s) used to give POT 4e4 % on x (scaled by the
+    0.25 % of the range it covers); it is now scaled by the circle's amplitude, 1 m.
+    The paper's 10 s runs cover the curves, so they keep the run's own amplitude."""
+    from omnirobot.experiments.config import run_config, validate_config
+
+    res = run_config(validate_config({"simulation": {"duration": 0.1}}))
+    short = res.metrics()
+    for axis, j in (("x", 0), ("y", 1)):
+        assert short[axis]["amplitude"] == pytest.approx(1.0, rel=1e-6)  # the sampling
+        beyond = max(0.0, res.q[:, j].max() - res.q_ref[:, j].max())
+        beyond = max(beyond, res.q_ref[:, j].min() - res.q[:, j].min())
+        assert short[axis]["POT"] == pytest.approx(100 * beyond / short[axis]["amplitude"])
+        assert short[axis]["POT"] < 100
+    for curve in ("circle", "rose", "astroid", "eight"):
+        res = run_config(validate_config({"reference": {"type": curve}}))
+        m = res.metrics()
+        for j, axis in enumerate(("x", "y")):
+            own = 0.5 * np.ptp(res.q_ref[:, j])
+            # 10 s is more than one period (2 pi s): the run's own extremes are the
+            # curve's to within the sampling of 1 ms near a peak, (1e-3)^2 / 2 relative
+            assert own == pytest.approx(res.reference_amplitude[j], rel=1e-5)
+            assert m[axis]["amplitude"] == own  # the paper's rule, to the bit
 
 
 # --------------------------------------------------------------------------

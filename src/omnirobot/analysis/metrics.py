@@ -51,6 +51,21 @@ __all__ = [
 
 ZERO_AMPLITUDE_NOTE = "reference amplitude is zero: POT and t_ss undefined"
 
+#: Smallest reference amplitude (m or rad) that POT and t_ss are scaled by: below it,
+#: as at zero, they are undefined (docs/metrics.md §1).  A nanometre or a nanoradian
+#: is far below any sensor's resolution, and the amplitude divides POT: an amplitude of
+#: 1e-300 would make a micrometre of overshoot 1e296 %.
+AMPLITUDE_FLOOR = 1e-9
+
+#: Fraction of the reference's own amplitude (over its whole course, e.g. one period of
+#: a curve) from which a run counts as covering the reference: then POT and t_ss are
+#: scaled by the run's own amplitude (the paper's convention), else by the reference's
+#: (docs/metrics.md §1, "Coverage").  Sampling a curve's extremes at a step ``omega dt``
+#: loses at most ``(omega dt)^2 / 2`` of the range (5e-7 at 1 ms and 1 rad/s); a run
+#: of 0.1 s of a circle of period 2 pi s covers 0.25 % of its x range, and POT scaled
+#: by that read 4e4 %.
+COVERAGE_FULL = 0.999
+
 #: Start of the late window, as a fraction of the run: the late RMSE of the position
 #: error (``rmse_xy_late`` in a run's ``metrics.json``, used by the report's claim 6) is
 #: taken over ``t >= t0 + LATE_FRACTION * (t_end - t0)``, after the initial transient.
@@ -331,6 +346,7 @@ def tracking_indicators(
     y_ref: ArrayLike,
     band: float = 0.02,
     ss_fraction: float = 0.1,
+    full_amplitude: float | None = None,
 ) -> dict[str, float | str | None]:
     """The paper's quality indicators POT, ``t_ss`` and ``e_ss`` for one axis.
 
@@ -349,12 +365,17 @@ def tracking_indicators(
     ss_fraction : float, optional
         Fraction of the run, at its end, over which ``e_ss`` is averaged
         (default 10 %), in ``[0, 1]``.
+    full_amplitude : float, optional
+        The reference's own amplitude on this axis over its whole course
+        (:meth:`omnirobot.plant.references.Reference.amplitudes`); ``None`` or NaN:
+        not known, the run's amplitude is used.
 
     Returns
     -------
     dict
         ``amplitude``
-            ``A = (max y_ref - min y_ref) / 2``.
+            ``A = (max y_ref - min y_ref) / 2`` over the run, or ``full_amplitude``
+            where the run covers less than :data:`COVERAGE_FULL` of it.
         ``POT``
             ``100 * max(0, max y - max y_ref, min y_ref - min y) / A`` (%):
             how far ``y`` goes beyond the reference's extent.
@@ -367,9 +388,10 @@ def tracking_indicators(
             ``t >= t_end - ss_fraction * (t_end - t[0])`` (with a relative
             slack of 1e-9 of the duration against rounding of that bound).
         ``note``
-            ``None``, or ``"reference amplitude is zero: POT and t_ss
-            undefined"`` when ``A == 0`` (e.g. a constant heading); then
-            ``POT`` and ``t_ss`` are ``None`` while ``e_ss`` is still given.
+            ``None``, or why ``POT`` and ``t_ss`` are ``None`` (``e_ss`` is still
+            given): ``"reference amplitude is zero: POT and t_ss undefined"`` when
+            ``A == 0`` (e.g. a constant heading); the same words with the amplitude
+            when ``0 < A <`` :data:`AMPLITUDE_FLOOR`.
     """
     tt = _as_time(t)
     yy = _as_signal(y, tt.size, "y")
@@ -385,6 +407,9 @@ def tracking_indicators(
     e_ss = float(np.mean(err[tt >= t_start_ss]))
 
     amplitude = 0.5 * float(rr.max() - rr.min())
+    full = math.nan if full_amplitude is None else float(full_amplitude)
+    if math.isfinite(full) and amplitude < COVERAGE_FULL * full:
+        amplitude = full  # the run covers part of the reference: scale by all of it
     result: dict[str, float | str | None] = {
         "amplitude": amplitude,
         "POT": None,
@@ -394,6 +419,12 @@ def tracking_indicators(
     }
     if amplitude == 0.0:
         result["note"] = ZERO_AMPLITUDE_NOTE
+        return result
+    if amplitude < AMPLITUDE_FLOOR:
+        result["note"] = (
+            f"reference amplitude {amplitude:.3g} is below {AMPLITUDE_FLOOR:g}: "
+            "POT and t_ss undefined"
+        )
         return result
 
     beyond = max(0.0, float(yy.max() - rr.max()), float(rr.min() - yy.min()))
@@ -538,6 +569,7 @@ def compute_metrics(
     axes: Sequence[str] = ("x", "y", "phi"),
     band: float = 0.02,
     ss_fraction: float = 0.1,
+    reference_amplitude: ArrayLike | None = None,
 ) -> dict[str, Any]:
     """All quality indicators of a run, per axis, as a JSON-ready dict.
 
@@ -561,6 +593,9 @@ def compute_metrics(
         ``|e(0)|``).
     ss_fraction : float, optional
         Final fraction of the run averaged for ``e_ss``.
+    reference_amplitude : array_like, shape (len(axes),), optional
+        The reference's own amplitude per axis over its whole course (NaN: not
+        known), for the coverage rule of :func:`tracking_indicators`.
 
     Returns
     -------
@@ -590,6 +625,11 @@ def compute_metrics(
     qq = _as_matrix(q, n, "q", ncols=k)
     rr = _as_matrix(q_ref, n, "q_ref", ncols=k)
     sv = None if s is None else _as_matrix(s, n, "s", ncols=k)
+    full = np.full(k, np.nan)
+    if reference_amplitude is not None:
+        full = np.asarray(reference_amplitude, dtype=float).reshape(-1)
+        if full.shape != (k,):
+            raise ValueError(f"reference_amplitude must have {k} entries, got {full.size}")
     uu = None if u is None else _as_matrix(u, n, "u")
 
     out: dict[str, Any] = {}
@@ -597,7 +637,7 @@ def compute_metrics(
         e = qq[:, j] - rr[:, j]
         row: dict[str, Any] = {}
         for key, val in tracking_indicators(
-            tt, qq[:, j], rr[:, j], band=band, ss_fraction=ss_fraction
+            tt, qq[:, j], rr[:, j], band=band, ss_fraction=ss_fraction, full_amplitude=full[j]
         ).items():
             row[key] = val if isinstance(val, str) else _json_float(val)
         for key, val in error_integrals(tt, e).items():

@@ -146,8 +146,9 @@ def _metrics_table(metrics: dict[str, Any], title: str):
         )
         if row.get("note"):
             notes.append(f"{axis}: {row['note']}")
-    if notes:
-        table.caption = "; ".join(notes)
+    if notes:  # one line per axis, under the table
+        table.caption = "\n".join(notes)
+        table.caption_justify = "left"
     return table
 
 

@@ -69,6 +69,15 @@ class Heading:
         for name in ("value", "rate", "amplitude", "omega", "phase"):
             _finite(f"heading.{name}", getattr(self, name))
 
+    def amplitude_of_course(self) -> float:
+        """Half the range of ``phi_d`` over its whole course (rad): 0 for a constant,
+        ``|amplitude|`` for a sinusoid, NaN (unbounded) for a ramp that turns."""
+        if self.kind == "constant":
+            return 0.0
+        if self.kind == "ramp":
+            return 0.0 if self.rate == 0 else math.nan
+        return abs(self.amplitude)
+
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         t = np.asarray(t, dtype=float)
         if self.kind == "constant":
@@ -90,6 +99,14 @@ class Reference:
 
     def describe(self) -> dict:
         raise NotImplementedError
+
+    def amplitudes(self) -> np.ndarray | None:
+        """Half the range of each coordinate over the reference's whole course (NaN
+        where it is unbounded), or ``None`` where it is not known (this base class).
+
+        A run that covers less than half of it has no POT or ``t_ss``
+        (docs/metrics.md §1, "Coverage")."""
+        return None
 
 
 def _curve_circle(s, n):
@@ -195,6 +212,17 @@ class CurveReference(Reference):
         qdd = np.stack([A * w * w * Xss, A * w * w * Yss, phdd], -1)
         return ReferenceSample(q, qd, qdd)
 
+    def amplitudes(self) -> np.ndarray:
+        """Half the range of ``x``, ``y`` over one period ``2 pi / omega`` (sampled at
+        4096 points of the period and at the curve's extreme phases), and of the
+        heading over its course (:meth:`Heading.amplitude_of_course`)."""
+        s = np.linspace(0.0, 2.0 * np.pi, 4097)
+        s = np.concatenate([s, np.arange(8) * (np.pi / 4)])  # the axes' extremes
+        (X, _, _), (Y, _, _) = self.CURVES[self.curve](s, self.petals)
+        A = self.amplitude
+        half = [0.5 * A * float(np.ptp(X)), 0.5 * A * float(np.ptp(Y))]
+        return np.array([*half, self.heading.amplitude_of_course()])
+
     def describe(self) -> dict:
         return {
             "type": self.curve,
@@ -238,6 +266,10 @@ class StepReference(Reference):
         q = np.where((t >= self.t_step)[:, None], self.target, self.start)
         z = np.zeros((len(t), self.target.shape[0]))
         return ReferenceSample(q, z, z.copy())
+
+    def amplitudes(self) -> np.ndarray:
+        """Half the step of each coordinate, ``|target - start| / 2``."""
+        return 0.5 * np.abs(self.target - self.start)
 
     def describe(self) -> dict:
         return {
@@ -297,6 +329,16 @@ class SplineReference(Reference):
         qd = np.where(inside, self._spline(tc, 1), 0.0)
         qdd = np.where(inside, self._spline(tc, 2), 0.0)
         return ReferenceSample(q, qd, qdd)
+
+    def amplitudes(self) -> np.ndarray:
+        """Half the range of each coordinate of the spline between its first and last
+        sample time (sampled at 64 points per interval and at the samples)."""
+        t = np.unique(
+            np.concatenate(
+                [np.linspace(self.times[0], self.times[-1], 64 * len(self.times)), self.times]
+            )
+        )
+        return 0.5 * np.ptp(self._spline(t), axis=0)
 
     def describe(self) -> dict:
         return {

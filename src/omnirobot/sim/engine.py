@@ -952,7 +952,19 @@ def assemble(prep: Prepared, outputs, config: dict | None = None) -> SimulationR
         encoder_counts=counts,
         wheel_speed_meas=speeds,
         wheel_speed=wheel_speed,
+        reference_amplitude=_reference_amplitude(prep.reference, Q.shape[1]),
     )
+
+
+def _reference_amplitude(reference, n: int) -> np.ndarray | None:
+    """The reference's own amplitude per coordinate (``Reference.amplitudes``), or
+    ``None`` for a reference that does not give one for ``n`` coordinates."""
+    get = getattr(reference, "amplitudes", None)
+    amp = None if get is None else get()
+    if amp is None:
+        return None
+    amp = np.asarray(amp, dtype=float).reshape(-1)
+    return amp if amp.size == n else None
 
 
 def _state_names(plant, sensing: str = "ideal") -> tuple[str, ...]:

@@ -73,6 +73,9 @@ class SimulationResult:
         ``state_labels`` names them
     wheel_speed : (N+1, m) wheel angular speeds (rad/s) of the true state, or None for
         a plant without wheels (:func:`omnirobot.sim.wheels.wheel_speeds_of`)
+    reference_amplitude : (n,) the reference's own amplitude per coordinate over its
+        whole course (NaN where unbounded), or None where not known: the coverage rule
+        of the metrics (docs/metrics.md §1)
     config : dict, the fully resolved description of the run
     coordinate_names, input_names : names of the coordinates and inputs
     x : (N+1, nx) the true plant's extra states (with a motor: the armature currents
@@ -107,6 +110,7 @@ class SimulationResult:
     encoder_counts: np.ndarray | None = None
     wheel_speed_meas: np.ndarray | None = None
     wheel_speed: np.ndarray | None = None
+    reference_amplitude: np.ndarray | None = None
 
     @property
     def energy(self) -> np.ndarray | None:
@@ -154,6 +158,7 @@ class SimulationResult:
             axes=tuple(self.coordinate_names),
             band=band,
             ss_fraction=ss_fraction,
+            reference_amplitude=self.reference_amplitude,
         )
         out["physical"] = self.physical(supply_check)
         return out
