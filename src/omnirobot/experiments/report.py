@@ -843,6 +843,10 @@ def evaluate_claims(result: ExperimentResult, world: str = "ideal") -> list[Clai
             rows.append([ref, FAILED, FAILED, FAILED, _fmt_paper("POT", paper_max), "no"])
             continue
         pots = [cell.get(ax, "POT") for ax in ("x", "y")]
+        if None in pots:  # undefined (a zero reference amplitude, docs/metrics.md §1)
+            shown = ["n/a" if p is None else f"{p:.3g}" for p in pots]
+            rows.append([ref, *shown, "n/a", _fmt_paper("POT", paper_max), "no"])
+            continue
         top = max(pots)
         ok_refs += top <= 0.4
         rows.append(
