@@ -258,11 +258,81 @@ def test_weights_figure_one_row_per_adaptive_controller(smc_run, asmc_run, refer
     assert sum("$j=" in t for t in _legend_texts(fig)) == 5
 
 
+def _title_of(fig: Figure) -> str:
+    """The figure's title: its figure legend's title, or its suptitle."""
+    if fig.legends:
+        assert fig.get_suptitle() == ""  # never both: they would overlap
+        return fig.legends[-1].get_title().get_text()
+    return fig.get_suptitle()
+
+
 def test_comparison_title(smc_run):
     figs = plot_comparison({"SMC": smc_run}, title="Rose reference")
-    assert all(f.get_suptitle() == "Rose reference" for f in figs.values())
+    assert all(_title_of(f) == "Rose reference" for f in figs.values())
     figs = plot_comparison({"SMC": smc_run})
-    assert all(f.get_suptitle() == "" for f in figs.values())
+    assert all(_title_of(f) == "" for f in figs.values())
+
+
+def _hlines(ax) -> dict[float, str]:
+    """The horizontal lines across an axes: level -> its gid (what it marks)."""
+    out = {}
+    for line in ax.get_lines():
+        x, y = line.get_xdata(), line.get_ydata()
+        if len(y) == 2 and y[0] == y[1] and tuple(x) == (0, 1):
+            out[float(y[0])] = str(line.get_gid())
+    return out
+
+
+def test_control_figure_draws_the_limit_and_the_supply(reference):
+    """Dashed lines at +-plant.u_max and dotted ones at +-[metrics] supply_check on every
+    voltage panel, named in the legend with their values; none without a limit."""
+    from omnirobot.experiments.config import run_config, validate_config
+
+    def run(**plant):
+        data = {"reference": {"type": "rose"}, "simulation": {"duration": DURATION}}
+        return run_config(validate_config({**data, "plant": plant}))
+
+    fig = plot_comparison({"SMC": run(u_max=60.0)})["control"]
+    texts = _legend_texts(fig)
+    assert "voltage limit ($\\pm$60 V)" in texts
+    assert "supply checked against ($\\pm$24 V)" in texts
+    for ax in fig.axes:
+        levels = _hlines(ax)
+        assert set(levels) == {60.0, -60.0, 24.0, -24.0}
+        assert levels[60.0] == levels[-60.0] == "limit:u_max"
+        assert levels[24.0] == levels[-24.0] == "limit:supply"
+        lo, hi = ax.get_ylim()
+        assert lo < -60.0 and hi > 60.0  # both in view
+    # the limit equal to the supply: one pair of lines
+    same = plot_comparison({"SMC": run(u_max=24.0)})["control"]
+    assert all(set(_hlines(ax)) == {24.0, -24.0} for ax in same.axes)
+    # the Python API's run has no supply checked and no limit: no lines
+    bare = plot_comparison({"SMC": run()})["control"]
+    assert "supply checked against ($\\pm$24 V)" in _legend_texts(bare)
+    api = o.simulate(o.OmniRobot(), o.SlidingModeController(), reference, duration=0.5)
+    plain = plot_comparison({"SMC": api})["control"]
+    assert all(_hlines(ax) == {} for ax in plain.axes)
+    assert not any("voltage limit" in t or "supply" in t for t in _legend_texts(plain))
+
+
+def test_sliding_reaching_panels_draw_band_edges(smc_run, asmc_run):
+    """The reaching-phase panels draw, per run, the smallest and the largest sample of
+    each 5-ms window (two thin lines) and not the raw samples, so two runs chattering
+    over the same band do not cover each other (the S_phi panel was a solid block)."""
+    fig = plot_comparison({"SMC": smc_run, "ASMC": asmc_run})["sliding"]
+    left = fig.axes[0::2][:3] if len(fig.axes) == 6 else fig.axes[:3]
+    s_phi = np.asarray(smc_run.s)[:, 2]
+    t = np.asarray(smc_run.t)
+    w = 5  # 5 ms at 1 ms
+    m = t.size // w
+    lo = s_phi[: m * w].reshape(m, w).min(axis=1)
+    hi = s_phi[: m * w].reshape(m, w).max(axis=1)
+    ys = [np.asarray(line.get_ydata()) for line in left[2].get_lines()]
+    # the edges of SMC's band within the first 2 s (the panel's window) are drawn
+    # exactly; no line holds as many points as the raw samples of the window
+    assert any(y.size and np.array_equal(y, lo[: y.size]) for y in ys)
+    assert any(y.size and np.array_equal(y, hi[: y.size]) for y in ys)
+    assert max(y.size for y in ys) < t.size
 
 
 def test_comparison_rejects_bad_input(smc_run):

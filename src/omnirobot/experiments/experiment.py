@@ -1011,9 +1011,9 @@ def _write_group(job: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, s
     from omnirobot.experiments.report import embeddable_png, embeddable_svg
     from omnirobot.figures.plotting import plot_comparison, save_figure
 
-    # no suptitle: plotting.py draws the figure legend where the suptitle goes (they
-    # overlap); the report's captions and the file path name condition and reference
-    figs = plot_comparison(job["results"], title=None)
+    # the title names reference and condition (it is the figure legend's title where
+    # the figure has one, plotting._suptitle), so a figure file says what it shows
+    figs = plot_comparison(job["results"], title=job["title"])
     formats = job["formats"]
     for name, fig in figs.items():
         base = out / job["figure_dir"] / name

@@ -69,6 +69,7 @@ _LINESTYLES = ("-", (0, (6, 1.5, 1.5, 1.5)), (0, (1, 1.2)), (0, (3, 1, 1, 1, 1, 
 _MARKERS = ("o", "s", "^", "D", "v", "P", "X")
 _FONT = 8
 _MEAN_WIDTH = 0.02  # s, moving mean of switching signals
+_EDGE_WIDTH = 0.005  # s, window of the band edges of a chattering signal
 _FULL_WIDTH = 7.0
 _COLUMN_WIDTH = 3.5
 _REF_STYLE: dict[str, Any] = {
@@ -188,7 +189,13 @@ def _axes_legend(ax: Axes, ncols: int = 1, **kw: Any) -> None:
 
 
 def _suptitle(fig: Figure, title: str | None) -> None:
-    if title:
+    """The figure's title: the title of its figure legend where it has one (the legend
+    sits where a suptitle would, above the axes), else a suptitle."""
+    if not title:
+        return
+    if fig.legends:
+        fig.legends[-1].set_title(title, prop={"size": _FONT + 1.5})
+    else:
         fig.suptitle(title, fontsize=_FONT + 1.5)
 
 
@@ -282,6 +289,19 @@ def _moving_mean(t: np.ndarray, y: np.ndarray, width: float):
     return tm, ym
 
 
+def _window_extremes(t: np.ndarray, y: np.ndarray, width: float):
+    """``min y`` and ``max y`` over consecutive windows of ``width`` seconds, at the
+    windows' centres (``None`` if a window holds fewer than two samples)."""
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    w = int(round(width / dt)) if dt > 0 else 0
+    if w < 2 or t.size < 2 * w:
+        return None
+    m = t.size // w
+    a = y[: m * w].reshape(m, w)
+    tc = t[: m * w].reshape(m, w).mean(axis=1)
+    return tc, a.min(axis=1), a.max(axis=1)
+
+
 def _draw_switching(
     ax: Axes,
     t,
@@ -290,13 +310,24 @@ def _draw_switching(
     mean_style: dict[str, Any],
     window: tuple[float, float] | None = None,
     stagger: float = 0.5,
+    edges: bool = False,
 ) -> None:
     """A switching signal: the raw samples as a light thin line (its envelope reads
-    as a band) and its 20-ms moving mean as a line on top."""
+    as a band) and its 20-ms moving mean as a line on top.
+
+    ``edges``: draw the band's two edges instead (the smallest and largest sample per
+    5 ms, thin lines), for panels where several runs chatter over the same band: a
+    filled band of each would cover the others and read as one solid block."""
     t = np.asarray(t)
     y = np.asarray(y)
-    raw = {"color": style["color"], "linewidth": 0.4, "alpha": 0.45, "zorder": 2}
-    _plot_t(ax, t, y, raw, window=window, drawstyle="steps-post")
+    ext = _window_extremes(t, y, _EDGE_WIDTH) if edges else None
+    if ext is not None:
+        edge = {"color": style["color"], "linewidth": 0.6, "alpha": 0.7, "zorder": 2}
+        _plot_t(ax, ext[0], ext[1], edge, window=window)
+        _plot_t(ax, ext[0], ext[2], edge, window=window)
+    else:
+        raw = {"color": style["color"], "linewidth": 0.4, "alpha": 0.45, "zorder": 2}
+        _plot_t(ax, t, y, raw, window=window, drawstyle="steps-post")
     mm = _moving_mean(t, y, _MEAN_WIDTH)
     if mm is not None:
         _plot_t(ax, mm[0], mm[1], {**mean_style, "zorder": 3}, window=window, stagger=stagger)
@@ -684,8 +715,32 @@ def _mark_off_scale(
         txt.set_in_layout(False)
 
 
+#: the input limits drawn on the voltage panels: key, line style, legend label
+_LIMIT_LINES = (
+    ("u_max", {"color": "#b00020", "linestyle": (0, (5, 2)), "linewidth": 0.9},
+     "voltage limit"),
+    ("supply", {"color": "#b00020", "linestyle": (0, (1, 1.5)), "linewidth": 0.9},
+     "supply checked against"),
+)  # fmt: skip
+
+
+def _limit_levels(res: SimulationResult) -> dict[str, float]:
+    """The input limits of a run that apply: ``plant.u_max`` (the plant's actuator
+    limit) and ``[metrics] supply_check`` (the supply the run is checked against,
+    docs/metrics.md §7), where set and positive."""
+    out = {}
+    u_max = (res.config.get("plant") or {}).get("u_max")
+    supply = ((res.config.get("config") or {}).get("metrics") or {}).get("supply_check")
+    for key, value in (("u_max", u_max), ("supply", supply)):
+        if isinstance(value, (int, float)) and math.isfinite(value) and value > 0:
+            out[key] = float(value)
+    return out
+
+
 def _fig_control(items, title, transient) -> Figure:
-    """Wheel voltages: one row per controller, one column per wheel, common scale."""
+    """Wheel voltages: one row per controller, one column per wheel, common scale;
+    dashed red lines at the voltage limit and dotted ones at the supply checked
+    against, where they apply."""
     n = len(items)
     fig = Figure(figsize=(_FULL_WIDTH, max(1.2 + 1.7 * n, 3.0)), layout="constrained")
     axes = fig.subplots(n, 3, sharex=True, sharey=True, squeeze=False)
@@ -693,12 +748,19 @@ def _fig_control(items, title, transient) -> Figure:
     t_end = min(t_start + transient, t_stop)
     series = [(np.asarray(res.t), np.asarray(res.u)[:, c]) for _, res in items for c in range(3)]
     ylim, clipped = _voltage_limits(series, t_end, headroom=0.30)
+    drawn: set[str] = set()
     for r, (lab, res) in enumerate(items):
         t = np.asarray(res.t)
         u = np.asarray(res.u)
         style = _style(r)
+        levels = _limit_levels(res)
         for c in range(3):
             ax = axes[r, c]
+            for key, line, _ in _LIMIT_LINES:
+                if key in levels and not (key == "supply" and levels.get("u_max") == levels[key]):
+                    for sign in (1.0, -1.0):
+                        ax.axhline(sign * levels[key], zorder=4, gid=f"limit:{key}", **line)
+                    drawn.add(key)
             _draw_switching(ax, t, u[:, c], style, {"color": "black", "linewidth": 0.9})
             tv = float(np.sum(np.abs(np.diff(u[:, c])))) / max(float(t[-1] - t[0]), 1e-300)
             ax.text(
@@ -719,6 +781,9 @@ def _fig_control(items, title, transient) -> Figure:
             )
             ax.set_xlim(t_start, t_stop)
     if ylim is not None:
+        if drawn:  # the limit lines drawn stay in view
+            top = max(v for _, res in items for k, v in _limit_levels(res).items() if k in drawn)
+            ylim = (min(ylim[0], -1.08 * top), max(ylim[1], 1.08 * top))
         axes[0, 0].set_ylim(*ylim)
     for c in range(3):
         _title(axes[0, c], f"Wheel {c + 1}")
@@ -730,6 +795,11 @@ def _fig_control(items, title, transient) -> Figure:
     if clipped:
         handles.append(Line2D([], [], color="black", marker="^", linestyle="none", markersize=3.5))
         labels.append("off-scale samples")
+    levels = {k: v for _, res in items for k, v in _limit_levels(res).items()}
+    for key, line, label in _LIMIT_LINES:
+        if key in drawn:
+            handles.append(Line2D([], [], **line))
+            labels.append(f"{label} ($\\pm${levels[key]:g} V)")
     _figure_legend(fig, handles, labels, ncols=2 if len(labels) > 3 else len(labels))
     _suptitle(fig, title)
     return fig
@@ -802,7 +872,9 @@ def _fig_sliding(items, title, transient) -> Figure:
             t = np.asarray(res.t)
             s = np.asarray(res.s)[:, c]
             st = _style(i)
-            _draw_switching(ax_l, t, s, st, st, window=(t_start, t_end), stagger=_stagger(i))
+            _draw_switching(
+                ax_l, t, s, st, st, window=(t_start, t_end), stagger=_stagger(i), edges=True
+            )
             tr = reaching_time(t, s)
             reach[lab].append(f"{tr:.3g}" if tr is not None else "-")
             if tr is not None and t_start < tr <= t_end:
@@ -847,6 +919,8 @@ def _fig_sliding(items, title, transient) -> Figure:
     if surf:
         handles = [_handle(_style(i)) for i, _, _ in surf]
         names = [f"{lab} ($t_r$ = {', '.join(reach[lab])} s)" for _, lab, _ in surf]
+        handles.append(Line2D([], [], color="0.4", linewidth=0.6, alpha=0.7))
+        names.append(f"left: smallest and largest sample per {_EDGE_WIDTH * 1e3:g} ms")
         if band_drawn:
             handles.append(Line2D([], [], color="black", linestyle=(0, (1, 2)), linewidth=0.9))
             names.append(r"$\eta\,T_s$")
@@ -907,8 +981,9 @@ def plot_comparison(
         The order sets the styles: controller ``i`` gets colour, dash pattern and
         marker ``i`` in every figure.
     title : str, optional
-        Title (``suptitle``) of every figure; by default none (a paper puts it in
-        the caption).
+        Title of every figure (the title of its figure legend, which sits above the
+        axes, or a ``suptitle``); by default none (a paper puts it in the caption).
+        ``omnirobot reproduce`` names the reference and the condition.
     transient : float
         Length (s) of the initial window of the "transient" panels (default 2 s;
         the paper's 1 m initial offset decays in about 1-1.5 s).
@@ -931,14 +1006,17 @@ def plot_comparison(
             column per wheel, common scale; the raw samples form a light band (the
             chattering amplitude), a 20-ms moving mean is drawn on top and each
             panel states its chattering index (total variation per second, V/s).
+            Dashed red lines mark the voltage limit ``plant.u_max`` and dotted ones
+            the supply checked against (``[metrics] supply_check``), where set.
             If short transient spikes exceed the range after ``transient`` by
             more than 1.5 times its width, the scale follows that later range and
             the spikes are marked off scale (edge triangles, values in the panel).
         ``"sliding"``
             sliding variables ``S_x, S_y`` (m/s) and ``S_phi`` (rad/s) as computed
             by the controller, one row per axis.  Left: the reaching phase (first
-            ``transient`` seconds; samples as a light band, 20-ms moving mean as a
-            line, dotted verticals at the reaching times).  Right: the whole run as
+            ``transient`` seconds; the smallest and largest sample per 5 ms as thin
+            lines, the band's edges, and the 20-ms moving mean as a line, dotted
+            verticals at the reaching times).  Right: the whole run as
             the peak ``|S|`` per 20 ms on a log axis, which shows the reaching phase
             and the sliding-phase chattering band together, with the band
             ``eta * Ts`` of a sampled sign law (dotted) when all runs share it.
