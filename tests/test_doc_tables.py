@@ -1,0 +1,46 @@
+"""The tables of measured figures in the docs are the output of their scripts
+(docs/tables.py): a table that no longer matches what its script prints fails here."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+_PATH = Path(__file__).resolve().parent.parent / "docs" / "tables.py"
+_SPEC = importlib.util.spec_from_file_location("doc_tables", _PATH)
+tables = importlib.util.module_from_spec(_SPEC)
+sys.modules["doc_tables"] = tables  # dataclasses look their module up there
+_SPEC.loader.exec_module(tables)  # type: ignore[union-attr]
+
+BLOCKS = tables.blocks()
+
+
+def test_the_docs_have_generated_tables():
+    # the adaptation sweep of docs/controllers.md is one (the issue that found it stale)
+    assert any("adaptation_sweep.py" in b.command for b in BLOCKS)
+
+
+@pytest.mark.parametrize("block", BLOCKS, ids=[f"{b.page.name}:{b.command}" for b in BLOCKS])
+def test_generated_table_is_current(block):
+    assert tables.run(block.command) == block.body, (
+        f"{block.page.name}: the table of {block.command!r} is stale: run make doc-tables"
+    )
+
+
+def test_check_and_write_find_and_fix_a_stale_table(tmp_path):
+    page = tmp_path / "page.md"
+    command = "python -c \"print('| a | b |'); print('not a table line'); print('| 1 | 2 |')\""
+    page.write_text(f"text\n<!-- table: {command} -->\n| old |\n<!-- /table -->\nmore\n")
+    (found,) = tables.blocks(tmp_path)
+    assert found.body == "| old |\n" and tables.run(found.command) == "| a | b |\n| 1 | 2 |\n"
+    assert tables.write(page) is True
+    assert page.read_text() == (
+        f"text\n<!-- table: {command} -->\n| a | b |\n| 1 | 2 |\n<!-- /table -->\nmore\n"
+    )
+    assert tables.write(page) is False  # current now: the page is not rewritten
+    page.write_text('<!-- table: python -c "import sys; sys.exit(3)" -->\n<!-- /table -->\n')
+    with pytest.raises(RuntimeError, match="failed"):
+        tables.write(page)
