@@ -109,6 +109,23 @@ class PlantSpec:
         whose wheel speeds are ``w`` (m,) at the pose ``q``: the inverse of
         ``wheel_speeds`` (its least-squares inverse when ``m > n``), Numba-compilable;
         what odometry integrates (docs/sensors.md §3).  ``None``: no odometry.
+    options : type, optional
+        The pydantic table of the plant's own options, ``[plant.<name>]`` of a run
+        configuration (the MuJoCo plant's ``[plant.mujoco]``); ``from_config`` gets it
+        as ``options=``.  ``None``: none.
+    nominal : str, optional
+        The plant type whose ``from_config`` builds the controller's nominal model from
+        the same ``[robot]`` table (the MuJoCo plant's controllers use eq. (1):
+        ``"omni"``).  ``None``: the plant itself.
+    stepper : callable, optional
+        A plant that advances itself (a physics engine, docs/mujoco.md §3):
+        ``stepper(plant, q0, qd0, dt, rows, sensing, x_offset)`` returns a session whose
+        ``period`` replaces step 5 of the loop (the RK4 of ``accel``; same arguments as
+        ``sim.loop.rk4_period``; ``x_offset``: where the encoders' wheel angles start in
+        the extra states) and whose ``wheel_speed`` (rows, m) records the true wheel
+        speeds.  Such a plant runs on the loop in Python; the control
+        step is compiled on the compiled engine.  ``accel``, ``drift``, ``solve_input``
+        are then the analytic model of the same robot (what it is compared with).
     """
 
     name: str
@@ -127,6 +144,9 @@ class PlantSpec:
     wheel_speeds: Callable | None = None
     variant_of: str | None = None
     from_wheel_speeds: Callable | None = None
+    options: type | None = None
+    nominal: str | None = None
+    stepper: Callable | None = None
     source: str = field(default="built-in", compare=False)
 
     def __post_init__(self) -> None:

@@ -320,6 +320,17 @@ def _plant_table(spec: registry.PlantSpec) -> type[Table]:
             ),
         ),
     }
+    if spec.options is not None:
+        # the plant's own options, [plant.<name>] (e.g. [plant.mujoco], docs/mujoco.md §2)
+        fields[spec.name] = (
+            spec.options,
+            setting(
+                factory=spec.options,
+                doc=f"Options of plant '{spec.name}'.",
+                unit="see the table",
+                allowed=f"a [plant.{spec.name}] table",
+            ),
+        )
     doc = "Options of the true plant: the model, the actuator limit, disturbance, changes."
     return create_model("PlantConfig", __base__=Table, __doc__=doc, **fields)
 
@@ -770,17 +781,22 @@ class _RunConfigBase(Table):
             section = "plant.motor"
             motor = self.plant.motor.build()
             section = "plant"
+            own = {} if spec.options is None else {"options": getattr(self.plant, spec.name)}
             plant = spec.cls.from_config(
                 true_params,
                 disturbance=self.plant.disturbance.build(),
                 changes=changes,
                 u_max=self.plant.u_max,
                 motor=motor,
+                **own,
             )
             section = "nominal"
             known = self._known_params(spec, true_params, motor)
             section = "model_error"
-            nominal = spec.cls.from_config(known.scaled(**self.model_error.model_dump()))
+            # a plant that is not its own nominal model (PlantSpec.nominal: the MuJoCo
+            # plant's controllers use eq. (1), docs/mujoco.md §3)
+            nspec = spec if spec.nominal is None else registry.plant_spec(spec.nominal)
+            nominal = nspec.cls.from_config(known.scaled(**self.model_error.model_dump()))
             section = "controller"
             cspec = registry.controller_spec(self.controller.type)
             controller = cspec.cls.from_config(self.controller, nominal)
@@ -803,6 +819,9 @@ class _RunConfigBase(Table):
             }
             if motor is not None:
                 motor.check_step(sim.dt, sim.substeps)
+            plant_check = getattr(plant, "check_step", None)
+            if plant_check is not None:  # a plant that steps itself (docs/mujoco.md §3)
+                plant_check(sim.dt, sim.substeps)
             section = "sensors"
             sensor_plan(self.sensors, plant, nominal, sim.dt, int(plant.n), int(plant.n_inputs))
         except ConfigError:

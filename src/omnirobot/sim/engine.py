@@ -547,6 +547,46 @@ def _python_loop(rates, control, n: int, m: int, nx: int = 0, disturbance=None,
                                   "_SENSING": sensing != "ideal", "_measure": measure})  # fmt: skip
 
 
+def _physics_loop(period, control, n: int, m: int, nx: int, sensing: str, measure):
+    """``run_loop`` as plain Python for a plant that steps itself: its step 5
+    (``rk4_period``) bound to ``period`` (``PlantSpec.stepper``, docs/mujoco.md §3), the
+    control step ``control`` (compiled or not), the sensors and the dimensions bound."""
+    ns = {**vars(_loop), "_N": n, "_M": m, "_NX": nx}
+    return _copy(_loop.run_loop, {**ns, "_control": control, "rk4_period": period,
+                                  "saturate": _copy(_loop.saturate, ns),
+                                  "_SENSING": sensing != "ideal", "_measure": measure})  # fmt: skip
+
+
+_STEPS: dict[tuple, Any] = {}
+
+
+def _compiled_step(cspec: registry.ControllerSpec, nspec: registry.PlantSpec):
+    """The compiled control step of a (controller, nominal model) pair, called from a
+    Python loop (a plant that steps itself): the same bindings as in
+    :func:`kernel_for`, so the same arithmetic as the Python step, bit for bit."""
+    key = (cspec.name, nspec.name, cspec.uses_drift, jit_inline())
+    with _KERNEL_LOCK, _COMPILER.lock:
+        step = _STEPS.get(key)
+        if step is not None:
+            return step
+        roots = [_loop.control_step, cspec.law, nspec.drift, nspec.solve_input]
+        if cspec.post is not None:
+            roots.append(cspec.post)
+        tag = "".join(ch if ch.isalnum() else "_" for ch in f"{cspec.name}_{nspec.name}")
+        tag = f"{tag}_{int(cspec.uses_drift)}_{_source_hash(_tree(roots))}"
+        post = {} if cspec.post is None else {"_post": _COMPILER.jit(cspec.post),
+                                                "_USES_POST": True}  # fmt: skip
+        step = _COMPILER.jit(
+            _loop.control_step,
+            {"_law": _COMPILER.jit(cspec.law), "_drift": _COMPILER.jit(nspec.drift),
+             "_solve": _COMPILER.jit(nspec.solve_input), "_USES_DRIFT": bool(cspec.uses_drift),
+             **post},
+            qualname=f"control_step_alone_{tag}", inline="never", cache=True,
+        )  # fmt: skip
+        _STEPS[key] = step
+        return step
+
+
 def _python_step(law, drift, solve, uses_drift: bool, post=None):
     hook = {} if post is None else {"_post": post, "_USES_POST": True}
     return _copy(_loop.control_step, {**vars(_loop), "_law": law, "_drift": drift,
@@ -658,6 +698,7 @@ class Prepared:
     kernel: Any  # the loop to call
     sensors: _sensors.Sensors | None = None
     sensing: _sensors.SensingPlan | None = None
+    physics: Any = None  # the session of a plant that steps itself (PlantSpec.stepper)
 
 
 def _inputs_of(plant) -> int:
@@ -835,7 +876,27 @@ def prepare(
         plant.motor.check_step(float(dt), int(substeps))
     xe0 = np.zeros(nx)
 
-    if compiled:
+    own_spec = _registered_plant(plant)
+    physics = None
+    if own_spec is not None and own_spec.stepper is not None:
+        # a plant that steps itself (MuJoCo, docs/mujoco.md §3): the loop in Python with
+        # its step 5 bound to the session's period; the control step compiled or not
+        plant.check_step(float(dt), int(substeps))
+        physics = own_spec.stepper(plant, q0, qd0, float(dt), n_periods + 1, kind,
+                                   _actuator_states(actuator, m))  # fmt: skip
+        if compiled:
+            step = _compiled_step(_registered_controller(controller),
+                                  _registered_plant(controller.model))  # fmt: skip
+            lp, lw, nom = controller.law_params(), controller.law_work(), controller.model.packed()
+        else:
+            step, lp, lw, nom = _python_controller_step(controller)
+        from_wheels = None
+        if kind == "encoders":
+            from_wheels = controller.model.spec.from_wheel_speeds
+            nom = controller.model.packed()
+        measure = _python_measure(kind, n, m, _actuator_states(actuator, m), from_wheels)
+        kernel = _physics_loop(physics.period, step, n, m, nx, kind, measure)
+    elif compiled:
         pspec = _registered_plant(plant)
         cspec = _registered_controller(controller)
         nspec = _registered_plant(controller.model)
@@ -866,7 +927,7 @@ def prepare(
     return Prepared(
         plant, controller, reference, n_periods, t_out, ref, noise_samples, noise, q0, qd0,
         seed, float(duration), float(dt), int(substeps), float(divergence_limit), n, m,
-        z.size, nx, compiled, args, kernel, sensors, sensing,
+        z.size, nx, compiled, args, kernel, sensors, sensing, physics,
     )  # fmt: skip
 
 
@@ -927,7 +988,10 @@ def assemble(prep: Prepared, outputs, config: dict | None = None) -> SimulationR
     ref = prep.ref
     # the wheel speeds of the true state (docs/metrics.md §7), also the speeds of the
     # resistive currents of a motor with L = 0
-    wheel_speed = wheel_speeds_of(plant, prep.t, Q, QD, prep.dt)
+    if prep.physics is not None:  # a physics engine's own wheel joints (docs/mujoco.md §3)
+        wheel_speed = prep.physics.wheel_speed
+    else:
+        wheel_speed = wheel_speeds_of(plant, prep.t, Q, QD, prep.dt)
     return SimulationResult(
         t=prep.t,
         q=Q,
