@@ -381,7 +381,8 @@ def robot_mjcf(params, options: MujocoOptions | None = None,
     rest = r  # the axles' height: the rollers' support at the bottom is exactly r
     gear = float(params.k)
     actuators = [
-        f'    <motor name="motor{i + 1}" joint="wheel{i + 1}" gear="{gear:.12g}"/>' for i in range(m)
+        f'    <motor name="motor{i + 1}" joint="wheel{i + 1}" gear="{gear:.12g}"/>'
+        for i in range(m)
     ]
     xml = "\n".join(
         [

@@ -54,9 +54,7 @@ def _mujoco():
     try:
         import mujoco
     except ImportError:
-        raise ValueError(
-            f"plant.type: 'mujoco' needs the MuJoCo package ({_INSTALL})"
-        ) from None
+        raise ValueError(f"plant.type: 'mujoco' needs the MuJoCo package ({_INSTALL})") from None
     return mujoco
 
 
@@ -233,7 +231,9 @@ class MujocoRobot(Plant):
                     model = mj.MjModel.from_xml_path(str(self.options.mjcf))
             except ValueError as exc:
                 text = " ".join(str(exc).split())
-                raise ValueError(f"plant.mujoco.mjcf: MuJoCo cannot load the model: {text}") from None
+                raise ValueError(
+                    f"plant.mujoco.mjcf: MuJoCo cannot load the model: {text}"
+                ) from None
             model.opt.timestep = self.options.timestep
             self._mapping = _mapping(mj, model, self.options, self._m)
             self._model = model
@@ -411,7 +411,9 @@ class Session:
         base = self.map["base"]
         model.body_mass[base] += new.M - old.M
         model.body_inertia[base][2] += new.Iv - old.Iv
-        model.body_inertia[base][0] = model.body_inertia[base][1] = 0.5 * model.body_inertia[base][2]
+        model.body_inertia[base][0] = model.body_inertia[base][1] = (
+            0.5 * model.body_inertia[base][2]
+        )
         for i, dof in enumerate(self.map["wheel_dof"]):
             model.dof_damping[dof] = new.c
             model.dof_armature[dof] = new.Iw - info.wheel_axle_inertia
