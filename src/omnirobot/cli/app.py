@@ -295,6 +295,16 @@ def run(
             "default omni3).",
         ),
     ] = None,
+    mjcf: Annotated[
+        str | None,
+        typer.Option(
+            "--mjcf",
+            metavar="FILE",
+            help="Your own robot on the MuJoCo plant: its MJCF file (plant.mujoco.mjcf; "
+            "implies --plant mujoco). The mapping (plant.mujoco.wheel_joints, actuators, "
+            "base, command) comes from --config or --set (docs/mujoco.md §4).",
+        ),
+    ] = None,
     form: Annotated[
         str | None,
         typer.Option(
@@ -433,6 +443,12 @@ def run(
             velocity_noise=velocity_noise,
             overrides=set_ or [],
         )
+        if mjcf is not None:
+            from omnirobot.experiments.config import set_field
+
+            set_field(data, "plant.mujoco.mjcf", mjcf)
+            if plant is None:
+                set_field(data, "plant.type", "mujoco")
         try:
             cfg = validate_config(data)
         except ConfigError as exc:
@@ -1961,5 +1977,9 @@ def main(argv: list[str] | None = None) -> None:
     sys.exit(code if isinstance(code, int) else 0)
 
 
+# the MuJoCo commands (mjcf, gap, render; docs/mujoco.md) register on this app
+from omnirobot.cli import mujoco_cli  # noqa: E402, F401
+
 if __name__ == "__main__":
     main()
+

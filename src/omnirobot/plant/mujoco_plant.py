@@ -235,7 +235,7 @@ class MujocoRobot(Plant):
                     f"plant.mujoco.mjcf: MuJoCo cannot load the model: {text}"
                 ) from None
             model.opt.timestep = self.options.timestep
-            self._mapping = _mapping(mj, model, self.options, self._m)
+            self._mapping = _mapping(mj, model, self.options, self._m, self.params.platform)
             self._model = model
         return self._model
 
@@ -257,15 +257,15 @@ class MujocoRobot(Plant):
         return out
 
 
-def _mapping(mj, model, options: MujocoOptions, m: int) -> dict:
+def _mapping(mj, model, options: MujocoOptions, m: int, platform: str) -> dict:
     """Check the mapping of ``options`` against ``model``; one-line ``ValueError``s
     naming the field (docs/mujoco.md §4)."""
     generated = options.mjcf is None
     joints = [f"wheel{i + 1}" for i in range(m)] if generated else list(options.wheel_joints)
     if len(joints) != m:
         raise ValueError(
-            f"plant.mujoco.wheel_joints: the controller's model (robot.platform = ...) has {m} "
-            f"wheels, the mapping names {len(joints)} joints"
+            f"plant.mujoco.wheel_joints: the controller's model (robot.platform = {platform!r}) "
+            f"has {m} wheels, the mapping names {len(joints)} joints"
         )
     base_name = options.base if options.base is not None else ("base" if generated else None)
     free = [j for j in range(model.njnt) if model.jnt_type[j] == mj.mjtJoint.mjJNT_FREE]
