@@ -1982,4 +1982,3 @@ from omnirobot.cli import mujoco_cli  # noqa: E402, F401
 
 if __name__ == "__main__":
     main()
-

@@ -57,8 +57,11 @@ def mjcf(
     robot: Annotated[str | None, typer.Option("--robot", metavar="NAME", help=ROBOT_HELP)] = None,
     config: Annotated[
         str | None,
-        typer.Option("--config", metavar="FILE", help="A run configuration ([robot], "
-                     "[plant.mujoco]) to take the robot from."),  # fmt: skip
+        typer.Option(
+            "--config",
+            metavar="FILE",
+            help="A run configuration ([robot], [plant.mujoco]) to take the robot from.",
+        ),  # fmt: skip
     ] = None,
     set_: Annotated[
         list[str] | None, typer.Option("--set", metavar="KEY=VALUE", help=SET_HELP)
