@@ -91,7 +91,7 @@ def reproduce(*args: str):
 # ---------------------------------------------------------------------------
 
 
-def test_paper_is_shipped_and_expands_to_80_runs():
+def test_paper_is_shipped_and_expands_to_96_runs():
     assert "paper" in shipped_experiments()
     exp = load_experiment("paper")
     cfg = exp.config
@@ -107,14 +107,18 @@ def test_paper_is_shipped_and_expands_to_80_runs():
         "voltage-limit",
         "realistic",
         "realistic-noise",
+        "mujoco",
+        "mujoco-noise",
     ]
-    assert [c.world for c in cfg.conditions] == ["ideal"] * 8 + ["realistic"] * 2
+    assert [c.world for c in cfg.conditions] == (
+        ["ideal"] * 8 + ["realistic"] * 2 + ["mujoco"] * 2
+    )
     assert [(c.name, c.label) for c in cfg.controllers] == [
         ("smc", "SMC"),
         ("asmc-rbf", "GD-ASMC-RBF"),
     ]
-    assert len(exp.runs) == 10 * 4 * 2
-    assert len(exp.groups()) == 40
+    assert len(exp.runs) == 12 * 4 * 2
+    assert len(exp.groups()) == 48
     for run in exp.runs:
         c = run.config
         assert c.controller.k == [25.0, 25.0, 58.0]

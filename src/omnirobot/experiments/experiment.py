@@ -216,10 +216,11 @@ class ExperimentCondition(_SetMixin):
         "values are shown beside ours); 'noise': the paper's runs with noise (Figs. 4-7 "
         "only); 'none': beyond the paper.",
     )
-    world: Literal["ideal", "realistic"] = Field(
+    world: Literal["ideal", "realistic", "mujoco"] = Field(
         "ideal",
         description="'ideal': the paper's world (eq. (1)'s actuator, exact measurements); "
-        "'realistic': a real actuator and real sensors. The report judges the paper's "
+        "'realistic': a real actuator and real sensors; 'mujoco': the robot with wheels, "
+        "rollers and contacts in MuJoCo (docs/mujoco.md). The report judges the paper's "
         "claims once per world, each on the conditions of that world (their `paper` "
         "roles).",
     )

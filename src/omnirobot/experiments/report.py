@@ -725,7 +725,7 @@ def worlds(result: ExperimentResult) -> list[str]:
     """The worlds of an experiment's conditions (``"ideal"`` first), each judged on its
     own by :func:`evaluate_claims`."""
     present = {c.world for c in result.experiment.config.conditions}
-    return [w for w in ("ideal", "realistic") if w in present]
+    return [w for w in ("ideal", "realistic", "mujoco") if w in present]
 
 
 def _lower(a: float | None, b: float | None) -> bool:
@@ -1311,10 +1311,50 @@ def _real_world_note(result: ExperimentResult) -> str:
     )
 
 
+def _mujoco_world_note(result: ExperimentResult) -> str:
+    conds = [c.name for c in result.experiment.config.conditions if c.world == "mujoco"]
+    return (
+        "The same claims, judged by the same rules on the conditions of the MuJoCo world "
+        f"({', '.join(f'`{c}`' for c in conds)}): the robot with real omni wheels, passive "
+        "rollers and frictional contacts simulated by MuJoCo (docs/mujoco.md), driven by the "
+        "same controllers, which keep their eq. (1) model; wheels can slip and the body can "
+        "tilt."
+    )
+
+
+def _world_claims(out: list[str], title: str, note: str, claims: list[Claim]) -> None:
+    """The verdict table of one more world (after the ideal one's)."""
+    out += ["", title, "", note, ""]
+    out.append(
+        md_table(
+            ["#", "claim of the paper", "verdict", "numbers", "physical check"],
+            [[c.id, c.claim, f"**{c.verdict}**", c.summary, c.physical_short or "-"]
+             for c in claims],
+            "lllll",
+        )
+    )  # fmt: skip
+
+
+def _world_evidence(out: list[str], title: str, note: str, where: str,
+                    claims: list[Claim]) -> None:  # fmt: skip
+    """The rules and evidence of one more world's verdicts."""
+    out += [title, "", note]
+    for c in claims:
+        out += ["", f"### Claim {c.id} {where}: {c.claim}", ""]
+        out += [f"- Rule: {c.rule}", f"- **Verdict: {c.verdict}** ({c.summary})"]
+        if c.physical:
+            out.append(f"- **Physical check:** {c.physical}")
+        out += [""]
+        if c.evidence:
+            out += [c.evidence, ""]
+
+
 def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[Claim],
-                    real_claims: list[Claim] | None = None) -> str:  # fmt: skip
+                    real_claims: list[Claim] | None = None,
+                    mujoco_claims: list[Claim] | None = None) -> str:  # fmt: skip
     """``report.md``: assumptions, conditions, verdicts (per world: ``claims`` in the
-    ideal one, ``real_claims`` on the realistic conditions), tables, figures, failures."""
+    ideal one, ``real_claims`` on the realistic conditions, ``mujoco_claims`` on the
+    MuJoCo ones), tables, figures, failures."""
     exp = result.experiment.config
     prov = result.provenance
     roles = _roles(result)
@@ -1372,6 +1412,9 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
                 "lllll",
             )
         )
+    if mujoco_claims:
+        _world_claims(out, "### Verdicts in MuJoCo (contact physics)",
+                      _mujoco_world_note(result), mujoco_claims)  # fmt: skip
     out += [
         "",
         "Rules and evidence: [Claims](#claims). Physical check: the runs a verdict rests "
@@ -1466,6 +1509,10 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
             out += [""]
             if c.evidence:
                 out += [c.evidence, ""]
+
+    if mujoco_claims:
+        _world_evidence(out, "## Claims in MuJoCo", _mujoco_world_note(result), "in MuJoCo",
+                        mujoco_claims)  # fmt: skip
 
     out += ["## Figures", ""]
     if not result.figures:
@@ -1593,7 +1640,8 @@ def write_report(result: ExperimentResult) -> list[str]:
     write("tables/physical.csv", physical_csv(result.records))
     claims = evaluate_claims(result)
     real = evaluate_claims(result, "realistic") if "realistic" in worlds(result) else None
-    md = render_markdown(result, tables, claims, real)
+    in_mujoco = evaluate_claims(result, "mujoco") if "mujoco" in worlds(result) else None
+    md = render_markdown(result, tables, claims, real, in_mujoco)
     write("report.md", md)
     write(
         "report.html",

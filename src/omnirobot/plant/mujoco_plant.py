@@ -341,6 +341,8 @@ class Session:
         m = plant.m
         self.wheel_speed = np.zeros((rows, m))
         self.bad_steps = 0
+        #: called as ``on_period(k + 1, session)`` after each period (e.g. a renderer)
+        self.on_period = None
         self._k_gain = float(plant.params.k)
         self._params = [plant.params] + [ch.params for ch in plant.changes]
         self._change_t = np.array([ch.t for ch in plant.changes], dtype=float)
@@ -466,6 +468,8 @@ class Session:
             for j in range(theta.shape[0]):
                 x[o + j] = theta[j]
         self._record(k + 1)
+        if self.on_period is not None:
+            self.on_period(k + 1, self)
 
 
 def stepper(plant: MujocoRobot, q0, qd0, dt: float, rows: int, sensing: str = "ideal",
