@@ -343,6 +343,66 @@ def bench_tuning(trials: int = 12) -> dict:
     return out
 
 
+def bench_mujoco(rep: int, analytic_rate: dict | None = None) -> dict:
+    """The MuJoCo plant (docs/mujoco.md §7): control steps/s and physics steps/s of a
+    2 s circle run of the paper's robot (SMC and ASMC-RBF, started on the reference,
+    the control step compiled), the bare ``mj_step`` rate of the same model, and the
+    ratio to the analytic compiled engine's control steps/s measured in this run."""
+    try:
+        import mujoco
+    except ImportError:
+        print("MuJoCo plant: skipped (pip install 'omnirobot[mujoco]')")
+        return {}
+    from omnirobot.experiments.config import validate_config
+
+    start = REFERENCE.evaluate(np.array([0.0]))
+    duration = 2.0
+    out: dict = {"version": mujoco.__version__, "runs": {}}
+    for name, ctype in (("SMC", "smc"), ("ASMC-RBF", "asmc-rbf")):
+        cfg = validate_config({
+            "plant": {"type": "mujoco"}, "controller": {"type": ctype},
+            "simulation": {"duration": duration, "q0": start.q[0].tolist(),
+                           "qd0": start.qd[0].tolist()}})  # fmt: skip
+        plant, law, ref, kw = cfg.build()
+        om.simulate(plant, law, ref, **{**kw, "duration": 0.01})  # the step compiled
+        args = (plant, law, ref)
+        prep_t, _, prep = best_of(lambda a=args, k=kw: engine.prepare(*a, **k), 1)
+        wall, cpu, _ = best_of(lambda p=prep: engine.execute(p), 1)
+        for _ in range(rep - 1):
+            prep = engine.prepare(plant, law, ref, **kw)
+            w2, c2, _ = best_of(lambda p=prep: engine.execute(p), 1)
+            wall, cpu = min(wall, w2), min(cpu, c2)
+        steps = int(round(duration / kw["dt"]))
+        physics = steps * plant.steps_per_period(kw["dt"])
+        out["runs"][name] = {"wall_s": wall, "cpu_s": cpu, "prepare_s": prep_t,
+                             "control_steps_per_s": steps / wall,
+                             "physics_steps_per_s": physics / wall}  # fmt: skip
+    model = plant.model()
+    data = mujoco.MjData(model)
+    n = 4000
+    wall, _, _ = best_of(lambda: [mujoco.mj_step(model, data) for _ in range(n)], rep)
+    out["mj_step_per_s"] = n / wall
+    out["timestep"] = model.opt.timestep
+    for name, r in out["runs"].items():
+        ratio = ""
+        if analytic_rate and name in analytic_rate:
+            times = analytic_rate[name] / r["control_steps_per_s"]
+            ratio = f"; the analytic compiled engine {times:,.0f}x faster"
+        h_ms = model.opt.timestep * 1e3
+        print(
+            f"MuJoCo plant (omni3, {model.nbody - 1} bodies, timestep {h_ms:g} ms, MuJoCo "
+            f"{mujoco.__version__}) {name}, 2 s circle: {r['control_steps_per_s']:,.0f} "
+            f"control steps/s, {r['physics_steps_per_s']:,.0f} physics steps/s (real-time "
+            f"factor {r['control_steps_per_s'] * 1e-3:.2f}; settle and setup "
+            f"{r['prepare_s']:.2f} s){ratio}"
+        )
+    print(
+        f"MuJoCo plant: bare mj_step of the same model {out['mj_step_per_s']:,.0f} steps/s "
+        "(the rest of a period: the loop in Python, the compiled control step, the state read)"
+    )
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats, smaller batches")
@@ -354,7 +414,19 @@ def main() -> int:
         default=0.0,
         help="first wait up to S seconds for idle cores (shared machines)",
     )
+    ap.add_argument("--mujoco-only", action="store_true",
+                    help="only the MuJoCo plant's lines (docs/mujoco.md §7)")  # fmt: skip
     args = ap.parse_args()
+    if args.mujoco_only:
+        kw = dict(plant=PLANT, reference=REFERENCE, duration=DURATION, dt=DT, engine="compiled")
+        rates = {}
+        for name, law in LAWS.items():
+            om.simulate(**{**kw, "duration": 0.01}, controller=law)
+            wall, _, _ = best_of(lambda law=law: om.simulate(**kw, controller=law), 5)
+            rates[name] = STEPS / wall
+            print(f"analytic compiled engine, {name}: {rates[name]:,.0f} control steps/s")
+        bench_mujoco(2, rates)
+        return 0
     if args.wait_quiet > 0:
         wait_quiet(args.wait_quiet)
     quick = args.quick
@@ -625,6 +697,11 @@ def main() -> int:
         f"{tune_rates[1]:.2f} trials/s on 1 worker, {tune_rates[2]:.2f} trials/s on 2 workers"
     )
     data["tune"] = {"trials_per_s_1": tune_rates[1], "trials_per_s_2": tune_rates[2]}
+    print(line)
+
+    # -- the MuJoCo plant, beside the analytic engine of this run -------------------------
+    analytic = {name: STEPS / best_a[name][0] for name in LAWS}
+    data["mujoco"] = bench_mujoco(1 if quick else 3, analytic)
     print(line)
 
     # -- targets ------------------------------------------------------------------------
