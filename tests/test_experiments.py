@@ -110,9 +110,7 @@ def test_paper_is_shipped_and_expands_to_96_runs():
         "mujoco",
         "mujoco-noise",
     ]
-    assert [c.world for c in cfg.conditions] == (
-        ["ideal"] * 8 + ["realistic"] * 2 + ["mujoco"] * 2
-    )
+    assert [c.world for c in cfg.conditions] == (["ideal"] * 8 + ["realistic"] * 2 + ["mujoco"] * 2)
     assert [(c.name, c.label) for c in cfg.controllers] == [
         ("smc", "SMC"),
         ("asmc-rbf", "GD-ASMC-RBF"),

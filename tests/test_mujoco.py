@@ -14,6 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from omnirobot.figures.mujoco_render import renderer_problem, select_gl  # noqa: E402
+
+select_gl()  # MUJOCO_GL=egl without a display: MuJoCo reads it when it is imported
 mujoco = pytest.importorskip("mujoco")
 
 from omnirobot.errors import ConfigError  # noqa: E402
@@ -265,3 +268,43 @@ def test_mjcf_command(tmp_path):
     res = runner.invoke(app, ["mjcf", "--robot", "omni5", "--out", str(tmp_path / "x.xml")])
     assert res.exit_code == 2
     assert "robot.platform" in res.output
+
+
+def test_render_writes_a_gif(tmp_path):
+    """A short run rendered offscreen (EGL here and on CI, .ci/run installs it); a
+    machine without an offscreen GL gets the one-line reason instead."""
+    from typer.testing import CliRunner
+
+    from omnirobot.cli.app import app
+
+    problem = renderer_problem()
+    if problem is not None:
+        pytest.skip(problem)
+    out = tmp_path / "run.gif"
+    args = ["--controller", "ctc", "--duration", "0.2", "--fps", "10", "--size", "96x64"]
+    res = CliRunner().invoke(app, ["render", *args, "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    from PIL import Image
+
+    with Image.open(out) as im:
+        assert im.size == (96, 64)
+        assert im.n_frames >= 2
+
+
+def test_gap_report():
+    """omnirobot gap's measurement on short runs: every case is there, the slow step
+    agrees with eq. (1) (the derived bound of the open-loop test, 2 %), and the slip of
+    a slow step is far below its speed."""
+    from omnirobot.experiments.gap import measure_gap
+
+    cfg = validate_config({"plant": {"type": "mujoco"}, "controller": {"type": "ctc"}})
+    report = measure_gap(cfg, amplitudes=(1.0,), duration=0.5)
+    names = [c.name for c in report.cases]
+    assert names == ["step-x-1V", "step-phi-1V", "chirp-x-1V", "recorded-ctc"]
+    step = report.cases[0].summary()
+    assert step["rel_dp"] < 0.02
+    speed = step["travel"] / 0.5
+    assert step["slip_max"] < 0.05 * speed
+    text = report.markdown()
+    assert "## Closed loop" in text and "| mujoco |" in text
+    assert set(report.closed) == {"omni (eq. (1))", "mujoco"}
