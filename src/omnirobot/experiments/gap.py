@@ -56,9 +56,11 @@ class GapCase:
                 out[f"dp_{tt:g}s"] = float(dist[k])
                 out[f"dphi_{tt:g}s"] = float(dphi[k])
         out["travel"] = float(travel[-1])
-        out["rel_dp"] = float(dist[-1] / travel[-1]) if travel[-1] > 1e-9 else None
+        # relative only where the analytic run moves (1 cm, 0.01 rad): a ratio to a
+        # travel of round-off would mean nothing
+        out["rel_dp"] = float(dist[-1] / travel[-1]) if travel[-1] > 1e-2 else None
         out["turn"] = float(abs(self.q_analytic[-1, 2] - self.q_analytic[0, 2]))
-        out["rel_dphi"] = float(dphi[-1] / out["turn"]) if out["turn"] > 1e-9 else None
+        out["rel_dphi"] = float(dphi[-1] / out["turn"]) if out["turn"] > 1e-2 else None
         out["slip_max"] = float(np.max(np.abs(self.slip)))
         out["slip_rms"] = float(np.sqrt(np.mean(self.slip**2)))
         return out
