@@ -11,6 +11,8 @@ from typing import Annotated, Any
 import typer
 
 from omnirobot.cli.app import _fail, _merge_options, app
+from omnirobot.experiments.gap import DEFAULT_AMPLITUDES, DEFAULT_DURATION
+from omnirobot.figures.mujoco_render import DEFAULT_FPS, DEFAULT_SIZE, DEFAULT_SPEED
 
 ROBOT_HELP = "Robot platform: omni3 (the paper's robot), omni4, mecanum4, custom (robot.platform)."
 SET_HELP = (
@@ -128,7 +130,7 @@ def gap(
     ] = None,
     duration: Annotated[
         str, typer.Option("--duration", metavar="S", help="Length of every run, in (0, 60] s.")
-    ] = "3",
+    ] = f"{DEFAULT_DURATION:g}",
     amplitudes: Annotated[
         str,
         typer.Option(
@@ -136,7 +138,7 @@ def gap(
             metavar="V,V,...",
             help="Peak wheel voltages of the open-loop steps (the chirp uses the largest).",
         ),
-    ] = "1,4,12",
+    ] = ",".join(f"{a:g}" for a in DEFAULT_AMPLITUDES),
     set_: Annotated[
         list[str] | None, typer.Option("--set", metavar="KEY=VALUE", help=SET_HELP)
     ] = None,
@@ -232,13 +234,13 @@ def render(
     ] = None,
     fps: Annotated[
         str, typer.Option("--fps", metavar="F", help="Frames per second, 1..60.")
-    ] = "20",
+    ] = f"{DEFAULT_FPS:g}",
     speed: Annotated[
         str, typer.Option("--speed", metavar="S", help="Simulated seconds per second of video.")
-    ] = "1",
+    ] = f"{DEFAULT_SPEED:g}",
     size: Annotated[
         str, typer.Option("--size", metavar="WxH", help="Frame size in pixels (e.g. 640x480).")
-    ] = "480x360",
+    ] = f"{DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]}",
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace FILE.")] = False,
 ) -> None:
     """Run a configuration on the MuJoCo plant and render it with MuJoCo's offscreen

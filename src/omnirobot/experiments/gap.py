@@ -27,6 +27,10 @@ __all__ = ["GapCase", "GapReport", "input_patterns", "measure_gap"]
 
 #: times (s) at which the open-loop divergence is reported
 REPORT_TIMES = (0.5, 1.0, 2.0, 3.0)
+#: the step amplitudes (V, peak wheel voltage) and the length (s) of every run of
+#: ``omnirobot gap`` (docs/mujoco.md §5, docs/defaults.md)
+DEFAULT_AMPLITUDES = (1.0, 4.0, 12.0)
+DEFAULT_DURATION = 3.0
 
 
 @dataclass
@@ -189,7 +193,7 @@ def closed_loop_summary(result, plant=None) -> dict[str, Any]:
     return out
 
 
-def measure_gap(cfg, amplitudes=(1.0, 4.0, 12.0), duration: float = 3.0,
+def measure_gap(cfg, amplitudes=DEFAULT_AMPLITUDES, duration: float = DEFAULT_DURATION,
                 closed: bool = True, progress=None) -> GapReport:  # fmt: skip
     """The open-loop cases and, with ``closed``, the closed-loop pair of the run
     configuration ``cfg`` (its ``plant.type`` is ``"mujoco"``; ``[robot]`` and

@@ -18,6 +18,11 @@ import numpy as np
 __all__ = ["RENDER_FORMATS", "render_run", "renderer_problem", "select_gl"]
 
 RENDER_FORMATS = (".gif", ".mp4")
+#: frames per second, simulated seconds per second of video, frame size (px) of
+#: ``omnirobot render`` (docs/mujoco.md §6, docs/defaults.md)
+DEFAULT_FPS = 20.0
+DEFAULT_SPEED = 1.0
+DEFAULT_SIZE = (480, 360)
 
 
 def select_gl() -> str:
@@ -66,8 +71,8 @@ def _add_path(scene, mujoco, points: np.ndarray, rgba, width: float, z: float) -
         scene.ngeom += 1
 
 
-def render_run(cfg, path: str | Path, fps: float = 25.0, speed: float = 1.0,
-               size: tuple[int, int] = (640, 480), progress=None) -> dict[str, Any]:  # fmt: skip
+def render_run(cfg, path: str | Path, fps: float = DEFAULT_FPS, speed: float = DEFAULT_SPEED,
+               size: tuple[int, int] = DEFAULT_SIZE, progress=None) -> dict[str, Any]:  # fmt: skip
     """Run the configuration ``cfg`` (``plant.type = "mujoco"``) and write its video to
     ``path`` (``.gif`` or ``.mp4``): a frame every ``speed / fps`` simulated seconds, a
     camera looking down on the reference.  Returns what was written (frames, size, the
