@@ -50,11 +50,25 @@ def mujoco_available() -> bool:
     return True
 
 
+#: the last warning MuJoCo reported in this process (see :func:`_mujoco`)
+_LAST_WARNING: list[str] = []
+
+
+def _record_warning(text: str) -> None:
+    _LAST_WARNING[:] = [" ".join(str(text).split())]
+
+
 def _mujoco():
+    """The ``mujoco`` module; on first use its warnings are routed to
+    :data:`_LAST_WARNING` (the plant reports them with a divergence) instead of MuJoCo's
+    default, a file ``MUJOCO_LOG.TXT`` in the working directory, unless the process has
+    set its own handler."""
     try:
         import mujoco
     except ImportError:
         raise ValueError(f"plant.type: 'mujoco' needs the MuJoCo package ({_INSTALL})") from None
+    if mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(_record_warning)
     return mujoco
 
 
@@ -343,6 +357,8 @@ class Session:
         self.bad_steps = 0
         #: called as ``on_period(k + 1, session)`` after each period (e.g. a renderer)
         self.on_period = None
+        #: why the run failed, if MuJoCo reported an unstable step (the divergence message)
+        self.failure: str | None = None
         self._k_gain = float(plant.params.k)
         self._params = [plant.params] + [ch.params for ch in plant.changes]
         self._change_t = np.array([ch.t for ch in plant.changes], dtype=float)
@@ -461,6 +477,7 @@ class Session:
         self.state(q, dq)
         if data.warning[mj.mjtWarning.mjWARN_BADQACC].number != warn:
             self.bad_steps += 1
+            self.failure = "MuJoCo: " + (_LAST_WARNING[0] if _LAST_WARNING else "unstable step")
             q[0] = math.nan
         if self.sensing == "encoders":
             o = self.x_offset

@@ -964,6 +964,9 @@ def execute(prep: Prepared):
         ]
         msg = divergence_message(float(prep.t[k + 1]), fail[: 2 * n], fail[2 * n :], prep.limit,
                                  labels)  # fmt: skip
+        failure = getattr(prep.physics, "failure", None)
+        if failure:  # a plant that steps itself says why (docs/mujoco.md §3)
+            msg = f"{msg} ({failure})"
         raise SimulationDiverged(msg)
     return Q, QD, U, UC, S, Z, X, QM, QDM, SR
 
