@@ -308,3 +308,65 @@ def test_gap_report():
     text = report.markdown()
     assert "## Closed loop" in text and "| mujoco |" in text
     assert set(report.closed) == {"omni (eq. (1))", "mujoco"}
+
+
+MUJOCO_WORLD = """\
+name = "worlds"
+references = ["circle"]
+
+[outputs]
+figures = false
+
+[[controllers]]
+name = "smc"
+label = "SMC"
+paper = "smc"
+set = { "controller.type" = "smc" }
+
+[[controllers]]
+name = "asmc-rbf"
+label = "GD-ASMC-RBF"
+paper = "asmc-rbf"
+set = { "controller.type" = "asmc-rbf" }
+
+[[conditions]]
+name = "nominal"
+paper = "nominal"
+
+[[conditions]]
+name = "in-mujoco"
+paper = "nominal"
+world = "mujoco"
+set = { "plant.type" = "mujoco" }
+
+[base.simulation]
+duration = 0.5
+"""
+
+
+def test_report_judges_the_claims_in_the_mujoco_world(tmp_path):
+    """A condition of world 'mujoco' gets its own verdicts from its own runs (the
+    pattern of the realistic world, tests/test_report.py), in its own sections."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from omnirobot.cli.app import app
+
+    path = tmp_path / "worlds.toml"
+    path.write_text(MUJOCO_WORLD, encoding="utf-8")
+    out = tmp_path / "out"
+    res = CliRunner().invoke(app, ["reproduce", str(path), "--out", str(out), "--jobs", "1"])
+    assert res.exit_code == 0, res.output
+    report = (out / "report.md").read_text()
+    ideal = report.split("## Verdicts", 1)[1].split("### Verdicts in MuJoCo", 1)[0]
+    world = report.split("### Verdicts in MuJoCo (contact physics)", 1)[1]
+    world = world.split("## Assumptions", 1)[0]
+    assert "`in-mujoco`" in world and "`in-mujoco`" not in ideal
+    claims = report.split("## Claims in MuJoCo", 1)[1]
+    body = claims.split("### Claim 1 in MuJoCo:", 1)[1].split("### Claim", 1)[0]
+    for ctrl in ("smc", "asmc-rbf"):
+        m = json.loads((out / "runs" / "in-mujoco" / "circle" / ctrl / "metrics.json").read_text())
+        assert f"{100 * m['x']['e_ss'] / m['x']['amplitude']:.3g} %" in body
+    record = json.loads((out / "runs" / "in-mujoco" / "circle" / "smc" / "config.json").read_text())
+    assert record["plant"]["type"] == "mujoco"
