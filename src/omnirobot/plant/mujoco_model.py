@@ -406,7 +406,7 @@ def robot_mjcf(params, options: MujocoOptions | None = None,
             "  <asset>",
             '    <texture name="grid" type="2d" builtin="checker" rgb1="0.85 0.85 0.85" '
             'rgb2="0.75 0.75 0.75" width="512" height="512"/>',
-            '    <material name="grid" texture="grid" texrepeat="8 8" reflectance="0"/>',
+            '    <material name="grid" texture="grid" texrepeat="40 40" reflectance="0"/>',
             "  </asset>",
             "  <worldbody>",
             '    <light pos="0 0 4" dir="0 0 -1" diffuse="0.8 0.8 0.8"/>',
