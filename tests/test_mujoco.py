@@ -244,9 +244,15 @@ def test_options_and_steps_are_checked():
         validate_config({"plant": {"type": "mujoco", "mujoco": {"timestep": 0.0003}}}).build()
     with pytest.raises(ConfigError, match="simulation.substeps: the mujoco plant"):
         validate_config({"plant": {"type": "mujoco"}, "simulation": {"substeps": 2}}).build()
-    with pytest.raises(ConfigError, match="plant.motor: the mujoco plant"):
-        validate_config({"plant": {"type": "mujoco", "motor": {"type": "pololu-37d-10"}}}
-                        ).build()  # fmt: skip
+    mapping = {
+        "mjcf": str(EXAMPLE / "three_wheels.xml"),
+        "wheel_joints": ["front_left", "front_right", "back"],
+        "command": "ctrl",
+        "actuators": ["m_front_left", "m_front_right", "m_back"],
+    }
+    with pytest.raises(ConfigError, match="plant.mujoco.command: a motor"):
+        validate_config({"plant": {"type": "mujoco", "mujoco": mapping,
+                                   "motor": {"type": "pololu-37d-10"}}}).build()  # fmt: skip
     with pytest.raises(ConfigError, match="contact_timeconst"):
         validate_config({"plant": {"type": "mujoco", "mujoco": {"timestep": 0.004}}})
 
@@ -370,3 +376,32 @@ def test_report_judges_the_claims_in_the_mujoco_world(tmp_path):
         assert f"{100 * m['x']['e_ss'] / m['x']['amplitude']:.3g} %" in body
     record = json.loads((out / "runs" / "in-mujoco" / "circle" / "smc" / "config.json").read_text())
     assert record["plant"]["type"] == "mujoco"
+
+
+def test_motor_on_the_mujoco_plant_follows_the_analytic_motor_plant():
+    """The shipped gear-motor (docs/motors.md) on the MuJoCo wheels: the same closed loop
+    as on the analytic plant with the same motor (inductive, L > 0, on the Python path:
+    no kernel to compile), to the model gap's bound.
+
+    Tolerances: the position of the two runs may part by the open-loop bound of
+    test_slow_open_loop_driving_matches_eq1 (at most 2 %) of the distance travelled; the
+    energy drawn, a product of a voltage and a current each within that bound, by twice
+    it (4 %)."""
+    start = validate_config({}).reference.build().evaluate(np.array([0.0]))
+    results = {}
+    for plant_type in ("omni", "mujoco"):
+        cfg = validate_config({
+            "plant": {"type": plant_type, "motor": {"type": "pololu-37d-10"}},
+            "controller": {"type": "ctc"},
+            "simulation": {"duration": 1.0, "q0": start.q[0].tolist(),
+                           "qd0": start.qd[0].tolist(),
+                           "substeps": 2 if plant_type == "omni" else 1},
+        })  # fmt: skip
+        plant, controller, ref, kw = cfg.build()
+        results[plant_type] = simulate(plant, controller, ref, engine="python", **kw)
+    a, b = results["omni"], results["mujoco"]
+    travel = np.sum(np.hypot(*np.diff(a.q[:, :2], axis=0).T))
+    assert np.max(np.hypot(*(a.q[:, :2] - b.q[:, :2]).T)) < 0.02 * travel
+    assert b.energy[-1] == pytest.approx(a.energy[-1], rel=0.04)
+    assert b.currents.shape == a.currents.shape == (1001, 3)
+    assert np.max(np.abs(b.u)) <= 12.0  # the motor's supply limits the inputs

@@ -817,11 +817,11 @@ class _RunConfigBase(Table):
                 "divergence_limit": sim.divergence_limit,
                 "sensors": self.sensors,
             }
-            if motor is not None:
-                motor.check_step(sim.dt, sim.substeps)
             plant_check = getattr(plant, "check_step", None)
             if plant_check is not None:  # a plant that steps itself (docs/mujoco.md §3)
                 plant_check(sim.dt, sim.substeps)
+            elif motor is not None:
+                motor.check_step(sim.dt, sim.substeps)
             section = "sensors"
             sensor_plan(self.sensors, plant, nominal, sim.dt, int(plant.n), int(plant.n_inputs))
         except ConfigError:

@@ -102,8 +102,12 @@ class MujocoRobot(Plant):
         acceleration, ``T Mbar T^T D_f`` (docs/mujoco.md §3); changes set the base's
         mass and yaw inertia, the wheels' damping, armature and gear of the generated
         model at the change time.
-    motor : None
-        Only the paper's actuator (torque ``k u``); a motor model is refused.
+    motor : Motor, optional
+        DC gear-motors on the wheels (docs/motors.md): the generated model then has the
+        motor's torque parameters (``Motor.torque_params``: wheel damping ``b``, inertia
+        ``Iw + N^2 Jr``, actuator gear 1) and every physics step applies the motor
+        torque of the held voltage at the wheel joint's speed (docs/mujoco.md §3);
+        ``None``: the paper's actuator, ``k u``.
     options : MujocoOptions, optional
         ``[plant.mujoco]`` (docs/mujoco.md §2).
     """
@@ -119,13 +123,13 @@ class MujocoRobot(Plant):
         motor: Any = None,
         options: MujocoOptions | None = None,
     ) -> None:
-        if motor is not None:
-            raise ValueError(
-                "plant.motor: the mujoco plant drives its wheels with eq. (1)'s actuator "
-                "(torque k u); a motor model is not supported on it (plant.motor.type = 'paper')"
-            )
-        super().__init__(params, disturbance, changes, u_max, None)
+        super().__init__(params, disturbance, changes, u_max, motor)
         self.options = options if options is not None else MujocoOptions()
+        if motor is not None and self.options.mjcf is not None and self.options.command != "torque":
+            raise ValueError(
+                "plant.mujoco.command: a motor (plant.motor) gives the wheel torques; a user "
+                "model with a motor needs command = 'torque'"
+            )
         if not isinstance(self.options, MujocoOptions):
             raise ValueError(
                 f"MujocoRobot.options: must be MujocoOptions, got {type(self.options).__name__}"
@@ -195,6 +199,11 @@ class MujocoRobot(Plant):
         """The wheel-table model's vector (docs/model.md §12): the analytic model."""
         return _wheeled.WheeledRobot(params).pack(params)
 
+    def physical(self, params: RobotParams) -> RobotParams:
+        """The parameters of the simulated mechanics: ``params``, or with a motor its
+        torque parameters (``k = 1``, ``c = b``, ``Iw + N^2 Jr``; docs/motors.md)."""
+        return params if self.motor is None else self.motor.torque_params(params)
+
     def check_step(self, dt: float, substeps: int) -> None:
         """``ValueError`` naming the field unless ``dt`` is a whole number of MuJoCo
         timesteps and ``substeps`` is 1 (the physics steps at ``plant.mujoco.timestep``)."""
@@ -219,7 +228,7 @@ class MujocoRobot(Plant):
         """The MJCF text the plant runs (generated, or the user's file)."""
         if self._xml is None:
             if self.options.mjcf is None:
-                self._xml, self._info = robot_mjcf(self.params, self.options)
+                self._xml, self._info = robot_mjcf(self.physical(self.params), self.options)
             else:
                 self._xml = Path(self.options.mjcf).read_text()
         return self._xml
@@ -359,12 +368,19 @@ class Session:
         self.on_period = None
         #: why the run failed, if MuJoCo reported an unstable step (the divergence message)
         self.failure: str | None = None
-        self._k_gain = float(plant.params.k)
-        self._params = [plant.params] + [ch.params for ch in plant.changes]
+        self._params = [
+            plant.physical(p) for p in [plant.params] + [ch.params for ch in plant.changes]
+        ]
+        self._k_gain = float(self._params[0].k)
+        motor = plant.motor
+        self._motor = None if motor is None else motor.vector()
+        self._inductive = motor is not None and motor.inductive
+        self._current_i = np.zeros(m)  # armature currents (L > 0)
+        self._energy = 0.0
         self._change_t = np.array([ch.t for ch in plant.changes], dtype=float)
         self._current = 0
         self._dvec = np.zeros(3)
-        self._wrench = self._wrench_matrix(plant.params)
+        self._wrench = self._wrench_matrix(self._params[0])
         self._settle(np.asarray(q0, dtype=float), np.asarray(qd0, dtype=float))
         self._phi = float(q0[2])
         self._theta0 = self.data.qpos[self.map["wheel_qpos"]].copy()
@@ -441,6 +457,25 @@ class Session:
         self._wrench = self._wrench_matrix(new)
         self._current = idx
 
+    def _motor_torque(self, u, hstep: float) -> np.ndarray:
+        """The motor torques of the held voltages ``u`` at the wheel joints' present
+        speeds (docs/motors.md §1), the currents advanced over one physics step
+        (``L > 0``: exactly, for the speed held over the step) and the energy drawn."""
+        R, Lm, keN, ktN, tau_c, w_c, i_max, has_imax = self._motor
+        w = self.data.qvel[self.map["wheel_dof"]]
+        v = np.array(u, dtype=float)
+        if has_imax != 0.0:
+            v = np.clip(v, keN * w - R * i_max, keN * w + R * i_max)
+        i_ss = (v - keN * w) / R
+        if self._inductive:
+            decay = math.exp(-R * hstep / Lm)
+            i = i_ss + (self._current_i - i_ss) * decay
+            self._current_i = i
+        else:
+            i = i_ss
+        self._energy += hstep * float(np.dot(v, i))
+        return ktN * i - tau_c * np.tanh(w / w_c)
+
     def period(self, tk, k, h, substeps, q, dq, x, u, p, dist, dkind, dpar, drand, dridx,
                dsum, d, *work):  # fmt: skip
         """Step 5 of the loop (docs/conventions.md §3) in MuJoCo: ``u`` held over
@@ -457,14 +492,22 @@ class Session:
                     idx = j + 1
             if idx != self._current:
                 self._apply_params(idx)
-        if mp["ctrl"]:
-            data.ctrl[mp["actuators"]] = u
-        else:
-            data.qfrc_applied[mp["wheel_dof"]] = self._k_gain * np.asarray(u)
+        motor = self._motor is not None
+        if not motor:
+            if mp["ctrl"]:
+                data.ctrl[mp["actuators"]] = u
+            else:
+                data.qfrc_applied[mp["wheel_dof"]] = self._k_gain * np.asarray(u)
         base = mp["base"]
         hstep = model.opt.timestep
         warn = data.warning[mj.mjtWarning.mjWARN_BADQACC].number
         for s in range(self.steps):
+            if motor:  # the generated actuators have gear k = 1: ctrl is the torque
+                tau = self._motor_torque(u, hstep)
+                if mp["ctrl"]:
+                    data.ctrl[mp["actuators"]] = tau
+                else:
+                    data.qfrc_applied[mp["wheel_dof"]] = tau
             if dist:
                 disturbance_at(tk + s * hstep, k, dkind, dpar, drand, dridx, dsum, self._dvec)
                 phi = yaw_of(data.xquat[base])
@@ -479,6 +522,14 @@ class Session:
             self.bad_steps += 1
             self.failure = "MuJoCo: " + (_LAST_WARNING[0] if _LAST_WARNING else "unstable step")
             q[0] = math.nan
+        if motor:  # the motor's states (docs/motors.md §1): currents if L > 0, energy
+            mm = self._current_i.shape[0]
+            if self._inductive:
+                for j in range(mm):
+                    x[j] = self._current_i[j]
+                x[mm] = self._energy
+            else:
+                x[0] = self._energy
         if self.sensing == "encoders":
             o = self.x_offset
             theta = data.qpos[mp["wheel_qpos"]] - self._theta0

@@ -872,13 +872,14 @@ def prepare(
     actuator = actuator_of(plant)
     kind = sensing.kind
     nx = extra_states(plant, kind)
-    if actuator != "own":
+    own_spec = _registered_plant(plant)
+    steps_itself = own_spec is not None and own_spec.stepper is not None
+    if actuator != "own" and not steps_itself:  # (a stepper integrates its own currents)
         plant.motor.check_step(float(dt), int(substeps))
     xe0 = np.zeros(nx)
 
-    own_spec = _registered_plant(plant)
     physics = None
-    if own_spec is not None and own_spec.stepper is not None:
+    if steps_itself:
         # a plant that steps itself (MuJoCo, docs/mujoco.md §3): the loop in Python with
         # its step 5 bound to the session's period; the control step compiled or not
         plant.check_step(float(dt), int(substeps))
