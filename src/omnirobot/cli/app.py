@@ -446,9 +446,9 @@ def run(
         if mjcf is not None:
             from omnirobot.experiments.config import set_field
 
-            set_field(data, "plant.mujoco.mjcf", mjcf)
             if plant is None:
                 set_field(data, "plant.type", "mujoco")
+            set_field(data, "plant.mujoco.mjcf", mjcf)
         try:
             cfg = validate_config(data)
         except ConfigError as exc:

@@ -1428,11 +1428,20 @@ def _set_path(root: dict[str, Any], parts: list[str], value: Any, key: str) -> N
     if parts == ["plant", "type"]:
         plant = root.setdefault("plant", {})
         if isinstance(plant, dict):
-            # another plant: its parameter tables start from its own defaults
-            if plant.get("type", "omni") != value:
-                root.pop("robot", None)
-                root.pop("model_error", None)
-                plant.pop("changes", None)
+            # another plant: its parameter tables start from its own defaults, unless
+            # both plants have the same [robot] table (omni and mujoco: the same robot)
+            old = plant.get("type", "omni")
+            if old != value:
+                try:
+                    old_spec, new_spec = registry.plant_spec(old), registry.plant_spec(value)
+                except ValueError:
+                    old_spec = new_spec = None
+                if old_spec is None or old_spec.config is not new_spec.config:
+                    root.pop("robot", None)
+                    root.pop("model_error", None)
+                    plant.pop("changes", None)
+                if old_spec is not None and old_spec.options is not None:
+                    plant.pop(old_spec.name, None)  # the old plant's own options
             plant["type"] = value
             return
     model: type[BaseModel] = model_for(root)

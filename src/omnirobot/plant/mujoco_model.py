@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -192,6 +193,8 @@ class MujocoOptions(Table):
             if self.command != "torque":
                 raise ValueError("command: 'ctrl' only with a user model (plant.mujoco.mjcf)")
             return self
+        if not Path(self.mjcf).is_file():
+            raise ValueError(f"mjcf: no such file: {self.mjcf}")
         if not self.wheel_joints:
             raise ValueError(
                 "wheel_joints: a user model (plant.mujoco.mjcf) needs its wheel joints in the "
