@@ -63,7 +63,7 @@ def mjcf(
         typer.Option(
             "--config",
             metavar="FILE",
-            help="A run configuration ([robot], [plant.mujoco]) to take the robot from.",
+            help="A run configuration (its tables robot and plant.mujoco) to take the robot from.",
         ),  # fmt: skip
     ] = None,
     set_: Annotated[
@@ -77,7 +77,7 @@ def mjcf(
     ] = False,
 ) -> None:
     """Write the MuJoCo model (MJCF) of a robot: the body, wheels and passive rollers
-    generated from the [robot] table (docs/mujoco.md §1), to open in MuJoCo's viewer
+    generated from the robot table (docs/mujoco.md §1), to open in MuJoCo's viewer
     (python -m mujoco.viewer --mjcf FILE) or to edit and run with --plant mujoco
     --set plant.mujoco.mjcf=FILE. Exit codes: 0 written, 1 not writable, 2 bad input."""
     from omnirobot.plant.mujoco_model import robot_mjcf
@@ -110,8 +110,8 @@ def gap(
         typer.Option(
             "--config",
             metavar="FILE",
-            help="Run configuration: [robot] and [plant.mujoco] give both models; "
-            "[controller], [reference], [simulation] the closed-loop pair.",
+            help="Run configuration: its tables robot and plant.mujoco give both models; "
+            "controller, reference and simulation the closed-loop pair.",
         ),
     ] = None,
     robot: Annotated[str | None, typer.Option("--robot", metavar="NAME", help=ROBOT_HELP)] = None,

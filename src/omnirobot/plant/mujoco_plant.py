@@ -560,7 +560,7 @@ MujocoRobot.spec = SPEC = register(
         coordinate_units=POSE_UNITS,
         input_names=("u1", "u2", "u3"),
         input_unit="V",
-        description="the robot of [robot] with wheels, rollers and contacts in MuJoCo "
+        description="the robot table's robot with wheels, rollers and contacts in MuJoCo "
         "(docs/mujoco.md)",
         wheel_speeds=_wheeled.wheel_speeds,
         from_wheel_speeds=_wheeled.from_wheel_speeds,
