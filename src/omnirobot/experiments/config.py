@@ -320,6 +320,17 @@ def _plant_table(spec: registry.PlantSpec) -> type[Table]:
             ),
         ),
     }
+    if spec.options is not None:
+        # the plant's own options, [plant.<name>] (e.g. [plant.mujoco], docs/mujoco.md §2)
+        fields[spec.name] = (
+            spec.options,
+            setting(
+                factory=spec.options,
+                doc=f"Options of plant '{spec.name}'.",
+                unit="see the table",
+                allowed=f"a [plant.{spec.name}] table",
+            ),
+        )
     doc = "Options of the true plant: the model, the actuator limit, disturbance, changes."
     return create_model("PlantConfig", __base__=Table, __doc__=doc, **fields)
 
@@ -770,17 +781,22 @@ class _RunConfigBase(Table):
             section = "plant.motor"
             motor = self.plant.motor.build()
             section = "plant"
+            own = {} if spec.options is None else {"options": getattr(self.plant, spec.name)}
             plant = spec.cls.from_config(
                 true_params,
                 disturbance=self.plant.disturbance.build(),
                 changes=changes,
                 u_max=self.plant.u_max,
                 motor=motor,
+                **own,
             )
             section = "nominal"
             known = self._known_params(spec, true_params, motor)
             section = "model_error"
-            nominal = spec.cls.from_config(known.scaled(**self.model_error.model_dump()))
+            # a plant that is not its own nominal model (PlantSpec.nominal: the MuJoCo
+            # plant's controllers use eq. (1), docs/mujoco.md §3)
+            nspec = spec if spec.nominal is None else registry.plant_spec(spec.nominal)
+            nominal = nspec.cls.from_config(known.scaled(**self.model_error.model_dump()))
             section = "controller"
             cspec = registry.controller_spec(self.controller.type)
             controller = cspec.cls.from_config(self.controller, nominal)
@@ -801,7 +817,10 @@ class _RunConfigBase(Table):
                 "divergence_limit": sim.divergence_limit,
                 "sensors": self.sensors,
             }
-            if motor is not None:
+            plant_check = getattr(plant, "check_step", None)
+            if plant_check is not None:  # a plant that steps itself (docs/mujoco.md §3)
+                plant_check(sim.dt, sim.substeps)
+            elif motor is not None:
                 motor.check_step(sim.dt, sim.substeps)
             section = "sensors"
             sensor_plan(self.sensors, plant, nominal, sim.dt, int(plant.n), int(plant.n_inputs))
@@ -1409,11 +1428,20 @@ def _set_path(root: dict[str, Any], parts: list[str], value: Any, key: str) -> N
     if parts == ["plant", "type"]:
         plant = root.setdefault("plant", {})
         if isinstance(plant, dict):
-            # another plant: its parameter tables start from its own defaults
-            if plant.get("type", "omni") != value:
-                root.pop("robot", None)
-                root.pop("model_error", None)
-                plant.pop("changes", None)
+            # another plant: its parameter tables start from its own defaults, unless
+            # both plants have the same [robot] table (omni and mujoco: the same robot)
+            old = plant.get("type", "omni")
+            if old != value:
+                try:
+                    old_spec, new_spec = registry.plant_spec(old), registry.plant_spec(value)
+                except ValueError:
+                    old_spec = new_spec = None
+                if old_spec is None or old_spec.config is not new_spec.config:
+                    root.pop("robot", None)
+                    root.pop("model_error", None)
+                    plant.pop("changes", None)
+                if old_spec is not None and old_spec.options is not None:
+                    plant.pop(old_spec.name, None)  # the old plant's own options
             plant["type"] = value
             return
     model: type[BaseModel] = model_for(root)
