@@ -583,6 +583,13 @@ class SimulationConfig(Table):
         unit=POSE_UNITS,
         allowed="three finite numbers",
     )
+    q0_frame: Literal["world", "reference"] = setting(
+        "world",
+        doc="Frame of q0: 'world' (the pose itself) or 'reference' (an offset from the "
+        "reference's pose at t = 0, so that the start follows the reference's size; "
+        "docs/calibration.md §2).",
+        allowed="'world', 'reference'",
+    )
     qd0: Pose3 = setting(
         factory=lambda: [0.0, 0.0, 0.0],
         doc="Initial velocity (xdot, ydot, phidot).",
@@ -638,6 +645,13 @@ class MetricsConfig(Table):
         allowed="in (0, 1]",
         gt=0,
         le=1,
+    )
+    signal: Literal["true", "measured"] = setting(
+        "true",
+        doc="Pose the indicators POT, e_ss, t_ss (and the error figures) are computed on: "
+        "'true' (the plant's state, docs/conventions.md §5) or 'measured' (what the "
+        "controller saw, noise included; docs/calibration.md §2).",
+        allowed="'true', 'measured'",
     )
     supply_check: float = setting(
         24.0,
@@ -796,7 +810,7 @@ class _RunConfigBase(Table):
                 "substeps": sim.substeps,
                 "noise": MeasurementNoise(sim.noise.position_std, sim.noise.velocity_std),
                 "seed": sim.seed,
-                "q0": list(sim.q0),
+                "q0": self._start_pose(reference),
                 "qd0": list(sim.qd0),
                 "divergence_limit": sim.divergence_limit,
                 "sensors": self.sensors,
@@ -815,6 +829,15 @@ class _RunConfigBase(Table):
                 msg = f"{section}: {msg}"
             raise ConfigError(msg) from exc
         return plant, controller, reference, sim_kwargs
+
+    def _start_pose(self, reference) -> list[float]:
+        """The initial pose given to simulate: ``simulation.q0`` itself, or with
+        ``q0_frame = "reference"`` the reference's pose at t = 0 plus ``q0``."""
+        q0 = [float(v) for v in self.simulation.q0]
+        if self.simulation.q0_frame == "world":
+            return q0
+        start = reference.evaluate(0.0).q[0]
+        return [float(start[j]) + q0[j] for j in range(len(q0))]
 
 
 _RUN_CONFIGS: dict[tuple, type[_RunConfigBase]] = {}

@@ -1175,8 +1175,13 @@ def assumptions(result: ExperimentResult) -> list[str]:
             if ref.heading.kind == "constant"
             else ")."
         ),
-        f"**Start** (not in the paper): robot at q0 = {_vec(sim.q0)} (m, m, rad), "
-        f"velocity {_vec(sim.qd0)} (m/s, m/s, rad/s). Initial tracking error e(0), "
+        f"**Start** (not in the paper): robot at q0 = {_vec(sim.q0)} (m, m, rad)"
+        + (
+            ", an offset from the reference's pose at t = 0 (q0_frame 'reference'), "
+            if sim.q0_frame == "reference"
+            else ", "
+        )
+        + f"velocity {_vec(sim.qd0)} (m/s, m/s, rad/s). Initial tracking error e(0), "
         "from the runs: "
         + "; ".join(f"{name} {_vec(e0, '(m, m, rad)')}" for name, e0 in _initial_errors(agg))
         + ".",
@@ -1208,8 +1213,12 @@ def assumptions(result: ExperimentResult) -> list[str]:
         f"**Indicators** (the paper does not define them; conventions §5): POT = how far the "
         f"robot goes beyond the reference's extent, in % of A; t_ss = first time after "
         f"which |e| <= {100 * met.band:g} % of A for the rest of the run; e_ss = mean |e| "
-        f"over the last {100 * met.ss_fraction:g} % of the run; all on the true state "
-        "(not the noisy measurement).",
+        f"over the last {100 * met.ss_fraction:g} % of the run; all on the "
+        + (
+            "true state (not the noisy measurement)."
+            if met.signal == "true"
+            else "measured pose, noise included ([metrics] signal 'measured')."
+        ),
         "**Actuators**: no voltage limit unless a condition sets `plant.u_max`; the "
         "paper's laws are unbounded. Divergence limit of a run: "
         f"{base.simulation.divergence_limit:g} (m, m/s, rad, rad/s). "

@@ -443,76 +443,7 @@ def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Tuning:
     ctx = _Ctx(experiment)
 
     # the search space
-    params_data = data.get("params")
-    if not isinstance(params_data, list) or not params_data:
-        raise ConfigError("params: give at least one [[params]] table (key, low, high)")
-    params: list[Param] = []
-    for i, item in enumerate(params_data):
-        where = f"params[{i}]"
-        _check_keys(item, _PARAM_KEYS, where, "[[params]]")
-        key = item.get("key")
-        if not isinstance(key, str) or not key or any(not p for p in key.split(".")):
-            raise ConfigError(
-                f"{where}.key: must be a dotted key such as controller.k (got {format_number(key)})"
-            )
-        if any(p.key == key for p in params):
-            raise ConfigError(f"{where}.key: duplicate key {key!r}")
-        kind = item.get("type", "choice" if "choices" in item else "float")
-        if kind not in PARAM_TYPES:
-            raise ConfigError(
-                f"{where}.type: must be one of {', '.join(PARAM_TYPES)} (got {format_number(kind)})"
-            )
-        if kind == "choice":
-            for k in ("low", "high", "log", "step"):
-                if k in item:
-                    raise ConfigError(f"{where}.{k}: not with type = 'choice' (give choices)")
-            choices = item.get("choices")
-            if not isinstance(choices, list) or not choices:
-                raise ConfigError(
-                    f"{where}.choices: must be a non-empty list (got {format_number(choices)})"
-                )
-            for c in choices:
-                if c is not None and not isinstance(c, (bool, int, float, str)):
-                    raise ConfigError(
-                        f"{where}.choices: only numbers, strings and booleans "
-                        f"(got {format_number(c)})"
-                    )
-            param = Param(key, kind, choices=list(choices))
-        else:
-            if "choices" in item:
-                raise ConfigError(f"{where}.choices: only with type = 'choice'")
-            for k in ("low", "high"):
-                if k not in item:
-                    raise ConfigError(f"{where}.{k}: required for a {kind} range")
-            low, high = _number(item["low"], f"{where}.low"), _number(item["high"], f"{where}.high")
-            if kind == "int" and (low != int(low) or high != int(high)):
-                raise ConfigError(f"{where}: an int range needs integer low and high")
-            if not low < high:
-                raise ConfigError(
-                    f"{where}: empty range: needs low < high (got low = "
-                    f"{format_number(low)}, high = {format_number(high)})"
-                )
-            log = item.get("log", False)
-            if not isinstance(log, bool):
-                raise ConfigError(f"{where}.log: must be true or false (got {format_number(log)})")
-            if log and not low > 0:
-                raise ConfigError(
-                    f"{where}.low: a log range needs low > 0 (got {format_number(low)})"
-                )
-            step = item.get("step")
-            if step is not None:
-                step = _number(step, f"{where}.step")
-                if not step > 0 or log:
-                    raise ConfigError(f"{where}.step: must be > 0 and not with log = true")
-            param = Param(key, kind, low=low, high=high, log=log, step=step)
-        for value in param.extremes():
-            trial = copy.deepcopy(base)
-            try:
-                _apply_axis(trial, key, value, ctx)
-            except ConfigError as exc:
-                raise ConfigError(f"{where}.key: {exc}") from None
-            _validate(trial, f"{where} ({key} = {format_number(value)}): ")
-        params.append(param)
+    params = parse_params(data.get("params"), base, ctx)
 
     # the objectives and constraints
     objectives_data = data.get("objectives")
@@ -605,6 +536,92 @@ def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Tuning:
     )
     tuning.hash = _hash(tuning.resolved())
     return tuning
+
+
+def parse_params(params_data: Any, base: dict[str, Any], ctx: Any) -> list[Param]:
+    """Validate the ``[[params]]`` tables of a tuning (or calibration) file: the search
+    space over dotted keys of the run configuration ``base`` (docs/tuning.md §1).
+
+    Every parameter's extreme values (``low``, ``high``, every choice) are applied to
+    ``base`` and validated as a run configuration.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the parameter (``params[i].key: ...``).
+    """
+    from omnirobot.experiments.study import _validate
+
+    if not isinstance(params_data, list) or not params_data:
+        raise ConfigError("params: give at least one [[params]] table (key, low, high)")
+    params: list[Param] = []
+    for i, item in enumerate(params_data):
+        where = f"params[{i}]"
+        _check_keys(item, _PARAM_KEYS, where, "[[params]]")
+        key = item.get("key")
+        if not isinstance(key, str) or not key or any(not p for p in key.split(".")):
+            raise ConfigError(
+                f"{where}.key: must be a dotted key such as controller.k (got {format_number(key)})"
+            )
+        if any(p.key == key for p in params):
+            raise ConfigError(f"{where}.key: duplicate key {key!r}")
+        kind = item.get("type", "choice" if "choices" in item else "float")
+        if kind not in PARAM_TYPES:
+            raise ConfigError(
+                f"{where}.type: must be one of {', '.join(PARAM_TYPES)} (got {format_number(kind)})"
+            )
+        if kind == "choice":
+            for k in ("low", "high", "log", "step"):
+                if k in item:
+                    raise ConfigError(f"{where}.{k}: not with type = 'choice' (give choices)")
+            choices = item.get("choices")
+            if not isinstance(choices, list) or not choices:
+                raise ConfigError(
+                    f"{where}.choices: must be a non-empty list (got {format_number(choices)})"
+                )
+            for c in choices:
+                if c is not None and not isinstance(c, (bool, int, float, str)):
+                    raise ConfigError(
+                        f"{where}.choices: only numbers, strings and booleans "
+                        f"(got {format_number(c)})"
+                    )
+            param = Param(key, kind, choices=list(choices))
+        else:
+            if "choices" in item:
+                raise ConfigError(f"{where}.choices: only with type = 'choice'")
+            for k in ("low", "high"):
+                if k not in item:
+                    raise ConfigError(f"{where}.{k}: required for a {kind} range")
+            low, high = _number(item["low"], f"{where}.low"), _number(item["high"], f"{where}.high")
+            if kind == "int" and (low != int(low) or high != int(high)):
+                raise ConfigError(f"{where}: an int range needs integer low and high")
+            if not low < high:
+                raise ConfigError(
+                    f"{where}: empty range: needs low < high (got low = "
+                    f"{format_number(low)}, high = {format_number(high)})"
+                )
+            log = item.get("log", False)
+            if not isinstance(log, bool):
+                raise ConfigError(f"{where}.log: must be true or false (got {format_number(log)})")
+            if log and not low > 0:
+                raise ConfigError(
+                    f"{where}.low: a log range needs low > 0 (got {format_number(low)})"
+                )
+            step = item.get("step")
+            if step is not None:
+                step = _number(step, f"{where}.step")
+                if not step > 0 or log:
+                    raise ConfigError(f"{where}.step: must be > 0 and not with log = true")
+            param = Param(key, kind, low=low, high=high, log=log, step=step)
+        for value in param.extremes():
+            trial = copy.deepcopy(base)
+            try:
+                _apply_axis(trial, key, value, ctx)
+            except ConfigError as exc:
+                raise ConfigError(f"{where}.key: {exc}") from None
+            _validate(trial, f"{where} ({key} = {format_number(value)}): ")
+        params.append(param)
+    return params
 
 
 def _scenario_study(name, head, design, keep, folder, where) -> Study:

@@ -134,8 +134,9 @@ class SimulationResult:
         ``band`` (settling band, fraction of the amplitude) and ``ss_fraction`` (window
         of e_ss, fraction of the run) default to the run's configuration
         (``config["config"]["metrics"]``, present for runs made from a
-        :class:`~omnirobot.experiments.config.RunConfig`), else 0.02 and 0.1;
-        ``supply_check`` as in :meth:`physical`.
+        :class:`~omnirobot.experiments.config.RunConfig`), else 0.02 and 0.1; so does
+        the pose the indicators are computed on (``signal``: ``"true"``, the default,
+        or ``"measured"``, ``q_meas``); ``supply_check`` as in :meth:`physical`.
         """
         from omnirobot.analysis.metrics import compute_metrics
 
@@ -144,10 +145,12 @@ class SimulationResult:
             band = float(configured.get("band", 0.02))
         if ss_fraction is None:
             ss_fraction = float(configured.get("ss_fraction", 0.1))
+        # [metrics] signal: the true pose (conventions §5) or the measured one
+        q = self.q_meas if configured.get("signal", "true") == "measured" else self.q
 
         out = compute_metrics(
             self.t,
-            self.q,
+            q,
             self.q_ref,
             u=self.u,
             s=self.s if self.has_surface else None,
