@@ -343,6 +343,21 @@ def bench_tuning(trials: int = 12) -> dict:
     return out
 
 
+def bench_calibration(trials: int = 10) -> float:
+    """Trials per second of ``omnirobot calibrate paper`` (the shipped file: 4 tables,
+    one trial = 2 runs of 10 s) in this process over the cores (no --workers), 10
+    trials per table; the time is that of the whole calibration, the project's own
+    settings scored for the before/after (16 runs) and the result files included."""
+    import tempfile
+
+    from omnirobot.experiments.calibrate import load_calibration, run_calibration
+
+    cal = load_calibration("paper")
+    with tempfile.TemporaryDirectory() as tmp:
+        res = run_calibration(cal, Path(tmp) / "c", trials=trials)
+    return res.ran / res.wall_time
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats, smaller batches")
@@ -625,6 +640,12 @@ def main() -> int:
         f"{tune_rates[1]:.2f} trials/s on 1 worker, {tune_rates[2]:.2f} trials/s on 2 workers"
     )
     data["tune"] = {"trials_per_s_1": tune_rates[1], "trials_per_s_2": tune_rates[2]}
+    cal_rate = bench_calibration()
+    print(
+        f"omnirobot calibrate paper (10 trials per table of 2 runs of 10 s, 4 tables, the "
+        f"before/after and result files included): {cal_rate:.2f} trials/s in one process"
+    )
+    data["calibrate"] = {"trials_per_s": cal_rate}
     print(line)
 
     # -- targets ------------------------------------------------------------------------

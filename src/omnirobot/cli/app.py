@@ -1784,6 +1784,216 @@ def _tune_with_progress(run_tuning, spec, out_dir, storage, backend, n, seconds,
         )
 
 
+@app.command()
+def calibrate(
+    target: Annotated[
+        str,
+        typer.Argument(
+            metavar="TARGET",
+            help="What to calibrate against: 'paper' (the paper's printed Tables I-IV).",
+        ),
+    ],
+    config: Annotated[
+        str | None,
+        typer.Option(
+            "--config",
+            metavar="FILE.toml",
+            help="A calibration file: the base, the search space (ranges of dotted "
+            "configuration keys), budget and sampler (default the shipped "
+            "omnirobot/data/calibrations/paper.toml; docs/calibration.md §1).",
+        ),
+    ] = None,
+    out: Annotated[
+        str | None,
+        typer.Option(
+            "--out",
+            metavar="DIR",
+            help="Result folder (default results/calibrate/<name>): study.db (the Optuna "
+            "storage), calibration.md, calibration.csv, calibration.json, trials.csv, "
+            "best/<table>.toml (experiments for omnirobot reproduce).",
+        ),
+    ] = None,
+    trials: Annotated[
+        str | None,
+        typer.Option(
+            "--trials",
+            metavar="N",
+            help="Finished trials per table in all (default the file's trials); a resumed "
+            "calibration runs only the missing ones.",
+        ),
+    ] = None,
+    timeout: Annotated[
+        str | None,
+        typer.Option(
+            "--timeout",
+            metavar="S",
+            help="Stop asking new trials after S seconds (default the file's timeout).",
+        ),
+    ] = None,
+    workers: Annotated[
+        str | None,
+        typer.Option(
+            "--workers",
+            metavar="N",
+            help="Run each round's runs on N local worker processes (default: in this "
+            "process, over the cores). The trials do not depend on N.",
+        ),
+    ] = None,
+    seed: Annotated[
+        str | None,
+        typer.Option(
+            "--seed",
+            metavar="S",
+            help="Sampler seed (default the file's seed); another seed is another "
+            "calibration (use another --out, or --fresh).",
+        ),
+    ] = None,
+    storage: Annotated[
+        str | None,
+        typer.Option(
+            "--storage",
+            metavar="URL",
+            help="Optuna storage URL (default sqlite:///DIR/study.db), e.g. "
+            "postgresql://USER:PASSWORD@HOST:5432/DB (docs/tuning.md §4).",
+        ),
+    ] = None,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            "--resume/--fresh",
+            help="--resume (default): continue this calibration's Optuna studies in the "
+            "storage; --fresh: delete them and the outputs in DIR first.",
+        ),
+    ] = True,
+    dry_run: Annotated[
+        bool,
+        typer.Option("--dry-run", help="Validate the file, print its search space and exit."),
+    ] = False,
+) -> None:
+    """Search the settings the paper does not state for the closest fit to its Tables
+    I-IV (docs/calibration.md).
+
+    Reference size and speed, start pose, noise level and where it enters, the pose the
+    indicators are computed on, the band of t_ss and the window of e_ss are searched
+    with Optuna over the ranges of the calibration file, one configuration per table.
+    The result gives the fit cell by cell (ours, the paper's, the difference), the
+    distance before and after, and the cells that no setting in the ranges explains.
+    The same command resumes a stopped calibration without repeating finished trials.
+
+    Exit codes: 0 done, 1 files could not be written, 2 bad input (one line).
+    """
+    from omnirobot.errors import ConfigError
+    from omnirobot.experiments.calibrate import (
+        find_calibration,
+        parse_calibration,
+        run_calibration,
+    )
+    from omnirobot.experiments.config import load_config_data
+    from omnirobot.experiments.study import open_backend
+    from omnirobot.experiments.tune import open_storage
+    from omnirobot.io import check_out_folder
+
+    if target != "paper":
+        raise _fail(
+            f"TARGET: only 'paper' (the paper's printed Tables I-IV) can be calibrated "
+            f"(got {target!r})"
+        )
+    n_trials = _positive_int("--trials", trials)
+    n_workers = _positive_int("--workers", workers)
+    seconds = None
+    if timeout is not None:
+        try:
+            seconds = float(timeout)
+        except ValueError:
+            seconds = -1.0
+        if not (seconds > 0 and math.isfinite(seconds)):
+            raise _fail(f"--timeout: must be a number of seconds > 0 (got {timeout!r})")
+    try:
+        path = find_calibration(config if config is not None else "paper")
+        data = load_config_data(path)
+        if seed is not None:
+            try:
+                data["seed"] = int(seed)
+            except ValueError:
+                data["seed"] = seed
+            if not isinstance(data["seed"], int) or data["seed"] < 0:
+                raise ConfigError(f"--seed: must be an integer >= 0 (got {seed!r})")
+        shipped = config is None or not Path(config).is_file()
+        source = f"{config or 'paper'} ({path})" if shipped else str(path)
+        spec = parse_calibration(data, source=source, folder=path.parent)
+    except ConfigError as exc:
+        raise _fail(str(exc)) from None
+    if dry_run:
+        typer.echo(f"calibration {spec.name} (hash {spec.hash}); base: {spec.base_source}")
+        for p in spec.params:
+            typer.echo(f"  {p.key}: {p.resolved()}")
+        typer.echo(
+            f"scope {spec.scope}: {len(spec.groups)} group(s) "
+            f"({', '.join(g.name for g in spec.groups)}), {len(spec.groups[0].runs)} runs and "
+            f"{len(spec.groups[0].cells)} cells each; sampler {spec.sampler} (seed {spec.seed}); "
+            f"budget {n_trials or spec.trials} trials per group"
+        )
+        raise typer.Exit(0)
+    out_dir = Path(out) if out is not None else Path("results") / "calibrate" / spec.name
+    try:
+        check_out_folder(out_dir)
+        if storage is not None:
+            open_storage(storage)
+        backend = open_backend("processes" if n_workers else "local", workers=n_workers)
+    except ConfigError as exc:
+        raise _fail(str(exc)) from None
+    try:
+        result = _calibrate_with_progress(
+            run_calibration, spec, out_dir, storage, backend, n_trials, seconds, resume
+        )
+    except ConfigError as exc:
+        raise _fail(str(exc)) from None
+    except OSError as exc:
+        raise _fail(f"cannot write results to {out_dir}: {exc.strerror or exc}", code=1) from None
+    finally:
+        backend.close()
+    before = f", {result.done_before} done before" if result.done_before else ""
+    rate = f"{result.trials_per_second:.2f} trials/s" if result.ran else "nothing to run"
+    typer.echo(
+        f"{spec.name}: {result.complete + result.failed} trials ({result.failed} failed"
+        f"{before}); ran {result.ran} in {result.wall_time:.1f} s ({rate}; {result.backend})"
+    )
+    ov = result.summary["overall"]
+    befores = ", ".join(f"project '{c}' {_fmt(v, '.3g')}" for c, v in ov["before"].items())
+    v = ov["verdicts"]
+    typer.echo(
+        f"distance over the {ov['cells']} cells: calibrated {_fmt(ov['best'], '.3g')} "
+        f"({befores}); cells reproduced {v['reproduced']}, only alone {v['only alone']}, "
+        f"not explained {v['not explained']}"
+    )
+    typer.echo(f"results: {out_dir / 'calibration.md'}, {out_dir / 'best'}")
+
+
+def _calibrate_with_progress(run_calibration, spec, out_dir, storage, backend, n, seconds, resume):
+    """``run_calibration`` with a progress bar on stderr (when it is a terminal)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    console = Console(stderr=True)
+    columns = (TextColumn("{task.description:<20}"), BarColumn(), MofNCompleteColumn())
+    with Progress(*columns, console=console, disable=not console.is_terminal) as bar:
+        task = bar.add_task(f"{spec.name} trials", total=(n or spec.trials) * len(spec.groups))
+
+        def progress(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        return run_calibration(
+            spec,
+            out_dir,
+            storage=storage,
+            backend=backend,
+            trials=n,
+            timeout=seconds,
+            fresh=not resume,
+            progress=progress,
+        )
+
+
 @app.command("tune-compare")
 def tune_compare(
     dirs: Annotated[

@@ -217,6 +217,7 @@ class Calibration:
             "seed": self.seed,
             "startup_trials": self.startup_trials,
             "floor": self.floor,
+            "printed": [[c.paper for c in g.cells] for g in self.groups],
         }
 
     def run_config(
@@ -264,9 +265,17 @@ def load_calibration(name_or_file: str = "paper") -> Calibration:
 
 
 def parse_calibration(
-    data: dict[str, Any], *, source: str | None = None, folder: str | Path | None = None
+    data: dict[str, Any],
+    *,
+    source: str | None = None,
+    folder: str | Path | None = None,
+    printed: dict[str, Any] | None = None,
 ) -> Calibration:
     """Validate a calibration mapping (parsed TOML); nothing is run or written.
+
+    ``printed`` replaces the paper's tables (:data:`PAPER_TABLES`, in their layout:
+    ``printed[reference][paper controller][axis] = (POT, e_ss, t_ss)``), e.g. tables
+    made from our own runs at a known setting (the tests).
 
     Raises
     ------
@@ -275,7 +284,12 @@ def parse_calibration(
     """
     prefix = f"{source}: " if source else ""
     try:
-        return _parse(data, source or "<data>", Path(folder) if folder is not None else None)
+        return _parse(
+            data,
+            source or "<data>",
+            Path(folder) if folder is not None else None,
+            PAPER_TABLES if printed is None else printed,
+        )
     except ConfigError as exc:
         raise ConfigError(prefix + str(exc)) from None
 
@@ -293,7 +307,9 @@ def _names(value: Any, key: str, allowed: Sequence[str]) -> list[str]:
     return list(value)
 
 
-def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Calibration:
+def _parse(
+    data: dict[str, Any], source: str, folder: Path | None, printed: dict[str, Any]
+) -> Calibration:
     from omnirobot.experiments.experiment import NAME_PATTERN
     from omnirobot.experiments.study import _apply_items, _Ctx, _hash, _load_base, _validate
 
@@ -336,7 +352,9 @@ def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Calibratio
         floor[k] = _number(v, f"floor.{k}")
         if not floor[k] > 0:
             raise ConfigError(f"floor.{k}: must be > 0 (got {format_number(v)})")
-    tables = _names(data.get("tables", DEFAULTS["tables"]), "tables", list(PAPER_TABLES))
+    tables = _names(
+        data.get("tables", [t for t in DEFAULTS["tables"] if t in printed]), "tables", list(printed)
+    )
     seeds = data.get("seeds", DEFAULTS["seeds"])
     if (
         not isinstance(seeds, list)
@@ -383,18 +401,22 @@ def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Calibratio
     before_default = [data.get("condition") or conditions[0]]
     before = _names(data.get("before", before_default), "before", conditions)
 
-    params = parse_params(data.get("params"), base, ctx)
-    for i, p in enumerate(params):
-        if p.key in _LAYOUT_KEYS or p.key.startswith(("simulation.seed", "reference.type")):
+    params_data = data.get("params")
+    for i, item in enumerate(params_data if isinstance(params_data, list) else []):
+        key = item.get("key") if isinstance(item, dict) else None
+        if isinstance(key, str) and (
+            key in _LAYOUT_KEYS or key.startswith(("simulation.seed", "reference.type"))
+        ):
             raise ConfigError(
-                f"params[{i}].key: {p.key!r} is set by the layout of the paper's tables "
+                f"params[{i}].key: {key!r} is set by the layout of the paper's tables "
                 "(reference, controller, seed); calibrate a setting the paper leaves open"
             )
+    params = parse_params(params_data, base, ctx)
 
     def cells_of(reference: str) -> list[Cell]:
         out = []
         for ctrl, key in controllers.items():
-            for axis, row in PAPER_TABLES[reference][key].items():
+            for axis, row in printed[reference][key].items():
                 for ind, value in zip(INDICATORS, row, strict=True):
                     out.append(Cell(reference, ctrl, key, labels[ctrl], axis, ind, value))
         return out
@@ -871,6 +893,7 @@ def write_results(cal: Calibration, studies, befores, out: Path, url: str):
                 "distance": best.value,
                 "file": f"best/{group.name}.toml",
             }
+            entry["best"]["at_edge"] = _at_edge(cal.params, best.params)
             text = _best_experiment(cal, group, best)
             path = best_dir / f"{group.name}.toml"
             best_dir.mkdir(exist_ok=True)
@@ -937,6 +960,28 @@ def write_results(cal: Calibration, studies, befores, out: Path, url: str):
     atomic_write(out / "calibration.md", lambda fh: fh.write(md))
     files += [out / n for n in _OUTPUTS]
     return summary, files
+
+
+#: a best value this close to a bound of its range (fraction of the range's width, in
+#: log scale for log ranges) is reported as at the edge: the fit may want a value
+#: outside the range
+EDGE = 0.02
+
+
+def _at_edge(params: Sequence[Param], values: dict[str, Any]) -> list[str]:
+    """The float and int parameters whose value lies at an edge of their range, as
+    ``"key (low)"`` / ``"key (high)"``."""
+    out = []
+    for p in params:
+        if p.kind == "choice" or p.key not in values:
+            continue
+        f = (lambda v: math.log(v)) if p.log else (lambda v: v)
+        lo, hi, v = f(p.low), f(p.high), f(float(values[p.key]))
+        if v - lo <= EDGE * (hi - lo):
+            out.append(f"{p.key} (low)")
+        elif hi - v <= EDGE * (hi - lo):
+            out.append(f"{p.key} (high)")
+    return out
 
 
 def _overall(res: Sequence[float | None]) -> float | None:
@@ -1083,6 +1128,18 @@ def _summary_md(cal: Calibration, summary: dict[str, Any], url: str) -> str:
             ]
         )
     lines += [md_table(head, body), ""]
+    edges = [
+        f"{g['group']}: {', '.join(g['best']['at_edge'])}"
+        for g in summary["groups"]
+        if g["best"] and g["best"]["at_edge"]
+    ]
+    if edges:
+        lines += [
+            f"At an edge of its range (within {100 * EDGE:g} % of its width): "
+            + "; ".join(edges)
+            + ". The fit would go further than the range calls plausible there.",
+            "",
+        ]
     lines += [
         "Each column is an experiment file: `omnirobot reproduce DIR/best/GROUP.toml --out "
         "OUT` runs it and prints the tables beside the paper's.",
