@@ -307,3 +307,35 @@ def test_new_options_keep_todays_runs_and_do_what_they_say():
     assert m["x"]["e_ss"] == pytest.approx(0.02 * math.sqrt(2 / math.pi), abs=2.5e-3)
     noisy["metrics"]["signal"] = "true"
     assert run_config(validate_config(noisy)).metrics()["x"]["e_ss"] < 5e-3
+
+
+def test_new_options_agree_between_the_engines():
+    """The start of q0_frame 'reference' and the indicators of signal 'measured' are
+    the same floats on the Python path and the compiled engine (the options act before
+    and after the loop, which both engines share)."""
+    import omnirobot as om
+
+    cfg = validate_config(
+        {
+            "reference": {"type": "rose", "amplitude": 0.7},
+            "controller": {"type": "asmc-rbf"},
+            "simulation": {"duration": 0.05, "q0_frame": "reference", "q0": [0.05, -0.02, 0.0],
+                           "noise": {"position_std": 0.01, "velocity_std": 0.01}},
+            "metrics": {"signal": "measured"},
+        }
+    )  # fmt: skip
+    plant, controller, reference, kw = cfg.build()
+    config = cfg.resolved()
+    py = om.simulate(plant, controller, reference, **kw, engine="python")
+    cc = om.simulate(plant, controller, reference, **kw, engine="compiled")
+    assert np.array_equal(py.q, cc.q) and np.array_equal(py.q_meas, cc.q_meas)
+    start = reference.evaluate(0.0).q[0]
+    assert py.q[0].tolist() == [start[0] + 0.05, start[1] - 0.02, 0.0]
+    py.config["config"], cc.config["config"] = config, config
+    assert py.metrics() == cc.metrics()
+    # and they are the indicators of the measured pose, not of the true one
+    from omnirobot.analysis.metrics import compute_metrics
+
+    on_meas = compute_metrics(py.t, py.q_meas, py.q_ref)["x"]["e_ss"]
+    on_true = compute_metrics(py.t, py.q, py.q_ref)["x"]["e_ss"]
+    assert py.metrics()["x"]["e_ss"] == on_meas != on_true
