@@ -1966,6 +1966,10 @@ def calibrate(
         f"({befores}); cells reproduced {v['reproduced']}, only alone {v['only alone']}, "
         f"not explained {v['not explained']}"
     )
+    contrasts = result.summary["contrasts"]
+    if contrasts:
+        n_no = sum(c["verdict"] == "no trial" for c in contrasts)
+        typer.echo(f"contrasts SMC vs GD-ASMC-RBF that no trial gives: {n_no} of {len(contrasts)}")
     typer.echo(f"results: {out_dir / 'calibration.md'}, {out_dir / 'best'}")
 
 
