@@ -856,6 +856,7 @@ def write_results(cal: Calibration, studies, befores, out: Path, url: str):
     groups: list[dict[str, Any]] = []
     cells: list[dict[str, Any]] = []
     trial_rows: list[dict[str, Any]] = []
+    contrasts: list[dict[str, Any]] = []
     best_dir = out / "best"
     if best_dir.is_dir():
         shutil.rmtree(best_dir)
@@ -936,6 +937,8 @@ def write_results(cal: Calibration, studies, befores, out: Path, url: str):
                     }
                 )
             cells.append(row)
+        if best is not None:
+            contrasts += _contrasts(cal, group, best, cell_vals)
         groups.append(entry)
     all_best = [c["residual"] for c in cells if c.get("residual") is not None]
     summary: dict[str, Any] = {
@@ -952,6 +955,7 @@ def write_results(cal: Calibration, studies, befores, out: Path, url: str):
             },
         },
         "cells": cells,
+        "contrasts": contrasts,
     }
     atomic_write(out / "trials.csv", lambda fh: fh.write(_csv(trial_rows)))
     atomic_write(out / "calibration.csv", lambda fh: fh.write(_csv(cells)))
@@ -981,6 +985,42 @@ def _at_edge(params: Sequence[Param], values: dict[str, Any]) -> list[str]:
             out.append(f"{p.key} (low)")
         elif hi - v <= EDGE * (hi - lo):
             out.append(f"{p.key} (high)")
+    return out
+
+
+def _contrasts(cal: Calibration, group: Group, best, cell_vals: np.ndarray) -> list[dict]:
+    """The paper's difference between its two controllers, cell by cell: the log ratio
+    ``ln((SMC + d) / (ASMC-RBF + d))`` printed, at the best fit, and its range over
+    every complete trial (docs/calibration.md §4)."""
+    out = []
+    index = {(c.reference, c.paper_key, c.axis, c.indicator): k for k, c in enumerate(group.cells)}
+    lim = math.log(cal.tolerance)
+    for (ref, key, axis, ind), ks in index.items():
+        if key != "smc" or (ref, "asmc-rbf", axis, ind) not in index:
+            continue
+        ka = index[(ref, "asmc-rbf", axis, ind)]
+        fl = cal.floor[ind]
+        s_cell, a_cell = group.cells[ks], group.cells[ka]
+        paper = math.log((s_cell.paper + fl) / (a_cell.paper + fl))
+        every = np.log((cell_vals[:, ks] + fl) / (cell_vals[:, ka] + fl))
+        cells = best.user_attrs["cells"]
+        at_best = math.log((cells[ks] + fl) / (cells[ka] + fl))
+        lo, hi = float(np.min(every)), float(np.max(every))
+        out.append(
+            {
+                "group": group.name,
+                "table": s_cell.table,
+                "axis": f"{axis}_w",
+                "indicator": ind,
+                "paper SMC": s_cell.paper,
+                "paper ASMC-RBF": a_cell.paper,
+                "paper contrast": paper,
+                "best contrast": at_best,
+                "lowest contrast": lo,
+                "highest contrast": hi,
+                "verdict": "within the trials" if lo - lim <= paper <= hi + lim else "no trial",
+            }
+        )
     return out
 
 
@@ -1184,6 +1224,37 @@ def _summary_md(cal: Calibration, summary: dict[str, Any], url: str) -> str:
     lines += [md_table(head, body, "lllllrrrrrrl"), ""]
     v = ov["verdicts"]
     lines += [
+        "## The paper's differences between its controllers",
+        "",
+        "Both controllers of a table run with the same settings, so the printed contrast "
+        "SMC vs GD-ASMC-RBF of a cell, c = ln((SMC + d) / (ASMC-RBF + d)), must come from "
+        "the controllers. Below: c as printed, at the best fit, and its range over every "
+        f"trial; **no trial** when the printed c lies outside that range by more than "
+        f"ln {cal.tolerance:g}.",
+        "",
+    ]
+    head = ["table", "axis", "indicator", "paper SMC", "paper ASMC-RBF", "c printed",
+            "c best fit", "c over the trials", "verdict"]  # fmt: skip
+    body = [
+        [
+            c["table"],
+            c["axis"],
+            c["indicator"],
+            _g(c["paper SMC"]),
+            _g(c["paper ASMC-RBF"]),
+            f"{c['paper contrast']:+.2f}",
+            f"{c['best contrast']:+.2f}",
+            f"[{c['lowest contrast']:+.2f}, {c['highest contrast']:+.2f}]",
+            c["verdict"],
+        ]
+        for c in summary["contrasts"]
+    ]
+    n_no = sum(c["verdict"] == "no trial" for c in summary["contrasts"])
+    lines += [md_table(head, body, "llllrrrrl"), ""]
+    lines += [
+        f"{n_no} of the {len(summary['contrasts'])} printed contrasts lie outside what "
+        "any trial gave.",
+        "",
         "## Does any plausible setting reproduce them?",
         "",
         f"Of the {ov['cells']} printed cells, {v['reproduced']} are reproduced by the best "
