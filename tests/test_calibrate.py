@@ -122,9 +122,9 @@ def test_synthetic_tables_recovered_within_budget(tmp_path, backend):
     assert res.ran == 16 and res.failed == 0
     best = res.summary["groups"][0]["best"]
     # at the known setting every cell is ours to the bit (the same runs): distance 0.
-    # The distance grows about linearly away from it (0.03 at 5 mm, 0.08 at 10 mm,
-    # 0.36 at 80 mm, measured), so 16 trials (6 random, then TPE) over the 0.4 m range
-    # are asked for 5 mm; measured: 0.0829 m, distance 0.024
+    # The distance grows about linearly away from it (measured: 0.036 at -5 mm, 0.058
+    # at +5 mm, 0.08 at +-10 mm, 0.37 at +80 mm), so 16 trials (6 random, then TPE)
+    # over the 0.4 m range are asked for 5 mm; measured: 0.0829 m, distance 0.025
     assert best["params"]["simulation.q0.0"] == pytest.approx(0.08, abs=5e-3)
     assert best["distance"] < 0.1
     # the project's own settings (start at the origin, 1 m away) are far from them
