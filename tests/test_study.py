@@ -805,3 +805,70 @@ def test_cli_study_resume_and_compare(tmp_path):
     assert bad.returncode == 2 and bad.stderr.startswith("error: --a: no controller 'pid'")
     dry = cli("study", "paper-robustness", "--dry-run")
     assert dry.returncode == 0 and "runs: 4320" in dry.stdout
+
+
+def test_fresh_removes_only_what_a_study_wrote(tmp_path, capsys):
+    """issue 14 item 2: ``--fresh`` on a folder that never held a study once deleted the
+    user's own files of a study's names; it is refused, nothing removed.  A folder
+    without study.json that holds a study's names is refused without --fresh too (they
+    would be overwritten); in a study's folder --fresh removes only the study's files."""
+    from omnirobot.cli.app import main
+
+    mine = tmp_path / "mine"
+    (mine / "rows").mkdir(parents=True)
+    (mine / "compare" / "figures").mkdir(parents=True)
+    files = {
+        "results.parquet": b"my own parquet",
+        "results.csv": b"a,b\n1,2\n",
+        "notes.md": b"# notes",
+        "rows/part-00000.parquet": b"my part",
+        "compare/comparison.md": b"my comparison",
+        "compare/figures/dist_mine.png": b"png",
+    }
+    for name, data in files.items():
+        (mine / name).write_bytes(data)
+    study_file = tmp_path / "small.toml"
+    study_file.write_text(SMALL_TOML)
+
+    def snapshot() -> dict[str, bytes]:
+        return {str(p.relative_to(mine)): p.read_bytes() for p in mine.rglob("*") if p.is_file()}
+
+    before = snapshot()
+    assert before == files
+    for fresh in (True, False):
+        with pytest.raises(ConfigError, match="no study.json") as info:
+            run_study(small_study(), mine, fresh=fresh)
+        assert str(info.value).startswith(("--fresh: " if fresh else "") + f"{mine} holds ")
+        assert snapshot() == before
+    # the command line: one line, exit 2, nothing removed or written
+    only_notes = tmp_path / "only-notes"
+    only_notes.mkdir()
+    (only_notes / "notes.md").write_text("keep")
+    for folder, extra in ((mine, []), (mine, ["--fresh"]), (only_notes, ["--fresh"])):
+        with pytest.raises(SystemExit) as exit_:
+            main(["study", str(study_file), "--out", str(folder), *extra])
+        out_text, err = capsys.readouterr()
+        assert exit_.value.code == 2 and out_text == "", err
+        (line,) = err.splitlines()
+        assert line.startswith("error: ") and "no study.json" in line
+    assert snapshot() == before
+    assert [p.name for p in only_notes.iterdir()] == ["notes.md"]
+
+    # a study's own folder: --fresh removes the study's files and leaves the user's
+    out = tmp_path / "study"
+    run_study(small_study(), out, chunk_size=8, max_chunks=1)
+    (out / "notes.md").write_text("keep")
+    (out / "compare" / "figures").mkdir(parents=True)
+    (out / "compare" / "figures" / "mine.png").write_bytes(b"png")
+    (out / "rows" / "mine.txt").write_text("keep")
+    result = run_study(small_study(), out, fresh=True)
+    assert result.complete and result.done_before == 0
+    assert (out / "notes.md").read_text() == "keep"
+    assert (out / "compare" / "figures" / "mine.png").read_bytes() == b"png"
+    assert (out / "rows" / "mine.txt").read_text() == "keep"
+    # a study stopped before it wrote study.json leaves an empty rows/ and its lock:
+    # that folder is no one else's, --fresh and a resume both run
+    stopped = tmp_path / "stopped"
+    (stopped / "rows").mkdir(parents=True)
+    (stopped / ".study.lock").write_text("")
+    assert run_study(small_study(), stopped, fresh=True, max_chunks=1).ran > 0

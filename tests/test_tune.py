@@ -329,3 +329,35 @@ def test_tune_compare_runs_the_tuned_controllers_on_the_heldout_design(tmp_path,
     )
     with pytest.raises(ConfigError, match="differs from .* in simulation.duration"):
         compare_tunings([dirs[0], tmp_path / "other"], tmp_path / "cmp2", backend=backend)
+
+
+def test_fresh_never_removes_what_a_tuning_did_not_write(tmp_path, backend):
+    """issue 14 item 2: ``tune --fresh`` removed best.toml, trials.csv and whole
+    ``figures/`` and ``pareto/`` folders of any folder; in a folder without tuning.json
+    it is refused (and a tuning's names are refused without --fresh too), nothing
+    removed; in a tuning's folder the user's other files stay."""
+    mine = tmp_path / "mine"
+    (mine / "figures").mkdir(parents=True)
+    (mine / "figures" / "plot.png").write_bytes(b"png")
+    (mine / "best.toml").write_text("mine = 1\n")
+    (mine / "notes.md").write_text("keep")
+    before = sorted(str(p.relative_to(mine)) for p in mine.rglob("*"))
+    for fresh in (True, False):
+        with pytest.raises(ConfigError, match="no tuning.json"):
+            run_tuning(_tuning(CONVEX), mine, backend=backend, trials=1, fresh=fresh)
+        assert sorted(str(p.relative_to(mine)) for p in mine.rglob("*")) == before
+    assert (mine / "best.toml").read_text() == "mine = 1\n"
+    path = tmp_path / "t.toml"
+    path.write_text(CONVEX)
+    proc = cli("tune", str(path), "--out", str(mine), "--fresh")
+    assert proc.returncode == 2
+    (line,) = proc.stderr.strip().splitlines()
+    assert line.startswith(f"error: --fresh: {mine} holds best.toml, figures, notes.md")
+    assert sorted(str(p.relative_to(mine)) for p in mine.rglob("*")) == before
+
+    out = tmp_path / "tuned"
+    run_tuning(_tuning(CONVEX), out, backend=backend, trials=2, figures=False)
+    (out / "notes.md").write_text("keep")
+    again = run_tuning(_tuning(CONVEX), out, backend=backend, trials=2, figures=False, fresh=True)
+    assert again.done_before == 0 and again.ran == 2  # started over
+    assert (out / "notes.md").read_text() == "keep" and (out / "best.toml").exists()

@@ -1724,7 +1724,7 @@ def tune(
         raise typer.Exit(0)
     out_dir = Path(out) if out is not None else Path("results") / "tune" / spec.name
     try:
-        check_out(out_dir)
+        check_out(out_dir, fresh=not resume)
         if storage is not None:
             open_storage(storage)
     except ConfigError as exc:

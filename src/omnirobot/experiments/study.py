@@ -1494,20 +1494,57 @@ class StudyStore:
         return set(self.read_rows(columns=["run_id"])["run_id"])
 
     # -- checking -----------------------------------------------------------
+    #: the names a study writes in its folder (the module docstring), ``compare``'s
+    #: folder and the lock and mark files: what is the study's own once ``study.json``
+    #: is there, and what a folder without it must not hold
+    OWN = ("study.json", "rows", "timeseries", "results.parquet", "results.csv",
+           "results.mat", "compare")  # fmt: skip
+    HIDDEN = (".study.lock", ".omnirobot.json")
+
+    def foreign(self) -> list[str]:
+        """The entries (of :meth:`entries`) that bear a name a study writes
+        (:attr:`OWN`): in a folder without ``study.json`` they are not the study's, and
+        a study would overwrite or mix with them."""
+        return [p for p in self.entries() if p in self.OWN]
+
+    def entries(self) -> list[str]:
+        """The names in the folder but the lock, the mark and empty ``rows/`` or
+        ``timeseries/`` folders (sorted; none if the folder does not exist)."""
+        if not self.path.is_dir():
+            return []
+        names = []
+        for p in self.path.iterdir():
+            if p.name in self.HIDDEN:
+                continue
+            if p.name in ("rows", "timeseries") and p.is_dir() and not any(p.iterdir()):
+                continue
+            names.append(p.name)
+        return sorted(names)
+
     def check(self, study: Study, fresh: bool = False) -> None:
-        """Refuse a folder that is not a folder, or holds another study (unless fresh)."""
+        """Refuse a folder that is not a folder, or holds another study (unless fresh),
+        or was never a study's and holds files a study writes (or, with ``fresh``, any
+        file: ``--fresh`` removes only what a study wrote, known by its ``study.json``;
+        issue 14 item 2).  Nothing is removed or written here."""
         from omnirobot.io import check_out_folder
 
         check_out_folder(self.path)
+        if not self.meta_path.exists():
+            names = self.entries() if fresh else self.foreign()
+            if names:
+                shown = ", ".join(names[:4]) + (f", ... ({len(names)} in all)"
+                                                 if len(names) > 4 else "")  # fmt: skip
+                what = "--fresh: " if fresh else ""
+                raise ConfigError(
+                    f"{what}{self.path} holds {shown} but no study.json (it never held a "
+                    "study, so nothing of it is removed or overwritten); choose another "
+                    "--out, or move those files away"
+                )
+            return
         if fresh:
             return
         meta = self.meta()
         if meta is None:
-            if self.parts():
-                raise ConfigError(
-                    f"{self.path} holds result parts but no study.json; use --fresh or "
-                    "another --out"
-                )
             return
         if meta.get("hash") != study.hash:
             changes = _diff(meta.get("study") or {}, study.resolved())
@@ -1531,7 +1568,11 @@ class StudyStore:
             self._lock = None
 
     def reset(self) -> None:
-        """Remove what a study wrote here (``--fresh``)."""
+        """Remove what a study wrote here (``--fresh``): only in a folder with a study's
+        ``study.json`` (nothing otherwise; :meth:`check` refuses such a folder), and
+        only the names a study writes (:attr:`OWN`)."""
+        if not self.meta_path.exists():
+            return
         for p in (self.meta_path, self.path / "results.parquet", self.path / "results.csv"):
             p.unlink(missing_ok=True)
         compare = self.path / "compare"  # what `omnirobot compare` wrote: stale now

@@ -840,12 +840,35 @@ def _clean_outputs(out: Path) -> None:
             shutil.rmtree(out / sub)
 
 
-def check_out(out_dir: Path) -> None:
-    """Refuse an output path that is not a writable folder (nothing written):
-    :func:`omnirobot.io.check_out_folder`."""
+#: the names ``omnirobot tune`` writes in its folder (``study.db``: the default storage,
+#: :func:`default_storage`); ``tuning.json`` marks the folder as a tuning's
+OWN_OUTPUTS = ("best.toml", "trials.csv", "heldout.csv", "heldout.md", "tuning.md",
+               "tuning.json", "pareto", "figures", "study.db")  # fmt: skip
+
+
+def check_out(out_dir: Path, fresh: bool = False) -> None:
+    """Refuse an output path that is not a writable folder
+    (:func:`omnirobot.io.check_out_folder`), or a folder that never held a tuning (no
+    ``tuning.json``) and holds files of the names a tuning writes (:data:`OWN_OUTPUTS`;
+    with ``fresh``, any file but ``study.db``, the default storage a stopped tuning may
+    have left): ``--fresh`` removes only what a tuning wrote (issue 14 item 2).  Nothing
+    is written or removed here."""
     from omnirobot.io import check_out_folder
 
     check_out_folder(out_dir)
+    if not out_dir.is_dir() or (out_dir / "tuning.json").exists():
+        return
+    hidden = (".tune.lock", ".omnirobot.json", "study.db")
+    names = sorted(p.name for p in out_dir.iterdir() if p.name not in hidden)
+    if not fresh:
+        names = [n for n in names if n in OWN_OUTPUTS]
+    if names:
+        shown = ", ".join(names[:4]) + (f", ... ({len(names)} in all)" if len(names) > 4 else "")
+        raise ConfigError(
+            f"{'--fresh: ' if fresh else ''}{out_dir} holds {shown} but no tuning.json (it "
+            "never held a tuning, so nothing of it is removed or overwritten); choose "
+            "another --out, or move those files away"
+        )
 
 
 def run_tuning(
@@ -892,7 +915,7 @@ def run_tuning(
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     out = Path(out_dir)
-    check_out(out)
+    check_out(out, fresh=fresh)
     url = storage or default_storage(out)
     if storage is not None:
         store = open_storage(url)  # before anything is written
@@ -902,7 +925,7 @@ def run_tuning(
     try:
         if storage is None:
             store = open_storage(url)
-        if fresh:
+        if fresh and (out / "tuning.json").exists():  # only a tuning's own outputs
             _clean_outputs(out)
             try:
                 optuna.delete_study(study_name=tuning.name, storage=store)
