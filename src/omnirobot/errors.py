@@ -41,7 +41,12 @@ def format_number(value: Any) -> str:
             return str(int(value))
         return repr(value)
     if isinstance(value, int):
-        return str(value)
+        if abs(value) < 10**30:
+            return str(value)
+        # ~bit_length x log10(2) digits: str() of an integer of more than 4300 digits
+        # raises (sys.get_int_max_str_digits), and such a figure is no message
+        digits = int(value.bit_length() * 0.30103) + 1
+        return f"{'-' if value < 0 else ''}an integer of about {digits} digits"
     text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
 
@@ -63,3 +68,12 @@ def t_ss_text(row: dict[str, Any]) -> str:
     if row.get("t_ss") is not None:
         return format(row["t_ss"], ".3f")
     return "n/a" if row.get("note") else "not settled"
+
+
+def short_path(path: Any, limit: int = 120) -> str:
+    """``path`` for a message: cut in the middle beyond ``limit`` characters (a path
+    longer than the system allows is the usual reason to name it)."""
+    text = str(path)
+    if len(text) <= limit:
+        return text
+    return f"{text[: limit // 2]}...{text[-limit // 2 :]} ({len(text)} characters)"

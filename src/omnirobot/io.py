@@ -112,17 +112,20 @@ def check_out_folder(path: Path) -> None:
     process writes in: an existing file, a path under a file, or a nearest existing
     folder without write permission.  A ``ConfigError`` naming ``--out`` otherwise
     (``run``, ``demo``, ``reproduce``, ``study`` and ``tune`` all check this way)."""
-    from omnirobot.errors import ConfigError
+    from omnirobot.errors import ConfigError, short_path
 
-    if path.exists() and not path.is_dir():
-        raise ConfigError(f"--out: {path} exists and is not a folder")
-    probe = path
-    while not probe.exists() and probe.parent != probe:
-        probe = probe.parent
-    if probe.exists() and not probe.is_dir():
-        raise ConfigError(f"--out: {probe} is not a folder")
-    if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
-        raise ConfigError(f"--out: cannot write in {probe} (permission denied)")
+    try:
+        if path.exists() and not path.is_dir():
+            raise ConfigError(f"--out: {path} exists and is not a folder")
+        probe = path
+        while not probe.exists() and probe.parent != probe:
+            probe = probe.parent
+        if probe.exists() and not probe.is_dir():
+            raise ConfigError(f"--out: {probe} is not a folder")
+        if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
+            raise ConfigError(f"--out: cannot write in {probe} (permission denied)")
+    except OSError as exc:  # e.g. ENAMETOOLONG: a name or path longer than allowed
+        raise ConfigError(f"--out: {short_path(path)}: {exc.strerror or exc}") from None
 
 
 def write_json(path: Path, data: Any) -> None:

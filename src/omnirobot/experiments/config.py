@@ -46,7 +46,7 @@ from pydantic import (
 )
 
 from omnirobot import registry
-from omnirobot.errors import ConfigError
+from omnirobot.errors import ConfigError, short_path
 from omnirobot.errors import format_number as _num
 from omnirobot.errors import one_line as _one_line
 from omnirobot.plant.motor import MotorConfig
@@ -1174,19 +1174,75 @@ def load_config_data(path: str | Path) -> dict[str, Any]:
         a TOML syntax error.
     """
     path = Path(path)
-    if not path.exists():
-        raise ConfigError(f"config file not found: {path}")
-    if not path.is_file():
-        raise ConfigError(f"config file is not a regular file: {path}")
     try:
+        if not path.exists():
+            raise ConfigError(f"config file not found: {path}")
+        if not path.is_file():
+            raise ConfigError(f"config file is not a regular file: {path}")
         with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {_one_line(str(exc))}") from None
+            raw = fh.read()
+    except OSError as exc:  # e.g. a name longer than the system allows
+        raise ConfigError(
+            f"cannot read config file {short_path(path)}: {exc.strerror or exc}"
+        ) from None
+    try:
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: not UTF-8 text ({exc.reason})") from None
-    except OSError as exc:
-        raise ConfigError(f"cannot read config file {path}: {exc.strerror or exc}") from None
+    return toml_loads(text, str(path))
+
+
+#: the deepest nesting of tables and arrays a TOML input may have (docs/architecture.md,
+#: "Errors and exit codes"): a run configuration's deepest field is 4 levels down
+#: (``reference.spline.poses`` entries), a study's or tuning's a few more
+MAX_TOML_DEPTH = 32
+
+
+def _depth(value: Any) -> int:
+    """Levels of tables and arrays in ``value`` (0 for a scalar), without recursion."""
+    deepest, stack = 0, [(value, 0)]
+    while stack:
+        item, level = stack.pop()
+        if isinstance(item, dict):
+            children = item.values()
+        elif isinstance(item, list):
+            children = item
+        else:
+            continue
+        deepest = max(deepest, level + 1)
+        if deepest > MAX_TOML_DEPTH:
+            break
+        stack.extend((child, level + 1) for child in children)
+    return deepest
+
+
+class TomlSyntaxError(ConfigError):
+    """A TOML syntax error (:func:`toml_loads`): a ``--set`` value that is no TOML
+    literal is taken as a string instead."""
+
+
+def toml_loads(text: str, where: str) -> dict[str, Any]:
+    """Parse TOML ``text`` (of the file or ``--set`` item ``where``); every problem is a
+    one-line :class:`ConfigError` naming ``where``: a syntax error with its line and
+    column, an integer of more digits than Python converts (4300), nesting deeper than
+    :data:`MAX_TOML_DEPTH` (which would otherwise exhaust the parser's recursion)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise TomlSyntaxError(f"{where}: invalid TOML: {_one_line(str(exc))}") from None
+    except RecursionError:
+        raise ConfigError(
+            f"{where}: invalid TOML: nested too deeply (at most {MAX_TOML_DEPTH} levels of "
+            "tables and arrays)"
+        ) from None
+    except ValueError as exc:  # int(): "Exceeds the limit (4300 digits) ..."
+        raise ConfigError(f"{where}: invalid TOML: {_one_line(str(exc)).split(';')[0]}") from None
+    if _depth(data) > MAX_TOML_DEPTH:
+        raise ConfigError(
+            f"{where}: invalid TOML: nested too deeply (at most {MAX_TOML_DEPTH} levels of "
+            "tables and arrays)"
+        )
+    return data
 
 
 def load_config(path: str | Path) -> RunConfig:
@@ -1343,9 +1399,9 @@ def parse_value(text: str) -> Any:
     stripped = text.strip()
     if stripped.lower() in ("none", "null"):
         return None
-    try:
-        parsed = tomllib.loads("v = " + stripped)
-    except tomllib.TOMLDecodeError:
+    try:  # a literal too deep or of too many digits is a ConfigError: no string meant
+        parsed = toml_loads("v = " + stripped, "--set")
+    except TomlSyntaxError:
         return stripped
     if set(parsed) != {"v"}:
         return stripped
@@ -1387,7 +1443,11 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str,
         key = key.strip()
         if not key or any(not p for p in key.split(".")):
             raise ConfigError(f"--set: expected key=value with a dotted key, got {item!r}")
-        set_field(out, key, parse_value(text))
+        try:
+            value = parse_value(text)
+        except ConfigError as exc:
+            raise ConfigError(str(exc).replace("--set:", f"--set {key}:", 1)) from None
+        set_field(out, key, value)
     return out
 
 
@@ -1440,7 +1500,8 @@ def _set_path(root: dict[str, Any], parts: list[str], value: Any, key: str) -> N
             continue
         rest = parts[i + 1 :]
         dotted = ".".join(parts[: i + 1])
-        if typing.get_origin(tp) is list and len(rest) == 1 and rest[0].isdigit():
+        # an index of ASCII digits ("²" is a digit to str.isdigit but no int())
+        if typing.get_origin(tp) is list and len(rest) == 1 and re.fullmatch(r"[0-9]+", rest[0]):
             current = node.get(part)
             if not isinstance(current, list):
                 current = info.get_default(call_default_factory=True)

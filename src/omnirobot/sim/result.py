@@ -298,6 +298,11 @@ def whole_periods(duration: float, dt: float) -> int:
     the recorded duration says.  ``ValueError`` naming ``simulation.duration``
     otherwise."""
     ratio = duration / dt
+    if not math.isfinite(ratio):  # a dt so small that T / Ts overflows (5e-324)
+        raise ValueError(
+            f"simulation.dt: too small for simulation.duration = {duration:g} s: "
+            f"{duration:g} / {dt:g} is no finite number of control periods"
+        )
     n = round(ratio)
     if n < 1 or abs(ratio - n) > PERIODS_RTOL * ratio:
         lo, hi = max(math.floor(ratio), 1) * dt, math.ceil(ratio) * dt
