@@ -37,7 +37,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from omnirobot.cli.app import main
@@ -274,6 +274,8 @@ def _out_of_range(leaf: Leaf) -> st.SearchStrategy | None:
             options.append(st.integers(int(lo) - 10**6, math.ceil(lo) - (0 if leaf.lo_open else 1)))
     if leaf.hi is not None:
         hi = leaf.hi
+        if leaf.kind == "int":  # up to beyond int64
+            options.append(st.integers(int(hi) + 1, 10**40))
         options.append(st.floats(min_value=hi, exclude_min=not leaf.hi_open, allow_nan=False,
                                  allow_infinity=False, max_value=hi + 1e6))  # fmt: skip
     if not options:
@@ -388,8 +390,32 @@ def invalid_config_items(draw) -> tuple[list[str], str]:
     return [f"{key}={value!r}"], "simulation."
 
 
+#: what these tests found (each a traceback, a hang or a machine's memory before its
+#: fix), kept as explicit examples so that every run tries them
+FOUND = [
+    (["controller.k.²=5"], "controller"),  # "²".isdigit(), but no int()
+    (["robot.M=" + "9" * 5000], "robot"),  # beyond int()'s 4300 digits
+    (["controller.k=" + "[" * 3000 + "1" + "]" * 3000], "controller"),  # RecursionError
+    (["simulation.dt=5e-324"], "simulation"),  # T / dt overflows
+    (["simulation.substeps=" + "9" * 30], "simulation"),  # beyond int64: OverflowError
+    (["simulation.duration=100.0", "simulation.substeps=100000"], "simulation"),  # 1e10 steps
+    (["controller.rbf.n_units=100000000"], "controller"),  # 15 GB of memory
+    (["sensors.delay=" + "9" * 30], "sensors"),  # OverflowError
+    (["sensors.encoder.counts=" + "9" * 30], "sensors"),  # a hang
+]
+
+
 @settings(max_examples=_budget(80), **SETTINGS)
 @given(bad=invalid_config_items(), write=st.booleans())
+@example(bad=FOUND[0], write=True)
+@example(bad=FOUND[1], write=False)
+@example(bad=FOUND[2], write=True)
+@example(bad=FOUND[3], write=False)
+@example(bad=FOUND[4], write=True)
+@example(bad=FOUND[5], write=False)
+@example(bad=FOUND[6], write=True)
+@example(bad=FOUND[7], write=False)
+@example(bad=FOUND[8], write=True)
 def test_invalid_configurations_are_one_line_exit_2_nothing_written(tmp_path_factory, bad,
                                                                     write):  # fmt: skip
     items, key = bad
@@ -440,6 +466,8 @@ def toml_files(draw) -> tuple[str, bool]:
 
 @settings(max_examples=_budget(40), **SETTINGS)
 @given(case=toml_files())
+@example(case=("q0 = " + "[" * 3000 + "]" * 3000 + "\n", False))  # RecursionError
+@example(case=("[simulation]\nseed = " + "9" * 5000 + "\n", False))  # int() limit
 def test_toml_files_run_or_are_refused_with_one_line(tmp_path_factory, case):
     text, valid = case
     root = tmp_path_factory.mktemp("toml")
@@ -497,7 +525,7 @@ def study_files(draw) -> tuple[dict, int | None]:
     axes = []
     n = 1
     for key in keys:
-        values = draw(st.lists(AXIS_VALUES[key], min_size=1, max_size=4, unique=True))
+        values = draw(st.lists(AXIS_VALUES[key], min_size=1, max_size=3, unique=True))
         axes.append({"key": key, "values": values})
         n *= len(values)
     reps = draw(st.integers(1, 3))

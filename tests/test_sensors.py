@@ -486,7 +486,10 @@ def test_config_builds_the_sensors():
 
 BAD = [
     (["sensors.encoder.counts=0"], "sensors.encoder.counts: must be >= 1"),
-    (["sensors.encoder.counts=1.5"], "sensors.encoder.counts: must be an integer >= 1"),
+    (
+        ["sensors.encoder.counts=1.5"],
+        "sensors.encoder.counts: must be an integer in 1..9007199254740992",
+    ),
     (["sensors.encoder.counts=-3"], "sensors.encoder.counts: must be >= 1"),
     (["sensors.encoder.window=0"], "sensors.encoder.window: must be >= 1"),
     (["sensors.delay=1.5"], "sensors.delay: must be a whole number of control periods"),

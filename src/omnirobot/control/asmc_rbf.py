@@ -64,7 +64,12 @@ class RBFConfig(Table):
         allowed="'structured', 'unstructured'",
     )
     n_units: int = setting(
-        5, doc="Gaussian units per net (paper: 5).", unit="1", allowed="integer >= 1", ge=1
+        5,
+        doc="Gaussian units per net (paper: 5).",
+        unit="1",
+        allowed="integer in 1..10000",
+        ge=1,
+        le=10**4,
     )
     centre_span: float = setting(
         1.0,

@@ -568,7 +568,13 @@ class SimulationConfig(Table):
         0.001, doc="Controller period Ts.", unit="s", allowed="> 0 and <= duration", gt=0
     )
     substeps: int = setting(
-        1, doc="RK4 steps per control period.", unit="1", allowed="integer >= 1", ge=1
+        1,
+        doc="RK4 steps per control period (at most 1e9 RK4 steps per run in all, "
+        "duration / dt x substeps).",
+        unit="1",
+        allowed="integer in 1..1000000",
+        ge=1,
+        le=10**6,
     )
     seed: int = setting(
         0,

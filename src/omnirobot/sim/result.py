@@ -348,14 +348,28 @@ def check_memory(n_periods: int, n: int, m: int, nz: int = 0, nx: int = 0,
     return need
 
 
+#: the most RK4 steps (periods x substeps) a run may take: about 4 min on the compiled
+#: engine of the two-core development machine (~4e6 steps/s), hours on the Python path;
+#: the paper's runs take 1e4 (docs/architecture.md, "Errors and exit codes")
+MAX_STEPS = 10**9
+
+
 def check_timing(duration: float, dt: float, substeps: int) -> int:
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"simulation.duration: must be > 0 (s), got {duration!r}")
     if not (math.isfinite(dt) and 0 < dt <= duration):
         raise ValueError(f"simulation.dt: must be > 0 and <= duration (s), got {dt!r}")
-    if int(substeps) != substeps or substeps < 1:
-        raise ValueError(f"simulation.substeps: must be an integer >= 1, got {substeps!r}")
-    return whole_periods(duration, dt)
+    if int(substeps) != substeps or not 1 <= substeps <= 10**6:
+        raise ValueError(f"simulation.substeps: must be an integer in 1..1000000, got {substeps!r}")
+    n_periods = whole_periods(duration, dt)
+    # (with one substep the memory of the record, check_memory, bounds the periods)
+    if substeps > 1 and n_periods * substeps > MAX_STEPS:
+        raise ValueError(
+            f"simulation.substeps: a run of {n_periods:.4g} periods x {substeps} substeps is "
+            f"{n_periods * substeps:.3g} RK4 steps, more than {MAX_STEPS:.0e} (hours of "
+            "computing); lower simulation.substeps or shorten simulation.duration"
+        )
+    return n_periods
 
 
 def run_record(

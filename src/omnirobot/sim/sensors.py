@@ -94,8 +94,9 @@ class Encoder(Table):
         None,
         doc="Encoder counts per revolution of the shaft it sits on (unset: no encoders).",
         unit="counts/rev",
-        allowed="an integer >= 1, or unset",
+        allowed="an integer in 1..9007199254740992 (2^53, exact as a float64), or unset",
         ge=1,
+        le=2**53,
     )
     shaft: Literal["wheel", "motor"] = setting(
         "wheel",
@@ -113,8 +114,9 @@ class Encoder(Table):
         1,
         doc="Periods w of the wheel-speed estimate (counts_k - counts_{k-w}) * step / (w Ts).",
         unit="control periods",
-        allowed="an integer >= 1",
+        allowed="an integer in 1..1000000",
         ge=1,
+        le=10**6,
     )
     odometry: bool = setting(
         True,
@@ -126,12 +128,16 @@ class Encoder(Table):
     @field_validator("counts", mode="before")
     @classmethod
     def _counts_whole(cls, value: Any) -> Any:
-        return value if value is None else _whole(value, "an integer >= 1, or unset")
+        return (
+            value
+            if value is None
+            else _whole(value, "an integer in 1..9007199254740992 (2^53), or unset")
+        )
 
     @field_validator("window", mode="before")
     @classmethod
     def _window_whole(cls, value: Any) -> Any:
-        return _whole(value, "a whole number of control periods, an integer >= 1")
+        return _whole(value, "a whole number of control periods, an integer in 1..1000000")
 
 
 class Tracker(Table):
@@ -178,16 +184,18 @@ class Sensors(Table):
         doc="Measurement delay d: the controller at t_k sees the sample of t_{k-d} "
         "(the first sample while k < d).",
         unit="control periods",
-        allowed="a whole number of control periods, an integer >= 0",
+        allowed="a whole number of control periods, an integer in 0..1000000",
         ge=0,
+        le=10**6,
     )
     compute_delay: int = setting(
         0,
         doc="Computation delay c: the control computed at t_k is applied from t_{k+c} "
         "(input 0 over the first c periods).",
         unit="control periods",
-        allowed="a whole number of control periods, an integer >= 0",
+        allowed="a whole number of control periods, an integer in 0..1000000",
         ge=0,
+        le=10**6,
     )
     encoder: Encoder = setting(
         factory=Encoder,
@@ -205,7 +213,7 @@ class Sensors(Table):
     @field_validator("delay", "compute_delay", mode="before")
     @classmethod
     def _periods_whole(cls, value: Any) -> Any:
-        return _whole(value, "a whole number of control periods, an integer >= 0")
+        return _whole(value, "a whole number of control periods, an integer in 0..1000000")
 
     def describe(self) -> dict:
         """The table as JSON data (what a result records)."""
