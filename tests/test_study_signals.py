@@ -219,3 +219,62 @@ def test_study_mat_holds_the_result_table(tmp_path):
     np.testing.assert_array_equal(mat["e_ss_x"].ravel()[order], table["e_ss_x"].to_numpy())
     assert [str(v[0]) for v in mat["controller"].ravel()[order]] == list(table["controller"])
     assert json.loads(str(mat["study_json"][0]))["name"] == "t-damaged"
+
+
+FAULTS = textwrap.dedent(
+    """
+    name = "t-faults"
+    description = "a few dozen tiny runs, killed at random points"
+    base = "paper"
+    condition = "noise"
+    repetitions = 12
+    keep = ["e_ss", "rmse"]
+
+    [set]
+    "simulation.duration" = 0.2
+
+    [[axes]]
+    key = "controller"
+    values = ["smc", "ctc"]
+    """
+)
+N_FAULTS = 2 * 12
+
+
+def test_a_study_killed_at_random_points_resumes_to_the_uninterrupted_table(tmp_path):
+    """issue 14 item 8: SIGKILL (no handler runs) at seeded random points, some before
+    the first result part (while the workers start and compile), some after parts
+    appear; each time the same command resumes, and the finished table is the one an
+    uninterrupted run makes, row for row and bit for bit."""
+    import random
+
+    study = tmp_path / "faults.toml"
+    study.write_text(FAULTS)
+    out, straight = tmp_path / "killed", tmp_path / "straight"
+    rng = random.Random(14)
+    kills = []
+    for attempt in range(3):
+        proc = _start(study, out)
+        if attempt == 1:  # after rows are written: in the middle of the runs
+            _wait_for_parts(out, proc)
+            delay = rng.uniform(0.0, 0.4)
+        else:  # early: anywhere in the start-up, imports, spawning and compiling
+            delay = rng.uniform(0.2, 2.0)
+        time.sleep(delay)
+        done = proc.poll() is not None
+        proc.kill()
+        proc.wait(timeout=30)
+        parts = len(list((out / "rows").glob("part-*.parquet"))) if (out / "rows").is_dir() else 0
+        kills.append((round(delay, 2), parts, done))
+    resumed = _start(study, out)
+    stdout, err = resumed.communicate(timeout=600)
+    assert resumed.returncode == 0, (kills, err)
+    assert "in use by another" not in err and "Traceback" not in err, err
+    whole = _start(study, straight)
+    assert whole.communicate(timeout=600) and whole.returncode == 0
+    reference = _rows(straight)
+    assert len(reference) == N_FAULTS
+    pd.testing.assert_frame_equal(_rows(out), reference, check_exact=True)
+    # the kills fell where they were meant to: at least one after rows were kept and
+    # one before the study finished (else nothing was interrupted)
+    assert any(parts for _, parts, _ in kills) and not all(done for *_, done in kills), kills
