@@ -2,7 +2,7 @@
 configurations (``--set KEY=VALUE`` items and TOML files), study files and command-line
 argument lists.
 
-The properties (docs/architecture.md, "Errors and exit codes"):
+The properties (docs/architecture.md §6):
 
 * a valid input runs (exit 0, only ``warning:`` lines on stderr) or fails with one line
   ``error: ...`` (exit 1: the run diverged; exit 2: a limit beyond the field ranges,
@@ -19,7 +19,7 @@ per variant).  Each example runs under an alarm: one that takes longer than
 every run, so CI is repeatable) and the budget is bounded; ``OMNIROBOT_HYPOTHESIS_EXAMPLES=N``
 sets the examples per class for a longer run by hand, and
 ``OMNIROBOT_HYPOTHESIS_REPORT=FILE`` writes the counts per class and outcome as JSON
-(the figures of docs/architecture.md were measured that way).
+(the figures of docs/architecture.md §6 were measured that way).
 """
 
 from __future__ import annotations

@@ -1198,8 +1198,8 @@ def load_config_data(path: str | Path) -> dict[str, Any]:
     return toml_loads(text, str(path))
 
 
-#: the deepest nesting of tables and arrays a TOML input may have (docs/architecture.md,
-#: "Errors and exit codes"): a run configuration's deepest field is 4 levels down
+#: the deepest nesting of tables and arrays a TOML input may have (docs/architecture.md
+#: §6): a run configuration's deepest field is 4 levels down
 #: (``reference.spline.poses`` entries), a study's or tuning's a few more
 MAX_TOML_DEPTH = 32
 

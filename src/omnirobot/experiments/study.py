@@ -73,7 +73,10 @@ holds another study (its hash differs) and is refused; run it again with ``--fre
 
 A killed study keeps every finished chunk; running it again on the same folder skips
 the runs already in ``rows/`` and runs the rest.  A folder that holds a different
-study (another hash) is refused, naming what changed.
+study (another hash) is refused, naming what changed.  A folder without
+``study.json`` that holds files of the names above is refused, and with ``fresh`` one
+that holds any file: ``fresh`` removes only what a study wrote (docs/architecture.md
+§6).
 
 Backends: ``"local"`` (the compiled batch engine in this process, over the cores),
 ``"processes"`` (``workers`` local worker processes, one chunk at a time each) and

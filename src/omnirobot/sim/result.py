@@ -350,7 +350,7 @@ def check_memory(n_periods: int, n: int, m: int, nz: int = 0, nx: int = 0,
 
 #: the most RK4 steps (periods x substeps) a run may take: about 4 min on the compiled
 #: engine of the two-core development machine (~4e6 steps/s), hours on the Python path;
-#: the paper's runs take 1e4 (docs/architecture.md, "Errors and exit codes")
+#: the paper's runs take 1e4 (docs/architecture.md §6)
 MAX_STEPS = 10**9
 
 
