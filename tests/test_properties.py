@@ -29,6 +29,7 @@ import io
 import json
 import math
 import os
+import re
 import signal
 import string
 import time
@@ -238,6 +239,9 @@ LEAVES = _leaves(RunConfig)
 #: periods long (their invalid values are drawn like any other field's)
 TIMING = {"simulation.duration", "simulation.dt", "simulation.substeps", "plant.type"}
 VALUED = [leaf for leaf in LEAVES if leaf.key not in TIMING]
+CONTROLLER_FIELDS = {
+    leaf.key.split(".")[1] for leaf in LEAVES if leaf.key.startswith("controller.")
+}
 
 
 def _in_range(leaf: Leaf) -> st.SearchStrategy:
@@ -352,6 +356,11 @@ def test_valid_configurations_run_or_fail_with_one_line(tmp_path_factory, items,
     check_runs_or_one_line("configs-valid", argv, root, out if write else None)
 
 
+def _no_index(text: str) -> bool:
+    """A key suffix that is no list index of ASCII digits and holds no ``=``."""
+    return "=" not in text and bool(text.strip()) and not re.fullmatch(r"[0-9]+", text.strip())
+
+
 @st.composite
 def invalid_config_items(draw) -> tuple[list[str], str]:
     """A valid start and one bad ``--set`` item: a value out of its field's range or of
@@ -375,7 +384,8 @@ def invalid_config_items(draw) -> tuple[list[str], str]:
         return [_set_item(key, 1)], key
     if how == "odd-key":
         leaf = draw(st.sampled_from(LEAVES))
-        odd = draw(ODD_TEXT.filter(lambda t: "=" not in t and t.strip() and t.strip() != "0"))
+        # no "=" (it would end the key) and no list index of ASCII digits ("controller.k.1")
+        odd = draw(ODD_TEXT.filter(_no_index))
         return [f"{leaf.key}.{odd}=5"], leaf.key
     if how == "malformed":
         text = draw(st.sampled_from(["controller.k", "=5", ".=1", "controller..k=1",
@@ -451,7 +461,7 @@ def toml_files(draw) -> tuple[str, bool]:
         name = draw(st.text(string.ascii_lowercase, min_size=1, max_size=10))
         return f"{head}bogus_{name} = 1\n", False
     if how == "odd-key":
-        key = draw(ODD_TEXT)
+        key = draw(ODD_TEXT.filter(lambda t: t not in CONTROLLER_FIELDS))  # no field's name
         return f"{head}\n[controller]\n{toml_value(key)} = 5\n", False
     if how == "deep":
         depth = draw(st.integers(40, 3000))
