@@ -602,8 +602,22 @@ def _study_toml(data: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-@settings(max_examples=_budget(40), **SETTINGS)
+def _huge_study(**changes) -> tuple[dict, None]:
+    data = {"name": "huge", "base": "paper", "set": {"simulation.duration": 0.004}, "axes": []}
+    data.update(changes)
+    return data, None
+
+
+@settings(max_examples=_budget(25), **SETTINGS)
 @given(case=study_files(), dry=st.booleans())
+# found by these tests: a design of 1e9 runs or more hung even --dry-run (list(range(n)):
+# 8 GB and more), one of 1e30 was an OverflowError traceback
+@example(case=_huge_study(repetitions=10**30), dry=True)
+@example(case=_huge_study(repetitions=10**9), dry=True)
+@example(case=_huge_study(axes=[{"key": "robot.c", "distribution": "uniform", "low": 0.0,
+                                 "high": 1.0, "draws": 10**9}]), dry=True)  # fmt: skip
+@example(case=_huge_study(repetitions=1000, axes=[{"key": "robot.c", "values": [
+    0.1 * i for i in range(1, 1002)]}]), dry=True)  # fmt: skip
 def test_study_files_are_expanded_or_refused_with_one_line(tmp_path_factory, case, dry):
     """A valid study's design is its axes' product times the repetitions (counted
     here independently of the study's own expansion) and ``--dry-run`` writes

@@ -699,6 +699,8 @@ def _parse_axis(i: int, item: Any, design_seed: int) -> Axis:
     draws = item["draws"]
     if not isinstance(draws, int) or isinstance(draws, bool) or draws < 1:
         raise ConfigError(f"{where}.draws: must be an integer >= 1 (got {format_number(draws)})")
+    if draws > MAX_RUNS:
+        raise _too_many(f"{where}.draws", draws)
     spec: dict[str, Any] = {"distribution": dist, "draws": draws}
     if dist == "choice":
         choices = item["choices"]
@@ -730,6 +732,21 @@ def _parse_axis(i: int, item: Any, design_seed: int) -> Axis:
     return Axis(key, values, "random", distribution=spec, group=group, dtype=_dtype(values))
 
 
+#: the most runs a study's design may have: the design is expanded and every run's
+#: configuration validated in memory before anything runs (a few kB each), so 1e9 runs
+#: (asked as repetitions or draws) once hung even ``--dry-run``; ``paper-robustness``
+#: has 4320 (docs/architecture.md §6)
+MAX_RUNS = 10**6
+
+
+def _too_many(where: str, n: int) -> ConfigError:
+    count = str(n) if n < 10**15 else f"about 1e{int(n.bit_length() * 0.30103)}"
+    return ConfigError(
+        f"{where}: a design of {count} runs; at most {MAX_RUNS} runs per study (split it "
+        "into several studies)"
+    )
+
+
 def _parse_seeds(data: dict[str, Any]) -> list[int]:
     if "repetitions" in data and "seeds" in data:
         raise ConfigError("seeds: give either repetitions or seeds, not both")
@@ -747,6 +764,8 @@ def _parse_seeds(data: dict[str, Any]) -> list[int]:
     n = data.get("repetitions", 1)
     if not isinstance(n, int) or isinstance(n, bool) or n < 1:
         raise ConfigError(f"repetitions: must be an integer >= 1 (got {format_number(n)})")
+    if n > MAX_RUNS:
+        raise _too_many("repetitions", n)
     return list(range(n))
 
 
@@ -852,6 +871,11 @@ def _parse(
             raise ConfigError(f"axes[{i}].key: condition needs a base experiment (base = NAME)")
     if seed_axis:
         axes = [a for a in axes if a.key not in ("seed", "simulation.seed")]
+    n_runs = len(seeds)  # before anything is expanded: zipped axes count once per group
+    for group in {a.group if a.group is not None else id(a): a for a in axes}.values():
+        n_runs *= len(group.values)
+    if n_runs > MAX_RUNS:
+        raise _too_many("axes", n_runs)
 
     # every key and every value on its own (with the values zipped to it in its group,
     # which go together into every run): errors name the axis and the value
