@@ -73,7 +73,10 @@ holds another study (its hash differs) and is refused; run it again with ``--fre
 
 A killed study keeps every finished chunk; running it again on the same folder skips
 the runs already in ``rows/`` and runs the rest.  A folder that holds a different
-study (another hash) is refused, naming what changed.
+study (another hash) is refused, naming what changed.  A folder without
+``study.json`` that holds files of the names above is refused, and with ``fresh`` one
+that holds any file: ``fresh`` removes only what a study wrote (docs/architecture.md
+§6).
 
 Backends: ``"local"`` (the compiled batch engine in this process, over the cores),
 ``"processes"`` (``workers`` local worker processes, one chunk at a time each) and
@@ -696,6 +699,8 @@ def _parse_axis(i: int, item: Any, design_seed: int) -> Axis:
     draws = item["draws"]
     if not isinstance(draws, int) or isinstance(draws, bool) or draws < 1:
         raise ConfigError(f"{where}.draws: must be an integer >= 1 (got {format_number(draws)})")
+    if draws > MAX_RUNS:
+        raise _too_many(f"{where}.draws", draws)
     spec: dict[str, Any] = {"distribution": dist, "draws": draws}
     if dist == "choice":
         choices = item["choices"]
@@ -727,6 +732,21 @@ def _parse_axis(i: int, item: Any, design_seed: int) -> Axis:
     return Axis(key, values, "random", distribution=spec, group=group, dtype=_dtype(values))
 
 
+#: the most runs a study's design may have: the design is expanded and every run's
+#: configuration validated in memory before anything runs (a few kB each), so 1e9 runs
+#: (asked as repetitions or draws) once hung even ``--dry-run``; ``paper-robustness``
+#: has 4320 (docs/architecture.md §6)
+MAX_RUNS = 10**6
+
+
+def _too_many(where: str, n: int) -> ConfigError:
+    count = str(n) if n < 10**15 else f"about 1e{int(n.bit_length() * 0.30103)}"
+    return ConfigError(
+        f"{where}: a design of {count} runs; at most {MAX_RUNS} runs per study (split it "
+        "into several studies)"
+    )
+
+
 def _parse_seeds(data: dict[str, Any]) -> list[int]:
     if "repetitions" in data and "seeds" in data:
         raise ConfigError("seeds: give either repetitions or seeds, not both")
@@ -744,6 +764,8 @@ def _parse_seeds(data: dict[str, Any]) -> list[int]:
     n = data.get("repetitions", 1)
     if not isinstance(n, int) or isinstance(n, bool) or n < 1:
         raise ConfigError(f"repetitions: must be an integer >= 1 (got {format_number(n)})")
+    if n > MAX_RUNS:
+        raise _too_many("repetitions", n)
     return list(range(n))
 
 
@@ -849,6 +871,11 @@ def _parse(
             raise ConfigError(f"axes[{i}].key: condition needs a base experiment (base = NAME)")
     if seed_axis:
         axes = [a for a in axes if a.key not in ("seed", "simulation.seed")]
+    n_runs = len(seeds)  # before anything is expanded: zipped axes count once per group
+    for group in {a.group if a.group is not None else id(a): a for a in axes}.values():
+        n_runs *= len(group.values)
+    if n_runs > MAX_RUNS:
+        raise _too_many("axes", n_runs)
 
     # every key and every value on its own (with the values zipped to it in its group,
     # which go together into every run): errors name the axis and the value
@@ -1494,20 +1521,57 @@ class StudyStore:
         return set(self.read_rows(columns=["run_id"])["run_id"])
 
     # -- checking -----------------------------------------------------------
+    #: the names a study writes in its folder (the module docstring), ``compare``'s
+    #: folder and the lock and mark files: what is the study's own once ``study.json``
+    #: is there, and what a folder without it must not hold
+    OWN = ("study.json", "rows", "timeseries", "results.parquet", "results.csv",
+           "results.mat", "compare")  # fmt: skip
+    HIDDEN = (".study.lock", ".omnirobot.json")
+
+    def foreign(self) -> list[str]:
+        """The entries (of :meth:`entries`) that bear a name a study writes
+        (:attr:`OWN`): in a folder without ``study.json`` they are not the study's, and
+        a study would overwrite or mix with them."""
+        return [p for p in self.entries() if p in self.OWN]
+
+    def entries(self) -> list[str]:
+        """The names in the folder but the lock, the mark and empty ``rows/`` or
+        ``timeseries/`` folders (sorted; none if the folder does not exist)."""
+        if not self.path.is_dir():
+            return []
+        names = []
+        for p in self.path.iterdir():
+            if p.name in self.HIDDEN:
+                continue
+            if p.name in ("rows", "timeseries") and p.is_dir() and not any(p.iterdir()):
+                continue
+            names.append(p.name)
+        return sorted(names)
+
     def check(self, study: Study, fresh: bool = False) -> None:
-        """Refuse a folder that is not a folder, or holds another study (unless fresh)."""
+        """Refuse a folder that is not a folder, or holds another study (unless fresh),
+        or was never a study's and holds files a study writes (or, with ``fresh``, any
+        file: ``--fresh`` removes only what a study wrote, known by its ``study.json``;
+        issue 14 item 2).  Nothing is removed or written here."""
         from omnirobot.io import check_out_folder
 
         check_out_folder(self.path)
+        if not self.meta_path.exists():
+            names = self.entries() if fresh else self.foreign()
+            if names:
+                shown = ", ".join(names[:4]) + (f", ... ({len(names)} in all)"
+                                                 if len(names) > 4 else "")  # fmt: skip
+                what = "--fresh: " if fresh else ""
+                raise ConfigError(
+                    f"{what}{self.path} holds {shown} but no study.json (it never held a "
+                    "study, so nothing of it is removed or overwritten); choose another "
+                    "--out, or move those files away"
+                )
+            return
         if fresh:
             return
         meta = self.meta()
         if meta is None:
-            if self.parts():
-                raise ConfigError(
-                    f"{self.path} holds result parts but no study.json; use --fresh or "
-                    "another --out"
-                )
             return
         if meta.get("hash") != study.hash:
             changes = _diff(meta.get("study") or {}, study.resolved())
@@ -1531,7 +1595,11 @@ class StudyStore:
             self._lock = None
 
     def reset(self) -> None:
-        """Remove what a study wrote here (``--fresh``)."""
+        """Remove what a study wrote here (``--fresh``): only in a folder with a study's
+        ``study.json`` (nothing otherwise; :meth:`check` refuses such a folder), and
+        only the names a study writes (:attr:`OWN`)."""
+        if not self.meta_path.exists():
+            return
         for p in (self.meta_path, self.path / "results.parquet", self.path / "results.csv"):
             p.unlink(missing_ok=True)
         compare = self.path / "compare"  # what `omnirobot compare` wrote: stale now
