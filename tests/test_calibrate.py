@@ -187,6 +187,31 @@ def test_same_seed_same_trials_and_resume_repeats_none(tmp_path, backend):
         run_calibration(parse_calibration(_data(seed=5)), tmp_path / "a", backend=backend)
 
 
+def test_fresh_never_removes_what_a_calibration_did_not_write(tmp_path, backend):
+    """issue 14 item 2: ``calibrate --fresh`` removed calibration.*, trials.csv and a whole
+    ``best/`` folder of any folder. In a folder without calibration.json it is refused
+    (and a calibration's names are refused without --fresh too), nothing removed; in a
+    calibration's folder the user's other files stay."""
+    cal = parse_calibration(_data(trials=2, startup_trials=2))
+    mine = tmp_path / "mine"
+    (mine / "best").mkdir(parents=True)
+    (mine / "best" / "mine.toml").write_text("mine = 1\n")
+    (mine / "trials.csv").write_text("a,b\n")
+    (mine / "notes.md").write_text("keep")
+    before = sorted(str(p.relative_to(mine)) for p in mine.rglob("*"))
+    for fresh in (True, False):
+        with pytest.raises(ConfigError, match="no calibration.json"):
+            run_calibration(cal, mine, backend=backend, fresh=fresh)
+        assert sorted(str(p.relative_to(mine)) for p in mine.rglob("*")) == before
+    assert (mine / "trials.csv").read_text() == "a,b\n"
+    out = tmp_path / "cal"
+    run_calibration(cal, out, backend=backend)
+    (out / "notes.md").write_text("keep")
+    again = run_calibration(cal, out, backend=backend, fresh=True)
+    assert again.done_before == 0 and again.ran == 2  # started over
+    assert (out / "notes.md").read_text() == "keep" and (out / "calibration.json").exists()
+
+
 def test_diverging_trial_is_failed_with_its_reason(tmp_path, backend):
     text = TINY.replace(
         'key = "metrics.band"\nlow = 0.005\nhigh = 0.05\nlog = true',

@@ -128,6 +128,36 @@ def check_out_folder(path: Path) -> None:
         raise ConfigError(f"--out: {short_path(path)}: {exc.strerror or exc}") from None
 
 
+def check_own_outputs(
+    out_dir: Path,
+    marker: str,
+    own: tuple[str, ...],
+    hidden: tuple[str, ...],
+    fresh: bool,
+    what: str,
+) -> None:
+    """Refuse an output path that is not a writable folder (:func:`check_out_folder`),
+    or a folder that never held a ``what`` (no ``marker`` file in it) and holds files of
+    the names such a command writes (``own``; with ``fresh``, any file but ``hidden``):
+    ``--fresh`` removes only what the command wrote, and nothing of the user's is
+    overwritten (docs/architecture.md §6).  Nothing is written or removed here."""
+    from omnirobot.errors import ConfigError
+
+    check_out_folder(out_dir)
+    if not out_dir.is_dir() or (out_dir / marker).exists():
+        return
+    names = sorted(p.name for p in out_dir.iterdir() if p.name not in hidden)
+    if not fresh:
+        names = [n for n in names if n in own]
+    if names:
+        shown = ", ".join(names[:4]) + (f", ... ({len(names)} in all)" if len(names) > 4 else "")
+        raise ConfigError(
+            f"{'--fresh: ' if fresh else ''}{out_dir} holds {shown} but no {marker} (it "
+            f"never held a {what}, so nothing of it is removed or overwritten); choose "
+            "another --out, or move those files away"
+        )
+
+
 def write_json(path: Path, data: Any) -> None:
     """Write ``data`` as strict, indented JSON (non-finite floats as null), atomically."""
     text = json.dumps(nan_to_none(data), indent=2, allow_nan=False, default=json_default) + "\n"

@@ -621,6 +621,9 @@ class CalibrationResult:
 
 
 _OUTPUTS = ("calibration.md", "calibration.csv", "calibration.json", "trials.csv")
+#: every name a calibration writes in its folder: a folder without calibration.json that
+#: holds one of them is not a calibration's, and is refused (docs/architecture.md §6)
+OWN_OUTPUTS = (*_OUTPUTS, "best", "study.db")
 
 
 def _clean_outputs(out: Path) -> None:
@@ -672,11 +675,12 @@ def run_calibration(
     from optuna.trial import TrialState
 
     from omnirobot.experiments.study import lock_folder, open_backend
-    from omnirobot.io import check_out_folder, write_json
+    from omnirobot.io import check_own_outputs, write_json
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     out = Path(out_dir)
-    check_out_folder(out)
+    hidden = (".calibrate.lock", ".omnirobot.json", "study.db")
+    check_own_outputs(out, "calibration.json", OWN_OUTPUTS, hidden, fresh, "calibration")
     url = storage or default_storage(out)
     if storage is not None:
         store = open_storage(url)  # before anything is written

@@ -870,22 +870,10 @@ def check_out(out_dir: Path, fresh: bool = False) -> None:
     with ``fresh``, any file but ``study.db``, the default storage a stopped tuning may
     have left): ``--fresh`` removes only what a tuning wrote (issue 14 item 2).  Nothing
     is written or removed here."""
-    from omnirobot.io import check_out_folder
+    from omnirobot.io import check_own_outputs
 
-    check_out_folder(out_dir)
-    if not out_dir.is_dir() or (out_dir / "tuning.json").exists():
-        return
     hidden = (".tune.lock", ".omnirobot.json", "study.db")
-    names = sorted(p.name for p in out_dir.iterdir() if p.name not in hidden)
-    if not fresh:
-        names = [n for n in names if n in OWN_OUTPUTS]
-    if names:
-        shown = ", ".join(names[:4]) + (f", ... ({len(names)} in all)" if len(names) > 4 else "")
-        raise ConfigError(
-            f"{'--fresh: ' if fresh else ''}{out_dir} holds {shown} but no tuning.json (it "
-            "never held a tuning, so nothing of it is removed or overwritten); choose "
-            "another --out, or move those files away"
-        )
+    check_own_outputs(out_dir, "tuning.json", OWN_OUTPUTS, hidden, fresh, "tuning")
 
 
 def run_tuning(
