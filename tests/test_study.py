@@ -803,8 +803,15 @@ def test_cli_study_resume_and_compare(tmp_path):
     assert (out / "compare" / "comparison.md").exists()
     bad = cli("compare", str(out), "--a", "pid")
     assert bad.returncode == 2 and bad.stderr.startswith("error: --a: no controller 'pid'")
-    dry = cli("study", "paper-robustness", "--dry-run")
+    dry = cli("study", "paper-robustness", "--dry-run", "--workers", "2")
     assert dry.returncode == 0 and "runs: 4320" in dry.stdout
+    # the estimate, counted from the study file: 4320 runs of 10 s at 1 ms, half of them
+    # (the Pololu motor's group) at 2 RK4 substeps; at 2-4e6 periods/s per core on 2 cores
+    periods = 4320 * 10_000
+    assert f"estimate: {periods:,} control periods ({2160 * 10_000 * 3:,} RK4 steps)" in (
+        dry.stdout
+    )
+    assert f"{periods / 4e6 / 2:.3g}-{periods / 2e6 / 2:.3g} s in the kernels on 2" in dry.stdout
 
 
 def test_fresh_removes_only_what_a_study_wrote(tmp_path, capsys):

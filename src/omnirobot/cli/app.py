@@ -1143,7 +1143,7 @@ def study(
     except ConfigError as exc:
         raise _fail(str(exc)) from None
     if dry_run:
-        _print_design(spec)
+        _print_design(spec, n_workers)
         raise typer.Exit(0)
     out_dir = Path(out) if out is not None else Path("results") / spec.name
 
@@ -1210,7 +1210,7 @@ def study(
         )
 
 
-def _print_design(spec) -> None:
+def _print_design(spec, workers: int | None = None) -> None:
     typer.echo(f"study {spec.name} (hash {spec.hash}); base: {spec.base_source}")
     for axis in spec.axes:
         values = ", ".join(_short_value(v) for v in axis.values[:8])
@@ -1224,6 +1224,19 @@ def _print_design(spec) -> None:
     typer.echo(f"  metrics: {', '.join(spec.keep)}")
     n_ts = sum(r.timeseries for r in spec.runs)
     typer.echo(f"runs: {len(spec.runs)}; with time series: {n_ts}")
+    from omnirobot.experiments.study import estimate
+    from omnirobot.sim.batch import default_workers
+
+    w = workers or default_workers()
+    est = estimate(spec, w)
+    fast, slow = est["seconds"]
+    typer.echo(
+        f"estimate: {est['periods']:,} control periods ({est['rk4_steps']:,} RK4 steps); "
+        f"{fast:.3g}-{slow:.3g} s in the kernels on {w} worker(s) (the study's own work "
+        f"and the first compile of each new kernel come on top); memory about "
+        f"{est['run_bytes'] / 2**20:.3g} MB per worker "
+        f"for the largest run, result table about {est['table_bytes'] / 2**20:.3g} MB"
+    )
 
 
 def _short_value(v: Any) -> str:

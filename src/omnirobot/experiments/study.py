@@ -739,6 +739,48 @@ def _parse_axis(i: int, item: Any, design_seed: int) -> Axis:
 MAX_RUNS = 10**6
 
 
+#: control periods per second of one core, by plant, for the estimate of ``--dry-run``
+#: (:func:`estimate`): the compiled engine's range in ``make bench`` on the two-core
+#: development machine (SMC about 4e6, ASMC-RBF about 2e6), and the MuJoCo plant's
+#: (about 1e4 to 1.2e4, docs/mujoco.md)
+ESTIMATE_RATES = {"analytic": (2e6, 4e6), "mujoco": (1e4, 1.2e4)}
+
+
+def estimate(study: Study, workers: int) -> dict[str, Any]:
+    """What a study will need, from its resolved runs, before anything runs (``omnirobot
+    study --dry-run``; docs/architecture.md §6).
+
+    Returns ``periods`` (control periods of all runs), ``rk4_steps`` (periods x
+    substeps), ``seconds`` (the simulation time on ``workers`` cores at
+    :data:`ESTIMATE_RATES`, a (fast, slow) pair, without the kernels' first compile),
+    ``run_bytes`` (the memory one worker holds for the largest run,
+    :func:`omnirobot.sim.result.check_memory`'s estimate) and ``table_bytes`` (the result
+    table: runs x columns x 8 bytes)."""
+    from omnirobot.sim.result import check_memory
+
+    periods = rk4 = 0
+    fast = slow = 0.0
+    largest = 0
+    for run in study.runs:
+        sim = run.config["simulation"]
+        n = int(round(float(sim["duration"]) / float(sim["dt"])))
+        periods += n
+        rk4 += n * int(sim.get("substeps", 1))
+        kind = "mujoco" if (run.config.get("plant") or {}).get("type") == "mujoco" else "analytic"
+        lo, hi = ESTIMATE_RATES[kind]
+        fast += n / hi
+        slow += n / lo
+        largest = max(largest, n)
+    w = max(1, min(int(workers), len(study.runs) or 1))
+    return {
+        "periods": periods,
+        "rk4_steps": rk4,
+        "seconds": (fast / w, slow / w),
+        "run_bytes": check_memory(largest, 3, 4, nz=64, nx=8, available=2**62),
+        "table_bytes": len(study.runs) * len(study.columns) * 8,
+    }
+
+
 def _too_many(where: str, n: int) -> ConfigError:
     count = str(n) if n < 10**15 else f"about 1e{int(n.bit_length() * 0.30103)}"
     return ConfigError(
