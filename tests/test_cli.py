@@ -249,6 +249,9 @@ def test_unknown_option_is_a_usage_error(tmp_path):
         (["run", "--workers", "2"], ["No such option: --workers"]),
         (["nosuchcommand"], ["No such command", "nosuchcommand"]),
         (["compare", "x", "--n-boot", "many"], ["--n-boot", "many"]),
+        # 1e9 resamples took 8 GB and minutes: refused before the study is read
+        (["compare", "x", "--n-boot", "1000000000"], ["--n-boot: must be at most 1,000,000"]),
+        (["tune-compare", "a", "b", "--n-boot", "2000000"], ["--n-boot", "1,000,000"]),
     ],
 )
 def test_every_usage_error_is_one_line_and_exit_2(args, words, capsys, tmp_path, monkeypatch):

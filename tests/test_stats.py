@@ -133,3 +133,13 @@ def test_holm_adjustment_by_hand():
                                rtol=1e-15)  # fmt: skip
     assert holm([0.4, 0.6]) == [0.8, 0.8] and holm([0.9, 0.8]) == [1.0, 1.0]
     assert holm([]) == []
+
+
+def test_bootstrap_resamples_are_bounded():
+    """n_boot above MAX_BOOT is refused before any resample is drawn (1e9 took 8 GB)."""
+    from omnirobot.analysis.stats import MAX_BOOT
+
+    a, b = np.arange(5.0), np.zeros(5)
+    assert paired_difference(a, b, n_boot=MAX_BOOT // 1000).n_boot == MAX_BOOT // 1000
+    with pytest.raises(ValueError, match="n_boot: must be an integer in"):
+        paired_difference(a, b, n_boot=MAX_BOOT + 1)

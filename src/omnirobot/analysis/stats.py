@@ -65,6 +65,10 @@ __all__ = [
 
 YES, HIGHER, NOT_SIGNIFICANT = "yes", "no (higher)", "no (no significant difference)"
 _MAX_DRAWS = 4_000_000  # bootstrap indices drawn at once (memory)
+#: the most bootstrap resamples: the means are kept (8 bytes each) and sorted for the
+#: interval, so 1e9 took 8 GB and minutes per comparison; a 95 % percentile interval is
+#: stable to its third digit with about 1e4 (docs/architecture.md §6)
+MAX_BOOT = 1_000_000
 
 
 # ---------------------------------------------------------------------------
@@ -133,8 +137,8 @@ def paired_difference(
     """
     from scipy import stats
 
-    if not (isinstance(n_boot, int) and n_boot >= 1):
-        raise ValueError(f"n_boot: must be an integer >= 1, got {n_boot!r}")
+    if not (isinstance(n_boot, int) and 1 <= n_boot <= MAX_BOOT):
+        raise ValueError(f"n_boot: must be an integer in [1, {MAX_BOOT:,}], got {n_boot!r}")
     if not 0 < confidence < 1:
         raise ValueError(f"confidence: must be in (0, 1), got {confidence!r}")
     x = np.asarray(a, dtype=float)

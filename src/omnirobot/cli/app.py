@@ -1013,6 +1013,16 @@ def _run_with_progress(run_experiment, exp, out_dir: Path, workers: int | None):
 # ---------------------------------------------------------------------------
 
 
+def _n_boot(text: str | None) -> int | None:
+    """``--n-boot``: a positive integer up to ``analysis.stats.MAX_BOOT``."""
+    from omnirobot.analysis.stats import MAX_BOOT
+
+    boots = _positive_int("--n-boot", text)
+    if boots is not None and boots > MAX_BOOT:
+        raise _fail(f"--n-boot: must be at most {MAX_BOOT:,} (got {text})")
+    return boots
+
+
 def _positive_int(option: str, text: str | None) -> int | None:
     if text is None:
         return None
@@ -1358,7 +1368,7 @@ def compare(
     from omnirobot.analysis.stats import write_comparison
     from omnirobot.errors import ConfigError
 
-    boots = _positive_int("--n-boot", n_boot)
+    boots = _n_boot(n_boot)
     try:
         boot_seed = int(seed)
     except ValueError:
@@ -2064,7 +2074,7 @@ def tune_compare(
     from omnirobot.errors import ConfigError
     from omnirobot.experiments.study import open_backend
 
-    boots = _positive_int("--n-boot", n_boot)
+    boots = _n_boot(n_boot)
     n_workers = _positive_int("--workers", workers)
     try:
         boot_seed = int(seed)
