@@ -1269,9 +1269,11 @@ def _study_rows_kept(out_dir: Path) -> int:
         return 0
 
 
-def _study_with_progress(run_study, spec, out_dir: Path, backend, fresh: bool, chunk_size):
-    """``run_study`` with a rich progress bar and an ETA on stderr (when it is a terminal;
-    else progress lines, :class:`_LineProgress`)."""
+def _with_progress(description: str, total: int, call, eta: bool = False, lines: bool = False):
+    """``call(progress)`` with a rich progress bar on stderr (when it is a terminal), and
+    ``progress(done, total)`` moving it.  ``eta``: the bar also shows the percentage, the
+    elapsed time and the time remaining; ``lines``: when stderr is not a terminal,
+    progress lines instead (:class:`_LineProgress`)."""
     from rich.console import Console
     from rich.progress import (
         BarColumn,
@@ -1284,26 +1286,37 @@ def _study_with_progress(run_study, spec, out_dir: Path, backend, fresh: bool, c
     )
 
     console = Console(stderr=True)
-    columns = (
-        TextColumn("{task.description:<20}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TaskProgressColumn(),
-        TimeElapsedColumn(),
-        TextColumn("ETA"),
-        TimeRemainingColumn(),
-    )
+    columns = [TextColumn("{task.description:<20}"), BarColumn(), MofNCompleteColumn()]
+    if eta:
+        columns += [
+            TaskProgressColumn(),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+        ]
     with Progress(*columns, console=console, disable=not console.is_terminal) as bar:
-        task = bar.add_task(f"{spec.name} runs", total=len(spec.runs))
-        lines = _LineProgress(not console.is_terminal)
+        task = bar.add_task(description, total=total)
+        printer = _LineProgress(lines and not console.is_terminal)
 
         def progress(done: int, total: int) -> None:
             bar.update(task, completed=done, total=total)
-            lines(f"{spec.name} runs", done, total)
+            printer(description, done, total)
 
-        return run_study(
+        return call(progress)
+
+
+def _study_with_progress(run_study, spec, out_dir: Path, backend, fresh: bool, chunk_size):
+    """``run_study`` with a progress bar and an ETA on stderr (when it is a terminal; else
+    progress lines)."""
+    return _with_progress(
+        f"{spec.name} runs",
+        len(spec.runs),
+        lambda progress: run_study(
             spec, out_dir, backend=backend, fresh=fresh, chunk_size=chunk_size, progress=progress
-        )
+        ),
+        eta=True,
+        lines=True,
+    )
 
 
 @app.command()
@@ -1786,32 +1799,30 @@ def tune(
         backend.close()
     for warning in result.warnings:
         typer.echo(f"warning: {warning}", err=True)
-    before = f", {result.done_before} done before" if result.done_before else ""
-    rate = f"{result.trials_per_second:.2f} trials/s" if result.ran else "nothing to run"
-    typer.echo(
-        f"{spec.name}: {result.complete + result.failed} trials ({result.failed} failed"
-        f"{before}); ran {result.ran} in {result.wall_time:.1f} s ({rate}; {result.backend})"
-    )
+    _echo_trials(spec.name, result)
     if result.best is not None:
         params = ", ".join(f"{k} = {_short_value(v)}" for k, v in result.best["params"].items())
         typer.echo(f"best: trial {result.best['number']}: {params}")
         typer.echo(f"results: {out_dir / 'best.toml'}, {out_dir / 'tuning.md'}")
 
 
+def _echo_trials(name: str, result) -> None:
+    """The summary line of a tuning or a calibration: its trials, the failed ones, those
+    done before, and this invocation's rate and backend."""
+    before = f", {result.done_before} done before" if result.done_before else ""
+    rate = f"{result.trials_per_second:.2f} trials/s" if result.ran else "nothing to run"
+    typer.echo(
+        f"{name}: {result.complete + result.failed} trials ({result.failed} failed"
+        f"{before}); ran {result.ran} in {result.wall_time:.1f} s ({rate}; {result.backend})"
+    )
+
+
 def _tune_with_progress(run_tuning, spec, out_dir, storage, backend, n, seconds, resume, nofig):
     """``run_tuning`` with a progress bar on stderr (when it is a terminal)."""
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
-
-    console = Console(stderr=True)
-    columns = (TextColumn("{task.description:<20}"), BarColumn(), MofNCompleteColumn())
-    with Progress(*columns, console=console, disable=not console.is_terminal) as bar:
-        task = bar.add_task(f"{spec.name} trials", total=n or spec.trials)
-
-        def progress(done: int, total: int) -> None:
-            bar.update(task, completed=done, total=total)
-
-        return run_tuning(
+    return _with_progress(
+        f"{spec.name} trials",
+        n or spec.trials,
+        lambda progress: run_tuning(
             spec,
             out_dir,
             storage=storage,
@@ -1821,7 +1832,8 @@ def _tune_with_progress(run_tuning, spec, out_dir, storage, backend, n, seconds,
             fresh=not resume,
             figures=not nofig,
             progress=progress,
-        )
+        ),
+    )
 
 
 @app.command()
@@ -1992,12 +2004,7 @@ def calibrate(
         raise _fail(f"cannot write results to {out_dir}: {exc.strerror or exc}", code=1) from None
     finally:
         backend.close()
-    before = f", {result.done_before} done before" if result.done_before else ""
-    rate = f"{result.trials_per_second:.2f} trials/s" if result.ran else "nothing to run"
-    typer.echo(
-        f"{spec.name}: {result.complete + result.failed} trials ({result.failed} failed"
-        f"{before}); ran {result.ran} in {result.wall_time:.1f} s ({rate}; {result.backend})"
-    )
+    _echo_trials(spec.name, result)
     ov = result.summary["overall"]
     befores = ", ".join(f"project '{c}' {_fmt(v, '.3g')}" for c, v in ov["before"].items())
     v = ov["verdicts"]
@@ -2015,18 +2022,10 @@ def calibrate(
 
 def _calibrate_with_progress(run_calibration, spec, out_dir, storage, backend, n, seconds, resume):
     """``run_calibration`` with a progress bar on stderr (when it is a terminal)."""
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
-
-    console = Console(stderr=True)
-    columns = (TextColumn("{task.description:<20}"), BarColumn(), MofNCompleteColumn())
-    with Progress(*columns, console=console, disable=not console.is_terminal) as bar:
-        task = bar.add_task(f"{spec.name} trials", total=(n or spec.trials) * len(spec.groups))
-
-        def progress(done: int, total: int) -> None:
-            bar.update(task, completed=done, total=total)
-
-        return run_calibration(
+    return _with_progress(
+        f"{spec.name} trials",
+        (n or spec.trials) * len(spec.groups),
+        lambda progress: run_calibration(
             spec,
             out_dir,
             storage=storage,
@@ -2035,7 +2034,8 @@ def _calibrate_with_progress(run_calibration, spec, out_dir, storage, backend, n
             timeout=seconds,
             fresh=not resume,
             progress=progress,
-        )
+        ),
+    )
 
 
 @app.command("tune-compare")
