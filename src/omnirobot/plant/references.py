@@ -22,6 +22,7 @@ default, ``phi_d = 0``), a ramp, or a sinusoid.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -142,6 +143,18 @@ def _curve_eight(s, n):
     return (si, c, -si), (si * c, np.cos(2.0 * s), -2.0 * np.sin(2.0 * s))
 
 
+@functools.lru_cache(maxsize=64)
+def _unit_half_ranges(curve: str, petals: float) -> tuple[float, float]:
+    """Half the range of a unit curve's ``X``, ``Y`` over one period of its phase (4096
+    points of the period and the phases ``k pi / 4``, the axes' extremes).  It depends on
+    the curve and the petals only, so it is computed once per process, not once per run
+    (each run's metrics need it: ``Reference.amplitudes``)."""
+    s = np.linspace(0.0, 2.0 * np.pi, 4097)
+    s = np.concatenate([s, np.arange(8) * (np.pi / 4)])
+    (X, _, _), (Y, _, _) = CurveReference.CURVES[curve](s, petals)
+    return 0.5 * float(np.ptp(X)), 0.5 * float(np.ptp(Y))
+
+
 class CurveReference(Reference):
     """A closed planar curve ``centre + amplitude * P(omega t + phase)``.
 
@@ -216,12 +229,9 @@ class CurveReference(Reference):
         """Half the range of ``x``, ``y`` over one period ``2 pi / omega`` (sampled at
         4096 points of the period and at the curve's extreme phases), and of the
         heading over its course (:meth:`Heading.amplitude_of_course`)."""
-        s = np.linspace(0.0, 2.0 * np.pi, 4097)
-        s = np.concatenate([s, np.arange(8) * (np.pi / 4)])  # the axes' extremes
-        (X, _, _), (Y, _, _) = self.CURVES[self.curve](s, self.petals)
+        hx, hy = _unit_half_ranges(self.curve, self.petals)
         A = self.amplitude
-        half = [0.5 * A * float(np.ptp(X)), 0.5 * A * float(np.ptp(Y))]
-        return np.array([*half, self.heading.amplitude_of_course()])
+        return np.array([A * hx, A * hy, self.heading.amplitude_of_course()])
 
     def describe(self) -> dict:
         return {
