@@ -18,3 +18,21 @@ from ci_policy import (  # noqa: E402, F401
     pytest_sessionfinish,
     pytest_terminal_summary,
 )
+
+
+def pytest_collection_modifyitems(session, config, items) -> None:
+    """The files that hold slow tests first (those with the most slow test functions
+    first); the order within a file stays.
+
+    ``make test`` hands whole files to its two workers (``--dist loadfile``) in this
+    order, so the long files start at once and the short ones fill in around them,
+    instead of a long file starting late and running alone at the end.  The order is
+    the same in every worker (xdist requires that): it depends only on the marks.
+    """
+    slow: dict[str, set[str]] = {}
+    for item in items:
+        names = slow.setdefault(item.nodeid.split("::")[0], set())
+        if item.get_closest_marker("slow") is not None:
+            names.add(item.originalname)
+    first = {f: i for i, f in enumerate(sorted(slow, key=lambda f: -len(slow[f])))}
+    items.sort(key=lambda item: first[item.nodeid.split("::")[0]])

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cli_process import SRC, cli
+from cli_process import SRC, cli, cli_in
 
 from omnirobot.app import form, views
 from omnirobot.app.runner import Runner, run_job
@@ -79,7 +79,7 @@ def test_field_kinds_and_bad_values_give_the_cli_message():
     fields = form.world_fields() + [form.field("controller.type"), eta]
     with pytest.raises(ConfigError) as exc:
         form.validate(form.build_data(fields, {"controller.eta": "-1"}))
-    proc = cli("run", "--set", "controller.eta=-1")
+    proc = cli_in("run", "--set", "controller.eta=-1")
     assert proc.returncode == 2
     assert form.check_message(exc.value) == proc.stderr.strip()
     with pytest.raises(ConfigError, match="--set: expected key=value"):
@@ -149,7 +149,7 @@ def test_runner_runs_as_the_cli_and_cancels():
 def test_run_job_reports_divergence_as_the_cli():
     data = {"simulation": {"duration": 1.0, "divergence_limit": 0.01}}
     out = run_job(data)
-    proc = cli("run", "--duration", "1", "--set", "simulation.divergence_limit=0.01")
+    proc = cli_in("run", "--duration", "1", "--set", "simulation.divergence_limit=0.01")
     assert out.code == proc.returncode == 1
     assert out.message == proc.stderr.strip()
 
@@ -337,7 +337,7 @@ def test_gain_change_shows_the_direct_simulation(page):
 def test_bad_value_shows_the_cli_message_and_the_server_keeps_serving(page, server, browser):
     proc, url = server
     _set(page, "f-A-controller-eta", "-1")
-    cli_line = cli("run", "--set", "controller.eta=-1").stderr.strip()
+    cli_line = cli_in("run", "--set", "controller.eta=-1").stderr.strip()
     err = page.locator(".error-A div").first
     deadline = time.monotonic() + 20
     while err.inner_text().strip() != cli_line and time.monotonic() < deadline:
@@ -376,7 +376,7 @@ def test_downloaded_toml_reruns_with_the_cli(page, tmp_path):
     path = tmp_path / "a.toml"
     info.value.save_as(path)
     out = tmp_path / "run"
-    proc = cli("run", "--config", str(path), "--out", str(out))
+    proc = cli_in("run", "--config", str(path), "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     assert (out / "metrics.json").read_text() == page.locator(".json-A pre").text_content()
     n = _runs(page)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cli_process import cli
+from cli_process import cli, cli_in
 
 from omnirobot.errors import ConfigError
 from omnirobot.experiments.calibrate import (
@@ -110,6 +110,7 @@ def test_residual_and_distance_follow_their_definitions():
     assert distance([3.0, -4.0]) == pytest.approx(math.sqrt(12.5), rel=1e-12)
 
 
+@pytest.mark.slow
 def test_synthetic_tables_recovered_within_budget(tmp_path, backend):
     """Tables made from our runs at a known setting: the calibration finds the setting
     (and a near-zero distance) in 16 trials."""
@@ -138,6 +139,7 @@ def test_synthetic_tables_recovered_within_budget(tmp_path, backend):
     assert meta["hash"] == cal.hash and "optuna" in meta["versions"]
 
 
+@pytest.mark.slow
 def test_best_experiment_reproduces_the_calibrated_cells(tmp_path, backend):
     """omnirobot reproduce of best/I-circle.toml computes our cells of the best fit
     exactly (the same configurations, so the same floats)."""
@@ -164,6 +166,7 @@ def test_best_experiment_reproduces_the_calibrated_cells(tmp_path, backend):
     assert n == 12
 
 
+@pytest.mark.slow
 def test_same_seed_same_trials_and_resume_repeats_none(tmp_path, backend):
     cal = parse_calibration(_data(trials=4, startup_trials=2))
     a = run_calibration(cal, tmp_path / "a", backend=backend)
@@ -243,7 +246,7 @@ def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, old, new, messag
     assert old in TINY
     path.write_text(TINY.replace(old, new, 1))
     out = tmp_path / "out"
-    proc = cli("calibrate", "paper", "--config", str(path), "--out", str(out))
+    proc = cli_in("calibrate", "paper", "--config", str(path), "--out", str(out))
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ")
@@ -263,12 +266,14 @@ def test_bad_options_are_one_line_exit_2_nothing_written(tmp_path, args, message
     path = tmp_path / "c.toml"
     path.write_text(TINY)
     out = tmp_path / "out"
-    proc = cli("calibrate", "paper", "--config", str(path), "--out", str(out), *args)
+    # one case in a real process (the console script), the others in this one
+    run = cli if args[0] == "--storage" else cli_in
+    proc = run("calibrate", "paper", "--config", str(path), "--out", str(out), *args)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(message)
     assert not out.exists()
-    other = cli("calibrate", "tables", "--out", str(out))
+    other = cli_in("calibrate", "tables", "--out", str(out))
     assert other.returncode == 2 and "TARGET: only 'paper'" in other.stderr
     assert not out.exists()
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cli_process import cli
+from cli_process import cli, cli_in
 from typer.testing import CliRunner
 
 import omnirobot
@@ -224,14 +224,14 @@ def test_bad_input_in_a_real_process(tmp_path, args, field):
 def test_bad_toml_error_names_the_line(tmp_path):
     path = tmp_path / "bad.toml"
     path.write_text("[simulation]\nduration = 1\nseed = = 3\n")
-    proc = cli("run", "--config", str(path))
+    proc = cli_in("run", "--config", str(path))
     assert proc.returncode == 2
     assert "bad.toml" in proc.stderr and "line 3" in proc.stderr
     assert len(proc.stderr.splitlines()) == 1
 
 
 def test_unknown_option_is_a_usage_error(tmp_path):
-    proc = cli("run", "--bogus", "--out", str(tmp_path / "out"))
+    proc = cli_in("run", "--bogus", "--out", str(tmp_path / "out"))
     assert proc.returncode == 2
     # one line naming the option and where the help is, no box, no traceback
     (line,) = proc.stderr.splitlines()
@@ -275,7 +275,7 @@ def test_exit_codes_are_in_the_help():
 
 def test_divergence_exits_1_and_writes_nothing(tmp_path):
     out = tmp_path / "out"
-    proc = cli(
+    proc = cli_in(
         "run", "--duration", "0.5", "--set", "simulation.divergence_limit=0.5", "--out", str(out)
     )
     assert proc.returncode == 1
@@ -289,7 +289,7 @@ def test_divergence_exits_1_and_writes_nothing(tmp_path):
 def test_out_must_not_be_a_file(tmp_path):
     target = tmp_path / "file"
     target.write_text("keep me")
-    proc = cli("run", "--duration", "0.5", "--out", str(target))
+    proc = cli_in("run", "--duration", "0.5", "--out", str(target))
     assert proc.returncode == 2
     assert proc.stderr.startswith("error: --out") and len(proc.stderr.splitlines()) == 1
     assert target.read_text() == "keep me"
@@ -408,7 +408,7 @@ def test_demo_writes_every_run(tmp_path):
 
 
 def test_demo_bad_duration():
-    proc = cli("demo", "--duration", "-1")
+    proc = cli_in("demo", "--duration", "-1")
     assert proc.returncode == 2
     assert proc.stderr.startswith("error: simulation.duration")
     assert len(proc.stderr.splitlines()) == 1

@@ -24,6 +24,7 @@ def test_the_docs_have_generated_tables():
 
 
 @pytest.mark.parametrize("block", BLOCKS, ids=[f"{b.page.name}:{b.command}" for b in BLOCKS])
+@pytest.mark.slow
 def test_generated_table_is_current(block):
     assert tables.run(block.command) == block.body, (
         f"{block.page.name}: the table of {block.command!r} is stale: run make doc-tables"

@@ -92,6 +92,7 @@ def test_inductive_motor_matches_wheel_level_solve():
         assert xdot[3] == pytest.approx(float(v @ i), rel=1e-12)
 
 
+@pytest.mark.slow
 def test_resistive_motor_is_eq1_with_the_mapped_constants():
     """L = 0, tau_c = 0: eq. (1) with k = eta N kt / R, c = b + eta N^2 kt ke / R,
     Iw + N^2 Jr (docs/motors.md §2), for states and for a closed-loop run."""
@@ -190,6 +191,7 @@ def test_datasheet_points_are_reproduced():
 
 
 @pytest.mark.parametrize("actuator", [{"L": 0.0}, {"L": 0.002}, {"L": 0.002, "i_max": 3.0}])
+@pytest.mark.slow
 def test_engines_agree_to_the_bit_with_a_motor(actuator):
     mot = motor(**actuator)
     base = o.RobotParams()

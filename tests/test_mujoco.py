@@ -350,6 +350,7 @@ duration = 0.5
 """
 
 
+@pytest.mark.slow
 def test_report_judges_the_claims_in_the_mujoco_world(tmp_path):
     """A condition of world 'mujoco' gets its own verdicts from its own runs (the
     pattern of the realistic world, tests/test_report.py), in its own sections."""

@@ -375,6 +375,7 @@ def test_a_run_with_a_motor_has_its_currents_and_energy():
     assert phys["u_peak"] == 12.0 and phys["over_supply"] is False
 
 
+@pytest.mark.slow
 def test_saturated_time_with_a_computation_delay():
     # with a computation delay of c periods the command of row j is held over period
     # j + c (docs/sensors.md §5): the commands of rows 0..N-1-c are the ones applied

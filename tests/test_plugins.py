@@ -12,7 +12,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
-from cli_process import SRC, cli
+from cli_process import SRC, CliSession, cli
 
 ROOT = Path(__file__).resolve().parents[1]
 PLUGIN = ROOT / "examples" / "plugin"
@@ -31,21 +31,20 @@ def site(tmp_path_factory) -> Path:
     return target
 
 
+@pytest.fixture(scope="module")
+def plugged(site):
+    """One interpreter with the plug-in on its path, for the commands of several tests:
+    the plug-in's kernels share their compiled callees (cli_process.CliSession)."""
+    with CliSession(env=_env(site)) as session:
+        yield session
+
+
 def _env(*paths: Path) -> dict:
     return {"PYTHONPATH": ":".join([str(SRC), *map(str, paths)])}
 
 
-def _python(code: str, *paths: Path) -> subprocess.CompletedProcess:
-    import os
-
-    env = dict(os.environ)
-    env.update(_env(*paths))
-    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
-                          text=True, env=env, timeout=600)  # fmt: skip
-
-
-def test_plugins_are_listed(site):
-    out = cli("list", "--json", env=_env(site))
+def test_plugins_are_listed(plugged):
+    out = plugged.cli("list", "--json")
     assert out.returncode == 0, out.stderr
     rows = json.loads(out.stdout)
     controllers = {c["name"]: c for c in rows["controllers"]}
@@ -61,32 +60,34 @@ def test_plugins_are_listed(site):
     assert "must be one of 'smc', 'asmc-rbf', 'ctc' or 'super-twisting'" in out.stderr
 
 
-def test_plugin_controller_and_plant_run_from_the_cli(site):
-    out = cli("run", "--controller", "smc-exponential", "--reference", "rose",
-              "--duration", "2", "--json", env=_env(site))  # fmt: skip
+@pytest.mark.slow
+def test_plugin_controller_and_plant_run_from_the_cli(plugged):
+    out = plugged.cli("run", "--controller", "smc-exponential", "--reference", "rose",
+              "--duration", "2", "--json")  # fmt: skip
     assert out.returncode == 0, out.stderr
     exp = json.loads(out.stdout)
-    out = cli("run", "--reference", "rose", "--duration", "2", "--json", env=_env(site))
+    out = plugged.cli("run", "--reference", "rose", "--duration", "2", "--json")
     smc = json.loads(out.stdout)
     # the extra lam S term of the exponential law reaches the rose faster than SMC
     assert exp["x"]["reaching_time"] < smc["x"]["reaching_time"]
-    out = cli("run", "--plant", "hovercraft", "--reference", "astroid", "--duration", "4",
-              "--set", "model_error.M=0.2", "--json", env=_env(site))  # fmt: skip
+    out = plugged.cli("run", "--plant", "hovercraft", "--reference", "astroid", "--duration", "4",
+              "--set", "model_error.M=0.2", "--json")  # fmt: skip
     assert out.returncode == 0, out.stderr
     hover = json.loads(out.stdout)
     assert hover["x"]["e_ss"] < 1e-3 and hover["y"]["e_ss"] < 1e-3  # SMC tracks it (mm)
-    out = cli("run", "--plant", "hovercraft", "--controller", "asmc-rbf", env=_env(site))
+    out = plugged.cli("run", "--plant", "hovercraft", "--controller", "asmc-rbf")
     assert out.returncode == 2
     assert "controller.rbf.form: 'structured' needs a nominal model whose drift has" in out.stderr
-    out = cli("run", "--plant", "hovercraft", "--set", "robot.arm=-1", env=_env(site))
+    out = plugged.cli("run", "--plant", "hovercraft", "--set", "robot.arm=-1")
     assert out.returncode == 2 and out.stderr.startswith("error: robot.arm: must be > 0 m")
     # a one-coordinate plant runs from Python; a configuration file says so in one line
-    out = cli("run", "--plant", "pendulum", env=_env(site))
+    out = plugged.cli("run", "--plant", "pendulum")
     assert out.returncode == 2 and "\n" not in out.stderr.strip()
     assert out.stderr.startswith("error: plant.type: 'pendulum' has 1 coordinate(s)")
 
 
-def test_plugin_entries_compile_and_agree_with_python(site):
+@pytest.mark.slow
+def test_plugin_entries_compile_and_agree_with_python(plugged):
     code = """
     import numpy as np, omnirobot as om
     from omnirobot.sim import engine
@@ -133,7 +134,7 @@ def test_plugin_entries_compile_and_agree_with_python(site):
     assert engine.unsupported_reason(pend, ctrl) is None
     print("ok")
     """
-    out = _python(code, site)
+    out = plugged.python(textwrap.dedent(code))
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.strip().endswith("ok")
 
@@ -190,11 +191,11 @@ values = ["omni", "hovercraft"]
 """
 
 
-def test_experiments_and_studies_take_plugin_entries(site, tmp_path):
+@pytest.mark.slow
+def test_experiments_and_studies_take_plugin_entries(plugged, tmp_path):
     exp = tmp_path / "plugins.toml"
     exp.write_text(EXPERIMENT.format(duration=1.0))
-    out = cli("reproduce", str(exp), "--out", str(tmp_path / "exp"), "--no-figures",
-              env=_env(site))  # fmt: skip
+    out = plugged.cli("reproduce", str(exp), "--out", str(tmp_path / "exp"), "--no-figures")
     assert out.returncode == 0, out.stderr
     import pandas as pd
 
@@ -203,7 +204,7 @@ def test_experiments_and_studies_take_plugin_entries(site, tmp_path):
     assert (summary["status"] == "ok").all() and len(summary) == 2 * 3 * 3  # refs x laws x axes
     study = tmp_path / "study.toml"
     study.write_text(STUDY)
-    out = cli("study", str(study), "--out", str(tmp_path / "st"), env=_env(site))
+    out = plugged.cli("study", str(study), "--out", str(tmp_path / "st"))
     assert out.returncode == 0, out.stderr
     rows = pd.read_parquet(tmp_path / "st" / "results.parquet")
     assert len(rows) == 12 and (rows["status"] == "ok").all()

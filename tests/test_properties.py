@@ -618,6 +618,7 @@ def _huge_study(**changes) -> tuple[dict, None]:
                                  "high": 1.0, "draws": 10**9}]), dry=True)  # fmt: skip
 @example(case=_huge_study(repetitions=1000, axes=[{"key": "robot.c", "values": [
     0.1 * i for i in range(1, 1002)]}]), dry=True)  # fmt: skip
+@pytest.mark.slow
 def test_study_files_are_expanded_or_refused_with_one_line(tmp_path_factory, case, dry):
     """A valid study's design is its axes' product times the repetitions (counted
     here independently of the study's own expansion) and ``--dry-run`` writes

@@ -182,6 +182,7 @@ def puck_registered():
     registry.unregister("test-puck", "plant")
 
 
+@pytest.mark.slow
 def test_plant_with_more_inputs_than_coordinates(puck_registered):
     """n = 2, m = 3: the allocation is the minimum-norm solution (pinv), both engines
     agree, SMC and the unstructured RBF law track a curve on it."""

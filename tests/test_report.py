@@ -577,6 +577,7 @@ duration = 1.0
 """
 
 
+@pytest.mark.slow
 def test_claims_are_judged_once_per_world(tmp_path):
     """A condition of the realistic world gets its own verdicts, from its own runs; the
     ideal verdicts rest on the ideal conditions only."""

@@ -181,6 +181,7 @@ class PointMass(o.SecondOrderPlant):
         return np.broadcast_to(np.diag([2.0, 1.0, 4.0]), np.shape(q)[:-1] + (3, 3))
 
 
+@pytest.mark.slow
 def test_controllers_work_on_a_user_plant():
     plant = PointMass()
     for ctrl in (

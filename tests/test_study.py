@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from cli_process import cli
+from cli_process import cli, cli_in
 from scipy import stats
 from study_crash import crash_once
 
@@ -771,7 +771,7 @@ def test_cli_bad_input_one_line_exit_2_nothing_written(tmp_path, name, change, e
 
     path = _bad_file(tmp_path, name, change)
     out = tmp_path / "out"
-    proc = cli("study", str(path), "--out", str(out), *extra)
+    proc = cli_in("study", str(path), "--out", str(out), *extra)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
@@ -780,6 +780,7 @@ def test_cli_bad_input_one_line_exit_2_nothing_written(tmp_path, name, change, e
     assert proc.stdout == ""
 
 
+@pytest.mark.slow
 def test_cli_study_resume_and_compare(tmp_path):
     path = tmp_path / "small.toml"
     path.write_text(SMALL_TOML)
@@ -789,21 +790,21 @@ def test_cli_study_resume_and_compare(tmp_path):
     assert proc.stdout.startswith("t-small: 48 runs (24 failed); ran 48 in ")
     assert "runs/s" in proc.stdout and str(out / "results.parquet") in proc.stdout
     assert "warning: 24 of 48 runs failed" in proc.stderr
-    again = cli("study", str(path), "--out", str(out))
+    again = cli_in("study", str(path), "--out", str(out))
     assert again.returncode == 0 and "48 done before); ran 0" in again.stdout
     changed = _bad_file(tmp_path, "changed", [("repetitions = 3", "repetitions = 4")])
-    refused = cli("study", str(changed), "--out", str(out))
+    refused = cli_in("study", str(changed), "--out", str(out))
     assert refused.returncode == 2
     assert "holds a different study" in refused.stderr and "seeds changed (3 -> 4" in refused.stderr
-    fresh = cli("study", str(changed), "--out", str(out), "--fresh")
+    fresh = cli_in("study", str(changed), "--out", str(out), "--fresh")
     assert fresh.returncode == 0 and "64 runs" in fresh.stdout
-    cmp = cli("compare", str(out), "--n-boot", "500", "--metric", "e_ss", "--no-figures")
+    cmp = cli_in("compare", str(out), "--n-boot", "500", "--metric", "e_ss", "--no-figures")
     assert cmp.returncode == 0, cmp.stderr
     assert "GD-ASMC-RBF has lower e_ss,x than SMC on the rose: " in cmp.stdout
     assert (out / "compare" / "comparison.md").exists()
-    bad = cli("compare", str(out), "--a", "pid")
+    bad = cli_in("compare", str(out), "--a", "pid")
     assert bad.returncode == 2 and bad.stderr.startswith("error: --a: no controller 'pid'")
-    dry = cli("study", "paper-robustness", "--dry-run", "--workers", "2")
+    dry = cli_in("study", "paper-robustness", "--dry-run", "--workers", "2")
     assert dry.returncode == 0 and "runs: 4320" in dry.stdout
     # the estimate, counted from the study file: 4320 runs of 10 s at 1 ms, half of them
     # (the Pololu motor's group) at 2 RK4 substeps; at 2-4e6 periods/s per core on 2 cores

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from cli_process import SRC
+import pytest
+from cli_process import SRC, cli_in
 
 STUDY = textwrap.dedent(
     """
@@ -88,6 +89,7 @@ def _rows(out: Path) -> pd.DataFrame:
     return pd.read_parquet(out / "results.parquet").sort_values("run_id").reset_index(drop=True)
 
 
+@pytest.mark.slow
 def test_killed_and_terminated_studies_resume_to_the_same_table(tmp_path):
     study = tmp_path / "signals.toml"
     study.write_text(STUDY)
@@ -124,9 +126,10 @@ def test_killed_and_terminated_studies_resume_to_the_same_table(tmp_path):
     resumed = _start(study, stopped)
     assert resumed.communicate(timeout=600)[0] and resumed.returncode == 0
 
-    # both equal an uninterrupted run, row for row
-    whole = _start(study, straight)
-    assert whole.communicate(timeout=600) and whole.returncode == 0
+    # both equal an uninterrupted run, row for row: one worker, in this process (the
+    # interrupted ones had two, in their own processes)
+    whole = cli_in("study", str(study), "--out", str(straight), "--workers", "1")
+    assert whole.returncode == 0, whole.stderr
     reference = _rows(straight)
     assert len(reference) == N_RUNS
     for folder in (killed, stopped):
@@ -241,6 +244,7 @@ FAULTS = textwrap.dedent(
 N_FAULTS = 2 * 12
 
 
+@pytest.mark.slow
 def test_a_study_killed_at_random_points_resumes_to_the_uninterrupted_table(tmp_path):
     """issue 14 item 8: SIGKILL (no handler runs) at seeded random points, some before
     the first result part (while the workers start and compile), some after parts
@@ -270,8 +274,8 @@ def test_a_study_killed_at_random_points_resumes_to_the_uninterrupted_table(tmp_
     stdout, err = resumed.communicate(timeout=600)
     assert resumed.returncode == 0, (kills, err)
     assert "in use by another" not in err and "Traceback" not in err, err
-    whole = _start(study, straight)
-    assert whole.communicate(timeout=600) and whole.returncode == 0
+    whole = cli_in("study", str(study), "--out", str(straight), "--workers", "1")
+    assert whole.returncode == 0, whole.stderr
     reference = _rows(straight)
     assert len(reference) == N_FAULTS
     pd.testing.assert_frame_equal(_rows(out), reference, check_exact=True)

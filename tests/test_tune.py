@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cli_process import cli
+from cli_process import cli, cli_in
 
 from omnirobot.errors import ConfigError
 from omnirobot.experiments.study import open_backend
@@ -133,6 +133,7 @@ def test_metric_names_are_those_of_metrics_json():
         assert metric_column(bad) is None
 
 
+@pytest.mark.slow
 def test_known_optimum_found_within_budget(tmp_path, backend):
     """TPE finds the minimum of the closed-form ISE(kd) within 20 trials."""
     spec = _tuning(CONVEX)
@@ -149,13 +150,14 @@ def test_known_optimum_found_within_budget(tmp_path, backend):
     # the closed form at the tuned gain, to the same 0.5 % (model vs sampled loop)
     assert ise == pytest.approx(1 / (2 * kd) + kd / 200, rel=5e-3)
     # best.toml is a run configuration that `omnirobot run --config` accepts
-    proc = cli("run", "--config", str(tmp_path / "t" / "best.toml"), "--json")
+    proc = cli_in("run", "--config", str(tmp_path / "t" / "best.toml"), "--json")
     assert proc.returncode == 0, proc.stderr
     assert '"ise"' in proc.stdout
     best = tomllib.loads((tmp_path / "t" / "best.toml").read_text())
     assert best["controller"]["kd"] == [kd, kd, kd]
 
 
+@pytest.mark.slow
 def test_same_seed_same_trials_and_resume_repeats_none(tmp_path, backend):
     spec = _tuning(TINY)
     a = run_tuning(spec, tmp_path / "a", backend=backend, figures=False)
@@ -244,7 +246,7 @@ def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, change, message)
     path = tmp_path / "bad.toml"
     path.write_text(CONVEX.replace(old, new))
     out = tmp_path / "out"
-    proc = cli("tune", str(path), "--out", str(out))
+    proc = cli_in("tune", str(path), "--out", str(out))
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ")
@@ -273,7 +275,7 @@ def test_unreachable_storage_is_one_line_exit_2_nothing_written(tmp_path):
 def test_list_names_the_shipped_tunings():
     names = shipped_tunings()
     assert {"fair-smc", "fair-asmc-rbf", "fair-super-twisting"} <= set(names)
-    proc = cli("tune", "--list")
+    proc = cli_in("tune", "--list")
     assert proc.returncode == 0
     assert all(n in proc.stdout for n in names)
 
@@ -349,7 +351,7 @@ def test_fresh_never_removes_what_a_tuning_did_not_write(tmp_path, backend):
     assert (mine / "best.toml").read_text() == "mine = 1\n"
     path = tmp_path / "t.toml"
     path.write_text(CONVEX)
-    proc = cli("tune", str(path), "--out", str(mine), "--fresh")
+    proc = cli_in("tune", str(path), "--out", str(mine), "--fresh")
     assert proc.returncode == 2
     (line,) = proc.stderr.strip().splitlines()
     assert line.startswith(f"error: --fresh: {mine} holds best.toml, figures, notes.md")

@@ -225,6 +225,7 @@ CONTROLLERS = ("smc", "asmc-rbf", "ctc", "super-twisting")
 
 @pytest.mark.parametrize("platform", PRESETS)
 @pytest.mark.parametrize("controller", CONTROLLERS)
+@pytest.mark.slow
 def test_controllers_track_the_circle_in_both_engines(platform, controller):
     cfg = validate_config({
         "robot": {"platform": platform},
