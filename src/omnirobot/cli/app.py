@@ -867,6 +867,14 @@ def reproduce(
         ),
     ] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help=OVERWRITE_HELP)] = False,
+    dry_run: Annotated[
+        bool,
+        typer.Option(
+            "--dry-run",
+            help="Validate the experiment, print its runs, control periods, figure count "
+            "and an estimate of time, memory and output size, and exit (writes nothing).",
+        ),
+    ] = False,
 ) -> None:
     """Run an experiment (default: the paper's) and write tables, figures and a report.
 
@@ -908,6 +916,9 @@ def reproduce(
         raise _fail(str(exc)) from None
     if print_config:
         typer.echo(exp.to_toml(), nl=False)
+        raise typer.Exit(0)
+    if dry_run:
+        _echo_reproduce_estimate(exp, out, workers)
         raise typer.Exit(0)
     out_dir = _claim_out(_check_out_writable(out), "reproduce", overwrite)
 
@@ -1220,6 +1231,75 @@ def study(
         )
 
 
+def _echo_reproduce_estimate(exp, out: str | None, workers: int | None) -> None:
+    """``reproduce --dry-run``: the runs, figures and output size of the experiment
+    (experiments.experiment.estimate_experiment), refused in one line when the run files
+    cannot fit in the free space of ``--out`` (when given)."""
+    import shutil
+
+    from omnirobot.experiments.experiment import estimate_experiment
+
+    w = _estimate_workers(workers)
+    est = _estimated(estimate_experiment, exp, w)
+    conditions = len({run.condition.name for run in exp.runs})
+    typer.echo(
+        f"experiment {exp.name}: {est['runs']} runs ({conditions} condition(s), "
+        f"{len(exp.groups())} condition x reference groups), {est['figures']} figure files"
+    )
+    typer.echo(
+        f"estimate: {_estimate_text(est, w, 'experiment')}; run files up to "
+        f"{est['run_bytes_out'] / 2**20:.3g} MB (figures, tables and the report on top)"
+    )
+    if out is not None:
+        where = _check_out(out)
+        while not where.exists() and where != where.parent:
+            where = where.parent
+        try:
+            free = shutil.disk_usage(where).free
+        except OSError:
+            return
+        if est["run_bytes_out"] > free:
+            raise _fail(
+                f"--out: the run files need up to {est['run_bytes_out'] / 2**20:.3g} MB, "
+                f"more than the {free / 2**20:.3g} MB free at {where}; choose another "
+                "folder, or fewer runs (--only) or shorter ones (--set simulation.duration=...)"
+            )
+
+
+def _echo_tune_estimate(spec, trials: int, workers: int | None) -> None:
+    """``tune --dry-run``'s estimate: every trial runs the scenarios, then each chosen
+    configuration the held-out runs (one with one objective; with several, one per
+    Pareto trial, counted here as one: at least)."""
+    from omnirobot.experiments.study import estimate_runs
+
+    w = _estimate_workers(workers)
+    runs = [(r.config, trials) for r in spec.scenarios.runs]
+    runs += [(r.config, 1) for r in spec.heldout.runs]
+    est = _estimated(estimate_runs, runs, w)
+    least = "at least " if len(spec.objectives) > 1 else ""
+    typer.echo(
+        f"estimate: {least}{est['runs']:,} runs ({trials} trials x "
+        f"{len(spec.scenarios.runs)} runs, {len(spec.heldout.runs)} held-out runs per "
+        f"chosen configuration); {least}{_estimate_text(est, w, 'tuning')}"
+    )
+
+
+def _echo_calibrate_estimate(spec, trials: int, workers: int | None) -> None:
+    """``calibrate --dry-run``'s estimate: every trial of every group runs the group's
+    runs, then each ``before`` condition all of them once."""
+    from omnirobot.experiments.study import estimate_runs
+
+    w = _estimate_workers(workers)
+    runs = [(spec.run_config(r, {}), trials) for g in spec.groups for r in g.runs]
+    per_before = [(cfg, 1) for cfg, _ in runs]
+    est = _estimated(estimate_runs, runs + per_before * len(spec.before), w)
+    typer.echo(
+        f"estimate: {est['runs']:,} runs ({len(spec.groups)} group(s) x {trials} trials x "
+        f"{len(spec.groups[0].runs)} runs, and {len(spec.before)} 'before' condition(s) x "
+        f"{len(runs)} runs); {_estimate_text(est, w, 'calibration')}"
+    )
+
+
 def _print_design(spec, workers: int | None = None) -> None:
     typer.echo(f"study {spec.name} (hash {spec.hash}); base: {spec.base_source}")
     for axis in spec.axes:
@@ -1235,17 +1315,43 @@ def _print_design(spec, workers: int | None = None) -> None:
     n_ts = sum(r.timeseries for r in spec.runs)
     typer.echo(f"runs: {len(spec.runs)}; with time series: {n_ts}")
     from omnirobot.experiments.study import estimate
+
+    w = _estimate_workers(workers)
+    est = _estimated(estimate, spec, w)
+    typer.echo(
+        f"estimate: {_estimate_text(est, w, 'study')}, result table about "
+        f"{est['table_bytes'] / 2**20:.3g} MB"
+    )
+
+
+def _estimate_workers(workers: int | None) -> int:
+    """The workers an estimate assumes: ``--workers``, else this machine's default."""
     from omnirobot.sim.batch import default_workers
 
-    w = workers or default_workers()
-    est = estimate(spec, w)
+    return workers or default_workers()
+
+
+def _estimated(function, *args):
+    """``function(*args)``, an estimate (experiments.study.estimate_runs), with what
+    cannot fit refused in one line (exit 2)."""
+    from omnirobot.errors import ConfigError
+
+    try:
+        return function(*args)
+    except ConfigError as exc:
+        raise _fail(str(exc)) from None
+
+
+def _estimate_text(est: dict[str, Any], workers: int, command: str) -> str:
+    """The shared part of every ``--dry-run`` estimate line (study, tune, calibrate,
+    reproduce; docs/architecture.md §6): periods, RK4 steps, the time in the kernels at
+    experiments.study.ESTIMATE_RATES, the memory of the largest run."""
     fast, slow = est["seconds"]
-    typer.echo(
-        f"estimate: {est['periods']:,} control periods ({est['rk4_steps']:,} RK4 steps); "
-        f"{fast:.3g}-{slow:.3g} s in the kernels on {w} worker(s) (the study's own work "
-        f"and the first compile of each new kernel come on top); memory about "
-        f"{est['run_bytes'] / 2**20:.3g} MB per worker "
-        f"for the largest run, result table about {est['table_bytes'] / 2**20:.3g} MB"
+    return (
+        f"{est['periods']:,} control periods ({est['rk4_steps']:,} RK4 steps); "
+        f"{fast:.3g}-{slow:.3g} s in the kernels on {workers} worker(s) (the {command}'s own "
+        f"work and the first compile of each new kernel come on top); memory about "
+        f"{est['run_bytes'] / 2**20:.3g} MB per worker for the largest run"
     )
 
 
@@ -1704,7 +1810,11 @@ def tune(
     ] = False,
     dry_run: Annotated[
         bool,
-        typer.Option("--dry-run", help="Validate the file, print its search space and exit."),
+        typer.Option(
+            "--dry-run",
+            help="Validate the file, print its search space and an estimate of runs, time "
+            "and memory, and exit.",
+        ),
     ] = False,
 ) -> None:
     """Tune a controller's gains with Optuna over a set of scenarios (docs/tuning.md).
@@ -1774,6 +1884,7 @@ def tune(
             f"trial, {len(spec.heldout.runs)} held-out runs; budget {n_trials or spec.trials} "
             "trials"
         )
+        _echo_tune_estimate(spec, n_trials or spec.trials, n_workers)
         raise typer.Exit(0)
     out_dir = Path(out) if out is not None else Path("results") / "tune" / spec.name
     try:
@@ -1919,7 +2030,11 @@ def calibrate(
     ] = True,
     dry_run: Annotated[
         bool,
-        typer.Option("--dry-run", help="Validate the file, print its search space and exit."),
+        typer.Option(
+            "--dry-run",
+            help="Validate the file, print its search space and an estimate of runs, time "
+            "and memory, and exit.",
+        ),
     ] = False,
 ) -> None:
     """Search the settings the paper does not state for the closest fit to its Tables
@@ -1985,6 +2100,7 @@ def calibrate(
             f"{len(spec.groups[0].cells)} cells each; sampler {spec.sampler} (seed {spec.seed}); "
             f"budget {n_trials or spec.trials} trials per group"
         )
+        _echo_calibrate_estimate(spec, n_trials or spec.trials, n_workers)
         raise typer.Exit(0)
     out_dir = Path(out) if out is not None else Path("results") / "calibrate" / spec.name
     try:

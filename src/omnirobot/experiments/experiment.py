@@ -107,6 +107,7 @@ __all__ = [
     "OutputsSpec",
     "RunRecord",
     "RunSpec",
+    "estimate_experiment",
     "experiment_to_toml",
     "find_experiment",
     "load_experiment",
@@ -815,6 +816,56 @@ def _provenance(argv: Sequence[str] | None, start: float, started: str) -> dict[
 def local_timestamp() -> str:
     """The time now, local, ISO 8601 to the second (``2024-05-01T12:00:00+02:00``)."""
     return datetime.now(timezone.utc).astimezone().isoformat(timespec="seconds")
+
+
+#: bytes of one value of ``timeseries.csv`` at most: ``%.10g`` writes up to 16
+#: characters (``-1.234567891e-05``) and a separator; most values take fewer
+CSV_VALUE_BYTES = 17
+
+
+def estimate_experiment(experiment: Experiment, workers: int) -> dict[str, Any]:
+    """What ``omnirobot reproduce`` will need, before anything runs (``--dry-run``;
+    docs/architecture.md §6): :func:`omnirobot.experiments.study.estimate_runs` of the
+    experiment's runs, and
+
+    - ``figures``: the figure files, (condition, reference) groups x figures per group
+      (the five of :func:`omnirobot.figures.plotting.plot_comparison`, and the weights
+      figure where a controller of the group has states) x ``outputs.formats``; 0
+      without figures;
+    - ``run_bytes_out``: the run files at most, ``timeseries.csv`` (rows x the columns of
+      :meth:`omnirobot.sim.result.SimulationResult.columns` x :data:`CSV_VALUE_BYTES`)
+      and, with ``outputs.mat``, ``run.mat`` (8 bytes a value); the figures, tables and
+      report are not counted.
+
+    Raises
+    ------
+    ConfigError
+        A run cannot fit in this machine's memory (:func:`estimate_runs`).
+    """
+    from omnirobot.experiments.study import estimate_runs
+    from omnirobot.sim.engine import extra_states
+    from omnirobot.sim.sensors import sensing_kind
+
+    est = estimate_runs(((run.config, 1) for run in experiment.runs), workers)
+    cfg = experiment.config.outputs
+    out = 0
+    stateful: set[tuple[str, str]] = set()
+    for run in experiment.runs:
+        plant, controller, _, kw = run.config.build()
+        sensing = sensing_kind(kw.get("sensors"))
+        n, m, nz = plant.n, plant.m, len(controller.initial_state())
+        columns = 1 + 8 * n + 2 * m + nz + extra_states(plant, sensing)
+        if sensing == "encoders":
+            columns += 2 * m  # the counts and the wheel speeds estimated from them
+        rows = int(round(run.config.simulation.duration / run.config.simulation.dt)) + 1
+        out += rows * columns * (CSV_VALUE_BYTES + (8 if cfg.mat else 0))
+        if nz:
+            stateful.add(run.group)
+    groups = experiment.groups()
+    per_format = 5 * len(groups) + len(stateful)
+    est["figures"] = per_format * len(cfg.formats) if cfg.figures else 0
+    est["run_bytes_out"] = out
+    return est
 
 
 def run_experiment(

@@ -97,7 +97,7 @@ import re
 import sys
 import time
 import zlib
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -746,39 +746,86 @@ MAX_RUNS = 10**6
 ESTIMATE_RATES = {"analytic": (2e6, 4e6), "mujoco": (1e4, 1.2e4)}
 
 
-def estimate(study: Study, workers: int) -> dict[str, Any]:
-    """What a study will need, from its resolved runs, before anything runs (``omnirobot
-    study --dry-run``; docs/architecture.md §6).
+def estimate_runs(configs: Iterable[tuple[Any, int]], workers: int) -> dict[str, Any]:
+    """What a set of runs will need, from their resolved configurations, before anything
+    runs: the one estimate behind ``--dry-run`` of ``study``, ``tune``, ``calibrate`` and
+    ``reproduce`` (docs/architecture.md §6).
 
-    Returns ``periods`` (control periods of all runs), ``rk4_steps`` (periods x
-    substeps), ``seconds`` (the simulation time on ``workers`` cores at
-    :data:`ESTIMATE_RATES`, a (fast, slow) pair, without the kernels' first compile),
-    ``run_bytes`` (the memory one worker holds for the largest run,
-    :func:`omnirobot.sim.result.check_memory`'s estimate) and ``table_bytes`` (the result
-    table: runs x columns x 8 bytes)."""
+    Parameters
+    ----------
+    configs : iterable of (RunConfig or dict, int)
+        Run configurations (validated, or the mapping of a run TOML, validated here),
+        each with how many times it runs (a tuning's scenario runs once per trial).
+    workers : int
+        The processes the runs are spread over.
+
+    Returns
+    -------
+    dict
+        ``runs`` (runs in all), ``periods`` (control periods of all runs), ``rk4_steps``
+        (periods x substeps), ``seconds`` (the simulation time on ``workers`` cores at
+        :data:`ESTIMATE_RATES`, a (fast, slow) pair, without the kernels' first compile),
+        ``largest`` (the periods of the longest run) and ``run_bytes`` (the memory one
+        worker holds for it, :func:`omnirobot.sim.result.check_memory`'s estimate for a
+        plant of up to 3 coordinates, 4 inputs, 64 controller and 8 plant states).
+
+    Raises
+    ------
+    ConfigError
+        The longest run's record cannot fit in this machine's memory (the check the
+        engine makes before a run, made here before the first).
+    """
     from omnirobot.sim.result import check_memory
 
-    periods = rk4 = 0
+    runs = periods = rk4 = largest = 0
     fast = slow = 0.0
-    largest = 0
-    for run in study.runs:
-        sim = run.config["simulation"]
-        n = int(round(float(sim["duration"]) / float(sim["dt"])))
-        periods += n
-        rk4 += n * int(sim.get("substeps", 1))
-        kind = "mujoco" if (run.config.get("plant") or {}).get("type") == "mujoco" else "analytic"
+    for config, count in configs:
+        duration, dt, substeps, plant = _run_size(config)
+        n = int(round(duration / dt))
+        runs += count
+        periods += n * count
+        rk4 += n * substeps * count
+        kind = "mujoco" if plant == "mujoco" else "analytic"
         lo, hi = ESTIMATE_RATES[kind]
-        fast += n / hi
-        slow += n / lo
+        fast += count * n / hi
+        slow += count * n / lo
         largest = max(largest, n)
-    w = max(1, min(int(workers), len(study.runs) or 1))
+    try:
+        check_memory(largest, 3, 4, nz=64, nx=8)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    w = max(1, min(int(workers), runs or 1))
     return {
+        "runs": runs,
         "periods": periods,
         "rk4_steps": rk4,
         "seconds": (fast / w, slow / w),
+        "largest": largest,
         "run_bytes": check_memory(largest, 3, 4, nz=64, nx=8, available=2**62),
-        "table_bytes": len(study.runs) * len(study.columns) * 8,
     }
+
+
+def _run_size(config: Any) -> tuple[float, float, int, str]:
+    """``(duration, dt, substeps, plant.type)`` of a run configuration: a resolved one
+    (a study run's JSON, a :class:`RunConfig`) as it is, a partial mapping validated
+    for the schema's defaults."""
+    if isinstance(config, dict):
+        sim, plant = config.get("simulation") or {}, config.get("plant") or {}
+        if not ({"duration", "dt", "substeps"} <= sim.keys() and "type" in plant):
+            config = validate_config(config)
+        else:
+            return float(sim["duration"]), float(sim["dt"]), int(sim["substeps"]), plant["type"]
+    sim = config.simulation
+    return float(sim.duration), float(sim.dt), int(sim.substeps), config.plant.type
+
+
+def estimate(study: Study, workers: int) -> dict[str, Any]:
+    """What a study will need, from its resolved runs, before anything runs (``omnirobot
+    study --dry-run``; docs/architecture.md §6): :func:`estimate_runs` of its runs, and
+    ``table_bytes`` (the result table: runs x columns x 8 bytes)."""
+    est = estimate_runs(((run.config, 1) for run in study.runs), workers)
+    est["table_bytes"] = len(study.runs) * len(study.columns) * 8
+    return est
 
 
 def _too_many(where: str, n: int) -> ConfigError:
