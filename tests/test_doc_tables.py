@@ -16,14 +16,38 @@ sys.modules["doc_tables"] = tables  # dataclasses look their module up there
 _SPEC.loader.exec_module(tables)  # type: ignore[union-attr]
 
 BLOCKS = tables.blocks()
+#: the tables checked here: those whose script is cheap (the rule of docs/tables.py)
+CHEAP = [b for b in BLOCKS if not b.slow]
 
 
 def test_the_docs_have_generated_tables():
-    # the adaptation sweep of docs/controllers.md is one (the issue that found it stale)
-    assert any("adaptation_sweep.py" in b.command for b in BLOCKS)
+    # the adaptation sweep of docs/controllers.md is one (the issue that found it stale),
+    # the closed forms of model.md, conventions.md and motors.md others (one script run)
+    assert any("adaptation_sweep.py" in b.command for b in CHEAP)
+    grouped = {b.page.name for b in CHEAP if "model_tables.py #" in b.command}
+    assert grouped == {"model.md", "conventions.md", "motors.md"}
+    assert any(b.slow and "friction_table.py" in b.command for b in BLOCKS)
 
 
-@pytest.mark.parametrize("block", BLOCKS, ids=[f"{b.page.name}:{b.command}" for b in BLOCKS])
+def test_named_tables_of_one_script_and_slow_ones(tmp_path):
+    page = tmp_path / "page.md"
+    script = (
+        "python -c \"print('# table: one'); print('| 1 |'); print('# table: two'); print('| 2 |')\""
+    )
+    page.write_text(
+        f"<!-- table: {script} #two -->\n| old |\n<!-- /table -->\n"
+        f"<!-- table (slow): {script} #one -->\n| 1 |\n<!-- /table -->\n"
+    )
+    two, one = tables.blocks(tmp_path)
+    assert (two.slow, one.slow) == (False, True)
+    assert tables.run(two.command) == "| 2 |\n" and tables.run(one.command) == "| 1 |\n"
+    with pytest.raises(RuntimeError, match="no table 'three'"):
+        tables.run(f"{script} #three")
+    assert tables.write(page) is True
+    assert page.read_text().startswith(f"<!-- table: {script} #two -->\n| 2 |\n<!-- /table")
+
+
+@pytest.mark.parametrize("block", CHEAP, ids=[f"{b.page.name}:{b.command}" for b in CHEAP])
 @pytest.mark.slow
 def test_generated_table_is_current(block):
     assert tables.run(block.command) == block.body, (
