@@ -24,6 +24,11 @@ regenerates it and ``--check`` checks it, but ``make test`` does not
 times) depend on the machine and are not regenerated; the page says where and how
 they were measured.
 
+A page that shows a script's code puts it in a Python block after the marker
+``<!-- code: PATH -->`` (e.g. ``docs/scripts/super_twisting_tables.py``): the block
+is the script's text between its lines ``# page: begin`` and ``# page: end``, written
+and checked like a table (and cheap: nothing runs).
+
 ``python docs/tables.py --check`` lists the stale tables and exits 1 if there is
 one (``--cheap``: only those not marked slow); ``python docs/tables.py --write``
 (``make doc-tables``) writes the current ones.
@@ -46,6 +51,7 @@ _BLOCK = re.compile(
     r"(?P<body>.*?)(?P<end><!-- /table -->)",
     re.S,
 )
+_CODE = re.compile(r"(<!-- code: (?P<path>\S+) -->\n```python\n)(?P<body>.*?)(?P<end>```\n)", re.S)
 
 
 @dataclass
@@ -65,6 +71,35 @@ def blocks(docs: Path = ROOT / "docs") -> list[Block]:
         for m in _BLOCK.finditer(page.read_text()):
             found.append(Block(page, m.group("cmd"), m.group("body"), bool(m.group("slow"))))
     return found
+
+
+@dataclass
+class Code:
+    """One shown script: its page, the script's path and the text of the page's block."""
+
+    page: Path
+    path: str
+    body: str
+
+
+def codes(docs: Path = ROOT / "docs") -> list[Code]:
+    """The code blocks of every page of ``docs`` that show a script, in page order."""
+    return [
+        Code(page, m.group("path"), m.group("body"))
+        for page in sorted(docs.glob("*.md"))
+        for m in _CODE.finditer(page.read_text())
+    ]
+
+
+def shown(path: str) -> str:
+    """The text a page shows of the script ``path`` (from the repository's root): its
+    lines between ``# page: begin`` and ``# page: end``."""
+    text = (ROOT / path).read_text()
+    _, begin, rest = text.partition("# page: begin\n")
+    body, end, _ = rest.partition("# page: end\n")
+    if not (begin and end):
+        raise RuntimeError(f"{path} has no lines '# page: begin' and '# page: end'")
+    return body
 
 
 def run(command: str) -> str:
@@ -100,6 +135,7 @@ def write(page: Path) -> bool:
     """Regenerate the tables of ``page``; whether the page changed."""
     text = page.read_text()
     new = _BLOCK.sub(lambda m: m.group(1) + run(m.group("cmd")) + m.group("end"), text)
+    new = _CODE.sub(lambda m: m.group(1) + shown(m.group("path")) + m.group("end"), new)
     if new != text:
         page.write_text(new)
     return new != text
@@ -113,13 +149,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cheap", action="store_true", help="with --check: skip the slow tables")
     args = ap.parse_args(argv)
     if args.write:
-        for page in sorted({b.page for b in blocks()}):
+        for page in sorted({b.page for b in blocks()} | {c.page for c in codes()}):
             print(f"{page.relative_to(ROOT)}: {'updated' if write(page) else 'current'}")
         return 0
     stale = [b for b in blocks() if not (args.cheap and b.slow) and run(b.command) != b.body]
     for b in stale:
         print(f"stale: {b.page.relative_to(ROOT)}: {b.command} (run: make doc-tables)")
-    return 1 if stale else 0
+    old = [c for c in codes() if shown(c.path) != c.body]
+    for c in old:
+        print(f"stale: {c.page.relative_to(ROOT)}: the code of {c.path} (run: make doc-tables)")
+    return 1 if stale or old else 0
 
 
 if __name__ == "__main__":

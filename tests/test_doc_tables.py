@@ -27,6 +27,13 @@ def test_the_docs_have_generated_tables():
     grouped = {b.page.name for b in CHEAP if "model_tables.py #" in b.command}
     assert grouped == {"model.md", "conventions.md", "motors.md"}
     assert any(b.slow and "friction_table.py" in b.command for b in BLOCKS)
+    # the Python snippets of controllers.md §5 and §7: scripts whose code the page shows
+    shown = {c.path for c in tables.codes() if c.page.name == "controllers.md"}
+    assert shown == {
+        "docs/scripts/super_twisting_tables.py",
+        "docs/scripts/limits_run_table.py",
+    }
+    assert {c.path for c in tables.codes()} <= {b.command.split()[1] for b in CHEAP}
 
 
 def test_named_tables_of_one_script_and_slow_ones(tmp_path):
@@ -53,6 +60,28 @@ def test_generated_table_is_current(block):
     assert tables.run(block.command) == block.body, (
         f"{block.page.name}: the table of {block.command!r} is stale: run make doc-tables"
     )
+
+
+@pytest.mark.parametrize("code", tables.codes(), ids=lambda c: f"{c.page.name}:{c.path}")
+def test_shown_code_is_the_scripts(code):
+    assert tables.shown(code.path) == code.body, (
+        f"{code.page.name}: the code of {code.path} differs from the script: run make doc-tables"
+    )
+
+
+def test_write_replaces_a_stale_code_block(tmp_path, monkeypatch):
+    script = tmp_path / "s.py"
+    script.write_text('"""doc"""\n# page: begin\nprint(1)\n# page: end\nprint(2)\n')
+    page = tmp_path / "page.md"
+    page.write_text(f"a\n<!-- code: {script} -->\n```python\nprint(0)\n```\nb\n")
+    monkeypatch.setattr(tables, "ROOT", tmp_path)  # the path is taken from the root
+    (found,) = tables.codes(tmp_path)
+    assert (found.body, tables.shown(found.path)) == ("print(0)\n", "print(1)\n")
+    assert tables.write(page) is True
+    assert page.read_text() == f"a\n<!-- code: {script} -->\n```python\nprint(1)\n```\nb\n"
+    script.write_text("print(1)\n")
+    with pytest.raises(RuntimeError, match="no lines '# page: begin'"):
+        tables.shown(str(script))
 
 
 def test_check_and_write_find_and_fix_a_stale_table(tmp_path):
