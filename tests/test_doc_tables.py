@@ -26,7 +26,13 @@ def test_the_docs_have_generated_tables():
     assert any("adaptation_sweep.py" in b.command for b in CHEAP)
     grouped = {b.page.name for b in CHEAP if "model_tables.py #" in b.command}
     assert grouped == {"model.md", "conventions.md", "motors.md"}
-    assert any(b.slow and "friction_table.py" in b.command for b in BLOCKS)
+    slow = {b.command.split()[1].rsplit("/", 1)[1] for b in BLOCKS if b.slow}
+    assert slow == {
+        "friction_table.py",
+        "tuning_tables.py",
+        "mujoco_tables.py",
+        "limits_study_table.py",
+    }
     # the Python snippets of controllers.md §5 and §7: scripts whose code the page shows
     shown = {c.path for c in tables.codes() if c.page.name == "controllers.md"}
     assert shown == {
