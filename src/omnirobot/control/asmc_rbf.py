@@ -127,6 +127,15 @@ class RBFConfig(Table):
         "list with one per net.",
         allowed="'tracking', 'state', or a list of them (one per net)",
     )
+    gaussians: Literal["direct", "factored"] = setting(
+        "direct",
+        doc="How the Gaussian units are evaluated: 'direct' (eq. 16, one exp per unit; "
+        "the paper's runs keep their bits) or 'factored' (2 exp per net where it applies: "
+        "centres on the diagonal, equally spaced, one width per net; the direct form "
+        "elsewhere; docs/controllers.md §3.7).  The same maths: they differ by round-off "
+        "(below 1e-12 relative in each unit).",
+        allowed="'direct', 'factored'",
+    )
     w_max: PositiveVec3 | None = setting(
         None,
         doc="Projection of the weights onto |w_ij| <= w_max_i, one bound per net "
@@ -174,6 +183,12 @@ class RBFParams(NamedTuple):
     dead_zone: float
     project: int  # projection of the weights onto |w_ij| <= w_max_i
     w_max: np.ndarray  # (n,)
+    factored: np.ndarray  # (n,) int: net i's units in the factored form (factor_plan)
+    f_c0: np.ndarray  # (n,) its first centre value c_1
+    f_delta: np.ndarray  # (n,) the spacing of its centre values
+    f_inv2b2: np.ndarray  # (n,) 1 / (2 b_i^2)
+    f_alpha: np.ndarray  # (n,) n_in / (2 b_i^2)
+    f_steps: np.ndarray  # (n, max(n_units - 1, 1)): exp(-alpha delta^2 (2 j + 1))
     u_limit: float  # the controller's input limit (inf: unknown), control/limits.py
     fit_switching: int
     antiwindup: int
@@ -217,6 +232,117 @@ def gaussian_units(x, n_in, centres, widths, i, h):
             dm = x[m] - centres[i, j, m]
             d2 += dm * dm
         h[i, j] = math.exp(-d2 / (2.0 * widths[i, j] * widths[i, j]))
+
+
+#: the factored form is used for nets of at most this many units (its recurrence adds
+#: about one rounding per unit: docs/controllers.md §3.7)
+FACTOR_MAX_UNITS = 64
+#: the factored form is used at a step only while the magnitudes of its exponents add up
+#: to at most this (every factor then lies in [e^-600, e^600], far from under- and
+#: overflow, and the rounding of the exponents costs at most 600 eps relative);
+#: beyond it, that step uses the direct form (docs/controllers.md §3.7)
+FACTOR_EXPONENT_MAX = 600.0
+
+
+class FactorPlan(NamedTuple):
+    """What the factored form of :func:`gaussian_factored` needs per net (see
+    :func:`factor_plan`)."""
+
+    factored: np.ndarray  # (n,) int: 1 where net i's units are factored
+    c0: np.ndarray  # (n,)
+    delta: np.ndarray  # (n,)
+    inv2b2: np.ndarray  # (n,)
+    alpha: np.ndarray  # (n,)
+    steps: np.ndarray  # (n, max(nu - 1, 1))
+
+
+def factor_plan(centres: np.ndarray, widths: np.ndarray, n_in: Sequence[int],
+                mode: str = "factored") -> FactorPlan:  # fmt: skip
+    """Which nets' Gaussian units take the factored form (docs/controllers.md §3.7), and
+    its constants.
+
+    Net ``i`` is factored (``mode="factored"``) when its centres lie on the diagonal
+    (``c_ij = c_j (1, ..., 1)`` over its ``n_in[i]`` inputs), the values ``c_j`` are
+    equally spaced (``c_j = c_1 + (j - 1) delta`` within 4 ulp of the largest
+    ``|c_j|``: ``np.linspace`` rounds), its widths are one value ``b_i``, it has at
+    most :data:`FACTOR_MAX_UNITS` units and ``alpha delta^2 (n_units - 1)^2 <=``
+    :data:`FACTOR_EXPONENT_MAX` (``alpha = n_in / (2 b_i^2)``).  ``mode="direct"``
+    (the default of ``controller.rbf.gaussians``) factors none.
+    """
+    n, nu = widths.shape
+    factored = np.zeros(n, dtype=np.int64)
+    c0, delta, inv2b2, alpha = (np.zeros(n) for _ in range(4))
+    steps = np.ones((n, max(nu - 1, 1)))
+    for i in range(n):
+        c = centres[i, :, : n_in[i]]
+        values = c[:, 0]
+        b = widths[i, 0]
+        if mode != "factored" or nu > FACTOR_MAX_UNITS:
+            continue
+        if not (np.all(c == values[:, None]) and np.all(widths[i] == b)):
+            continue
+        d = (values[-1] - values[0]) / (nu - 1) if nu > 1 else 0.0
+        ideal = values[0] + d * np.arange(nu)
+        scale = float(np.max(np.abs(values)))
+        if np.any(np.abs(values - ideal) > 4.0 * np.spacing(scale)):
+            continue
+        a = n_in[i] / (2.0 * b * b)
+        if not (a * d * d * (nu - 1) ** 2 <= FACTOR_EXPONENT_MAX):
+            continue
+        factored[i] = 1
+        c0[i], delta[i], inv2b2[i], alpha[i] = values[0], d, 1.0 / (2.0 * b * b), a
+        for j in range(nu - 1):
+            steps[i, j] = math.exp(-a * d * d * (2 * j + 1))
+    return FactorPlan(factored, c0, delta, inv2b2, alpha, steps)
+
+
+def gaussian_factored(x, n_in, c0, delta, inv2b2, alpha, steps, i, h):
+    """The units of net ``i`` in the factored form (docs/controllers.md §3.7), 2 ``exp``
+    for all of them; returns False, writing nothing, where the form does not apply at
+    this input (the exponents too large, or not finite: then the caller uses
+    :func:`gaussian_units`).
+
+    With ``m`` the mean of ``x``, ``V = sum_k (x_k - m)^2``, ``u = m - c_1`` and the
+    centres ``c_j = c_1 + (j - 1) delta`` on the diagonal,
+    ``|x - c_j|^2 = V + n_in (u - (j - 1) delta)^2``, so
+    ``h_1 = exp(-(V / (2 b^2) + alpha u^2))`` and
+    ``h_{j+1} = h_j exp(2 alpha delta u) exp(-alpha delta^2 (2 j - 1))``,
+    the last factor a constant (``steps``).
+    """
+    nu = h.shape[1]
+    total = 0.0
+    for k in range(n_in):
+        total += x[k]
+    mean = total / n_in
+    v = 0.0
+    for k in range(n_in):
+        dk = x[k] - mean
+        v += dk * dk
+    u = mean - c0[i]
+    a0 = v * inv2b2[i] + alpha[i] * u * u
+    b0 = 2.0 * alpha[i] * delta[i] * u
+    if not (a0 + abs(b0) * (nu - 1) <= FACTOR_EXPONENT_MAX):
+        return False
+    g = math.exp(-a0)
+    h[i, 0] = g
+    if nu > 1:
+        r = math.exp(b0)
+        for j in range(nu - 1):
+            g = g * (r * steps[i, j])
+            h[i, j + 1] = g
+    return True
+
+
+def hidden_layer(x, n_in, p, i, h):
+    """The units of net ``i`` (eq. 16): the factored form where the configuration and
+    the input allow it (:func:`factor_plan`, :func:`gaussian_factored`), else the
+    direct one (:func:`gaussian_units`).  The law and
+    :meth:`AdaptiveRBFSlidingModeController.activations` call it, on both engines."""
+    if p.factored[i]:
+        if gaussian_factored(x, n_in, p.f_c0, p.f_delta, p.f_inv2b2, p.f_alpha, p.f_steps,
+                             i, h):  # fmt: skip
+            return
+    gaussian_units(x, n_in, p.centres, p.widths, i, h)
 
 
 def net_output(z, h, i, n_units):
@@ -282,7 +408,7 @@ def law(t, q, dq, r, dr, ddr, f_nom, z, p, w, a, s, zdot):
     surface(q, dq, r, dr, p.k, s)
     for i in range(n):
         n_in = net_input(i, q, dq, r, dr, ddr, p.inputs[i], w.x)
-        gaussian_units(w.x, n_in, p.centres, p.widths, i, h)
+        hidden_layer(w.x, n_in, p, i, h)
     # adaptation ignores axes inside the dead zone |S_i| <= dead_zone
     for i in range(n):
         sl[i] = 0.0 if abs(s[i]) <= p.dead_zone else s[i]
@@ -369,6 +495,9 @@ class AdaptiveRBFSlidingModeController(InputLimits, SlidingController):
         Scale ``eta`` so that the switching part fits below ``u_limit``.
     antiwindup : {"off", "freeze", "conditional"}
         Anti-windup of the weight update (docs/controllers.md §7).
+    gaussians : {"direct", "factored"}
+        ``"direct"``: eq. (16) unit by unit; ``"factored"``: the factored form of the
+        Gaussian units where it applies (:func:`factor_plan`, docs/controllers.md §3.7).
 
     Defaults are those of :class:`ASMCConfig` and :class:`RBFConfig`.
     """
@@ -376,6 +505,7 @@ class AdaptiveRBFSlidingModeController(InputLimits, SlidingController):
     name = "asmc-rbf"
     FORMS = ("structured", "unstructured")
     PRIORS = ("zero", "nominal")
+    GAUSSIANS = ("direct", "factored")
 
     def __init__(
         self,
@@ -398,6 +528,7 @@ class AdaptiveRBFSlidingModeController(InputLimits, SlidingController):
         u_limit: float | None = None,
         fit_switching: bool | None = None,
         antiwindup: str | None = None,
+        gaussians: str | None = None,
     ) -> None:
         d, r = ASMCConfig(), RBFConfig()
         super().__init__(
@@ -467,6 +598,13 @@ class AdaptiveRBFSlidingModeController(InputLimits, SlidingController):
         if np.any(~np.isfinite(b) | (b <= 0)):
             raise ValueError(f"controller.rbf.widths: must be > 0, got {widths!r}")
         self.widths = b
+        gaussians = r.gaussians if gaussians is None else gaussians
+        if gaussians not in self.GAUSSIANS:
+            raise ValueError(
+                f"controller.rbf.gaussians: must be one of {self.GAUSSIANS}, got {gaussians!r}"
+            )
+        self.gaussians = gaussians
+        self.factor_plan = factor_plan(self.centres, b, n_in, gaussians)
         self.gamma = per_axis("controller.rbf.gamma", r.gamma if gamma is None else gamma, n,
                               strict=False)  # fmt: skip
         leakage = r.leakage if leakage is None else leakage
@@ -531,6 +669,7 @@ class AdaptiveRBFSlidingModeController(InputLimits, SlidingController):
             u_limit=cfg.u_limit,
             fit_switching=cfg.fit_switching,
             antiwindup=cfg.antiwindup,
+            gaussians=rbf.gaussians,
         )
 
     def initial_state(self) -> np.ndarray:
@@ -549,6 +688,7 @@ class AdaptiveRBFSlidingModeController(InputLimits, SlidingController):
             self.centres, self.widths, self.gamma, self.leakage, self.dead_zone,
             int(self.w_max is not None),
             np.zeros(self.n) if self.w_max is None else self.w_max,
+            *self.factor_plan,
             *self._limit_params(),
         )  # fmt: skip
 
@@ -561,10 +701,10 @@ class AdaptiveRBFSlidingModeController(InputLimits, SlidingController):
         """Hidden-layer outputs ``h`` of the nets at a measured state, ``(n, n_units)``."""
         h = np.empty((self.n, self.n_units))
         x = np.empty(self.centres.shape[2])
-        codes = [NET_INPUTS[v] for v in self.inputs]
+        p = self.law_params()
         for i in range(self.n):
-            n_in = net_input(i, q, dq, r, dr, ddr, codes[i], x)
-            gaussian_units(x, n_in, self.centres, self.widths, i, h)
+            n_in = net_input(i, q, dq, r, dr, ddr, p.inputs[i], x)
+            hidden_layer(x, n_in, p, i, h)
         return h
 
     def describe(self) -> dict:
@@ -583,6 +723,8 @@ class AdaptiveRBFSlidingModeController(InputLimits, SlidingController):
                 "w0": self.w0.tolist(),
                 "dead_zone": self.dead_zone,
                 "w_max": None if self.w_max is None else self.w_max.tolist(),
+                "gaussians": self.gaussians,
+                "factored": self.factor_plan.factored.astype(bool).tolist(),
             },
             **self._limits_describe(),
             "nominal": self._nominal_describe(),
