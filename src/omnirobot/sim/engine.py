@@ -57,7 +57,12 @@ from omnirobot import registry
 from omnirobot.plant import disturbances as _dist
 from omnirobot.plant import motor as _motor
 from omnirobot.plant.base import Plant
-from omnirobot.plant.references import ReferenceSample
+from omnirobot.plant.references import (
+    CurveReference,
+    ReferenceSample,
+    SplineReference,
+    StepReference,
+)
 from omnirobot.sim import loop as _loop
 from omnirobot.sim import sensors as _sensors
 from omnirobot.sim.result import (
@@ -784,8 +789,8 @@ def prepare(
 ) -> Prepared:
     """Validate a run and make its arrays (the module docstring); ``engine`` and
     ``sensors`` as in :func:`omnirobot.simulate`.  ``ref_cache`` (a dict kept by a
-    batch) shares the reference arrays of runs with the same reference, period count
-    and period."""
+    batch) shares the reference arrays of runs with the same reference (the same
+    parameters, :func:`_reference_key`), period count and period."""
     if engine not in ENGINES:
         raise ValueError(f"engine: must be 'auto', 'compiled' or 'python', got {engine!r}")
     compiled = False
@@ -836,7 +841,7 @@ def prepare(
         disturbance = base_disturbance
         use_noise = 0
 
-    key = (id(reference), n_periods, float(dt), n)
+    key = (_reference_key(reference), n_periods, float(dt), n)
     cached = ref_cache.get(key) if ref_cache is not None else None
     if cached is not None:
         # shared within a batch: the loop reads private copies, results get
@@ -930,6 +935,17 @@ def prepare(
         seed, float(duration), float(dt), int(substeps), float(divergence_limit), n, m,
         z.size, nx, compiled, args, kernel, sensors, sensing, physics,
     )  # fmt: skip
+
+
+def _reference_key(reference):
+    """What identifies a reference's arrays in a batch's ``ref_cache``: for the built-in
+    references (exactly those classes) their parameters, ``describe()``, which determine
+    ``evaluate`` completely, so that the runs of a study, each with its own reference
+    object built from its configuration, evaluate each reference once per batch;
+    anything else by identity."""
+    if type(reference) in (CurveReference, StepReference, SplineReference):
+        return (type(reference).__name__, repr(reference.describe()))
+    return ("id", id(reference))
 
 
 def execute(prep: Prepared):
