@@ -18,12 +18,18 @@ Prints one table, everything measured in this run:
   in the system Chromium (``benchmarks/app_bench.py``; skipped without Chromium or
   Playwright);
 
+* the table of issue 13 (:func:`bench_issue13`; alone: ``--issue13-only``): the
+  ASMC-RBF kernel with the direct and the factored Gaussians (docs/controllers.md
+  §3.7), the reference's NumPy evaluation beside the kernel, the warm and cold
+  ``omnirobot run`` with the floor Numba sets (docs/architecture.md §5), and
+  ``omnirobot study paper-robustness`` end to end against its runs' kernel time;
+
 with ratios against (b), (c) and (d), a check that (a), (b) and (c) agree on the
 trajectory, and the issue's targets marked met or missed.  Timings are best-of-N
 wall times (the CPU time of the timed thread is shown too: on a shared machine it
 is the steadier number).
 
-Usage: ``python benchmarks/bench.py [--quick] [--json FILE]``.
+Usage: ``python benchmarks/bench.py [--quick] [--json FILE] [--issue13-only]``.
 """
 
 from __future__ import annotations
@@ -206,7 +212,8 @@ def cli_command() -> list[str]:
 
 def time_command(cmd, env) -> float:
     t0 = time.perf_counter()
-    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)  # fmt: skip
     return time.perf_counter() - t0
 
 
@@ -418,6 +425,176 @@ def bench_calibration(trials: int = 10) -> float:
     return res.ran / res.wall_time
 
 
+# -- issue 13: the kernel, the single run, the study ---------------------------------
+
+
+def _kernel_seconds(law, repeats: int, reference=REFERENCE) -> tuple[float, float]:
+    """Best-of-``repeats`` wall time and thread CPU time of the compiled loop alone
+    (``engine.execute``) for a 20 s run of ``law`` on the paper's robot."""
+    om.simulate(PLANT, law, reference, duration=0.01, engine="compiled")
+    prep = engine.prepare(PLANT, law, reference, DURATION, DT, engine="compiled")
+    wall, cpu, _ = best_of(lambda: engine.execute(prep), repeats)
+    return wall, cpu
+
+
+def _study_kernel_share(name: str, sample: int = 64) -> dict:
+    """The kernel time of a study's runs: ``sample`` runs spread over the design, each
+    built from its configuration, prepared and executed (best of 2); their mean times
+    the study's run count is what its runs cost in the kernels alone on one core."""
+    from omnirobot.experiments.config import validate_config
+    from omnirobot.experiments.study import load_study
+
+    study = load_study(name)
+    runs = study.runs[:: max(1, len(study.runs) // sample)][:sample]
+    kernel = 0.0
+    for run in runs:
+        plant, law, ref, kw = validate_config(run.config).build()
+        om.simulate(plant, law, ref, **{**kw, "duration": 0.01})  # compiled or loaded
+        prep = engine.prepare(plant, law, ref, **kw)
+        wall, _, _ = best_of(lambda p=prep: engine.execute(p), 2)
+        kernel += wall
+    return {"runs": len(study.runs), "kernel_s_per_run": kernel / len(runs), "sample": len(runs)}
+
+
+def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
+                  cli_cold: float | None = None) -> list[tuple]:  # fmt: skip
+    """The figures of issue 13, every one measured in this call (best of N, the before
+    and after interleaved): the ASMC-RBF kernel with the direct Gaussians (today's
+    default) and the factored ones (``controller.rbf.gaussians = "factored"``,
+    docs/controllers.md §3.7); the reference's evaluation beside the kernel; the floor a
+    warm ``omnirobot run`` cannot go below (Python, NumPy, the CLI, Numba and its
+    target's first use); ``omnirobot study paper-robustness`` end to end on ``cores``
+    workers against cores x its runs' kernel time.  Returns the table's rows
+    ``(measure, before, after, ratio, target, met)`` and prints them."""
+    rep = 5 if quick else 20
+    direct = om.AdaptiveRBFSlidingModeController()
+    factored = om.AdaptiveRBFSlidingModeController(gaussians="factored")
+    smc = om.SlidingModeController()
+    best = {"direct": float("inf"), "factored": float("inf"), "smc": float("inf")}
+    cpu = dict(best)
+    for _ in range(3):  # interleaved rounds: a burst of load hits both alike
+        for key, law in (("direct", direct), ("factored", factored), ("smc", smc)):
+            wall, c = _kernel_seconds(law, rep)
+            best[key], cpu[key] = min(best[key], wall), min(cpu[key], c)
+    t_k = np.arange(STEPS + 1) * DT
+    t_ref, _, _ = best_of(lambda: REFERENCE.evaluate(t_k), rep)
+    rose = om.make_reference("rose")
+    t_rose, _, _ = best_of(lambda: rose.evaluate(t_k), rep)
+    py = [sys.executable, "-c"]
+    env = dict(os.environ)
+    floor_cli = min(time_command(py + ["import omnirobot.cli.app, omnirobot.experiments.config"],
+                                 env) for _ in range(3))  # fmt: skip
+    floor_numba = min(
+        time_command(
+            py
+            + [
+                "import numba; from numba.core.registry import cpu_target; "
+                "cpu_target.target_context.refresh()"
+            ],
+            env,
+        )  # fmt: skip
+        for _ in range(3)
+    )
+    rows = []
+    ratio = best["direct"] / best["factored"]
+    rows.append(
+        (
+            "ASMC-RBF kernel, 20 s run (ms): direct -> factored Gaussians",
+            best["direct"] * 1e3,
+            best["factored"] * 1e3,
+            ratio,
+            ">= 2x",
+            ratio >= 2.0,
+        )
+    )
+    rows.append(
+        (
+            "  the same, thread CPU time (ms)",
+            cpu["direct"] * 1e3,
+            cpu["factored"] * 1e3,
+            cpu["direct"] / cpu["factored"],
+            "",
+            None,
+        )
+    )
+    rows.append(
+        (
+            "  (peer: SMC kernel, same run, ms)",
+            None,
+            best["smc"] * 1e3,
+            best["factored"] / best["smc"],
+            "",
+            None,
+        )
+    )
+    rows.append(
+        (
+            "reference evaluated in NumPy, circle / rose, 20 s (ms)",
+            t_ref * 1e3,
+            t_rose * 1e3,
+            t_ref / best["direct"],
+            "share of the kernel",
+            None,
+        )
+    )
+    if cli_warm is not None:
+        rows.append(
+            (
+                "omnirobot run, warm, 20 s asmc-rbf (s)",
+                None,
+                cli_warm,
+                None,
+                "< 0.4 s",
+                cli_warm < 0.4,
+            )
+        )
+        rows.append(
+            (
+                "  floor: import the CLI (s) / import Numba + its target (s)",
+                floor_cli,
+                floor_numba,
+                None,
+                "",
+                None,
+            )
+        )
+    if cli_cold is not None:
+        rows.append(
+            (
+                "omnirobot run, cold (empty kernel cache) (s)",
+                None,
+                cli_cold,
+                None,
+                "< 15 s",
+                cli_cold < 15.0,
+            )
+        )
+    if not quick:
+        share = _study_kernel_share("paper-robustness")
+        with tempfile.TemporaryDirectory() as tmp:
+            wall = time_command(cli_command() + ["study", "paper-robustness", "--out",
+                                                 str(Path(tmp) / "s"), "--workers",
+                                                 str(cores)], env)  # fmt: skip
+        ideal = share["kernel_s_per_run"] * share["runs"] / cores
+        rows.append((f"study paper-robustness, {share['runs']} runs, {cores} workers (s): "
+                     f"ideal (kernels only) -> end to end", ideal, wall, ideal / wall,
+                     ">= 90 % of ideal", ideal / wall >= 0.9))  # fmt: skip
+
+    # -- print ---------------------------------------------------------------------
+    def cell(v):
+        return "" if v is None else (f"{v:.3g}" if abs(v) < 100 else f"{v:,.0f}")
+
+    head = f"{'issue 13':<76} {'before':>9} {'after':>9} {'ratio':>8}  target"
+    print("-" * len(head) + "\n" + head + "\n" + "-" * len(head))
+    for text, before, after, r, target, met in rows:
+        mark = "" if met is None else (" MET" if met else " MISSED")
+        rtxt = "" if r is None else (f"{r:.2f}x" if r >= 0.01 else f"{r:.1e}")
+        print(f"{text:<76} {cell(before):>9} {cell(after):>9} {rtxt:>8}  {target}{mark}")
+    print("(before/after: the direct vs the factored Gaussians; ratio of the reference row: "
+          "circle evaluation / direct kernel; of the study: ideal / end to end)")  # fmt: skip
+    return rows
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats, smaller batches")
@@ -431,7 +608,22 @@ def main() -> int:
     )
     ap.add_argument("--mujoco-only", action="store_true",
                     help="only the MuJoCo plant's lines (docs/mujoco.md §7)")  # fmt: skip
+    ap.add_argument("--issue13-only", action="store_true",
+                    help="only the table of issue 13 (kernel, single run, study)")  # fmt: skip
     args = ap.parse_args()
+    if args.issue13_only:
+        load = os.getloadavg()
+        cores = len(os.sched_getaffinity(0))
+        print(f"load average at start {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {cores} cores")
+        cmd = cli_command() + ["run", "--duration", str(DURATION), "--controller", "asmc-rbf"]
+        with tempfile.TemporaryDirectory() as cache:
+            cold = time_command(cmd, {**os.environ, "NUMBA_CACHE_DIR": cache})
+        time_command(cmd, dict(os.environ))
+        warm = min(time_command(cmd, dict(os.environ)) for _ in range(5))
+        bench_issue13(args.quick, cores, warm, cold)
+        load = os.getloadavg()
+        print(f"load average at end {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+        return 0
     if args.mujoco_only:
         kw = dict(plant=PLANT, reference=REFERENCE, duration=DURATION, dt=DT, engine="compiled")
         rates = {}
@@ -723,6 +915,10 @@ def main() -> int:
     # -- the MuJoCo plant, beside the analytic engine of this run -------------------------
     analytic = {name: STEPS / best_a[name][0] for name in LAWS}
     data["mujoco"] = bench_mujoco(1 if quick else 3, analytic)
+    print(line)
+
+    # -- issue 13 ------------------------------------------------------------------------
+    data["issue13"] = [list(r) for r in bench_issue13(quick, cores, warm_default, cold)]
     print(line)
 
     # -- targets ------------------------------------------------------------------------
