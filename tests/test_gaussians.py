@@ -166,3 +166,23 @@ def test_configuration_field():
         validate_config({"controller": {"type": "asmc-rbf", "rbf": {"gaussians": "fast"}}})
     with pytest.raises(ValueError, match="controller.rbf.gaussians"):
         om.AdaptiveRBFSlidingModeController(gaussians="fast")
+
+
+def test_guard_counts_the_spacing_term():
+    """Two narrow units (b = 0.13, centres -1 and 1): alpha delta^2 = 592 of the 600
+    the guard allows.  At the first centre the form applies and the far unit,
+    exp(-592) ~ 1e-257, matches the direct form within REL; a little further out the
+    guard refuses (without the spacing term it would not)."""
+    ctrl = om.AdaptiveRBFSlidingModeController(n_units=2, widths=0.13, gaussians="factored")
+    p = ctrl.law_params()
+    assert p.factored.tolist() == [1, 1, 1]
+    c2 = p.f_alpha[0] * p.f_delta[0] ** 2
+    assert 590.0 < c2 < rbf.FACTOR_EXPONENT_MAX
+    for value, applies in ((-1.0, True), (-0.995, True), (-0.98, False)):
+        x = np.full(5, value)
+        ok, hf = _factored(x, 5, p, 0, 2)
+        assert ok is applies
+        if ok:
+            hd = _direct(x, 5, p, 0, 2)
+            assert hd[1] > 1e-300  # a normal number, not subnormal
+            assert np.max(np.abs(hf - hd) / hd) <= REL

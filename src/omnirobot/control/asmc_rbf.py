@@ -321,7 +321,10 @@ def gaussian_factored(x, n_in, c0, delta, inv2b2, alpha, steps, i, h):
     u = mean - c0[i]
     a0 = v * inv2b2[i] + alpha[i] * u * u
     b0 = 2.0 * alpha[i] * delta[i] * u
-    if not (a0 + abs(b0) * (nu - 1) <= FACTOR_EXPONENT_MAX):
+    # the exponents of every unit, and of every factor r * steps[j], are then at most
+    # FACTOR_EXPONENT_MAX in magnitude (docs/controllers.md §3.7)
+    c2 = alpha[i] * delta[i] * delta[i] * (nu - 1) * (nu - 1)
+    if not (a0 + abs(b0) * (nu - 1) + c2 <= FACTOR_EXPONENT_MAX):
         return False
     g = math.exp(-a0)
     h[i, 0] = g
