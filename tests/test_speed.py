@@ -1,11 +1,14 @@
 """What the speed work of issue 13 must not change: a batch's shared reference arrays
-(engine._reference_key)."""
+(engine._reference_key), the one-pass check of a metric's time vector
+(metrics._as_time) and the noise draws scaled in place."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import omnirobot as om
+from omnirobot.analysis.metrics import _as_time
 from omnirobot.sim import engine
 from omnirobot.sim.batch import Scenario, simulate_batch
 
@@ -46,3 +49,36 @@ def test_batch_with_equal_references_matches_single_runs():
     # the first three share the arrays, the fourth has its own
     r0, r1, r3 = (batch.runs[k].result.q_ref for k in (0, 1, 3))
     assert np.shares_memory(r0, r1) and not np.shares_memory(r0, r3)
+
+
+@pytest.mark.parametrize(
+    ("t", "message"),
+    [
+        ([0.0, np.inf, 2.0], "only finite"),  # finite ends, an infinite sample inside
+        ([0.0, np.nan, 2.0], "only finite"),
+        ([0.0, 1.0, np.inf, np.inf, 5.0], "only finite"),
+        ([-np.inf, 0.0, 1.0], "only finite"),
+        ([np.inf, np.inf], "only finite"),
+        ([0.0, 2.0, 1.0, 3.0], "strictly increasing"),
+        ([0.0, 1.0, 1.0], "strictly increasing"),
+    ],
+)
+def test_time_check_refuses_what_it_refused(t, message):
+    with pytest.raises(ValueError, match=message):
+        _as_time(t)
+
+
+def test_time_check_accepts_extreme_steps():
+    t = _as_time([-1e308, 0.0, 1e308])  # differences beyond float range are still > 0
+    assert t.dtype == np.float64 and t.shape == (3,)
+
+
+def test_noise_scaled_in_place_is_the_same_draw():
+    """The noise of a run: the generator's standard normals times the levels, row k of
+    ``q_meas - q`` (the measurement the loop used)."""
+    plant, law = om.OmniRobot(), om.SlidingModeController()
+    noise = om.MeasurementNoise(1e-3, 2e-3)
+    r = om.simulate(plant, law, om.make_reference("circle"), duration=0.05, noise=noise, seed=4)
+    draws = np.random.default_rng(4).standard_normal((r.t.size, 6)) * noise.scales(3)
+    np.testing.assert_array_equal(r.q_meas, r.q + draws[:, :3])
+    np.testing.assert_array_equal(r.qd_meas, r.qd + draws[:, 3:])

@@ -89,11 +89,17 @@ def _as_time(t: ArrayLike, name: str = "t") -> NDArray[np.float64]:
         raise ValueError(f"{name} must be a 1-D array, got shape {arr.shape}")
     if arr.size < 2:
         raise ValueError(f"{name} must have at least 2 samples, got {arr.size}")
+    with np.errstate(invalid="ignore", over="ignore"):  # (non-finite t: refused below)
+        step = np.diff(arr)
+    # one pass decides both checks when they hold (every metric validates t again):
+    # with finite ends and every difference > 0 (a NaN anywhere makes the minimum NaN,
+    # not > 0; an infinite sample makes a difference -inf or NaN), every sample lies
+    # between the ends, so all are finite
+    if math.isfinite(arr[0]) and math.isfinite(arr[-1]) and step.min() > 0:
+        return arr
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must contain only finite values")
-    if not np.all(np.diff(arr) > 0):
-        raise ValueError(f"{name} must be strictly increasing")
-    return arr
+    raise ValueError(f"{name} must be strictly increasing")
 
 
 def _as_signal(x: ArrayLike, n: int, name: str) -> NDArray[np.float64]:

@@ -829,11 +829,14 @@ def prepare(
         # the draws in a fixed order, each made whatever the levels of the later ones:
         # the state noise, the random disturbance, the tracker's noise (docs/sensors.md)
         rng = np.random.default_rng(seed)
-        noise_samples = rng.standard_normal((n_periods + 1, 2 * n)) * scales
+        # scaled in place: the same products, without a second (rows, 2n) array
+        noise_samples = rng.standard_normal((n_periods + 1, 2 * n))
+        noise_samples *= scales
         disturbance = _realise(base_disturbance, rng, n_periods, dt, n)
         use_noise = 1
         if tracker_draws:
-            tnoise = rng.standard_normal((n_periods + 1, n)) * tscales
+            tnoise = rng.standard_normal((n_periods + 1, n))
+            tnoise *= tscales
     else:
         # zero noise and no random disturbance: the draws would be (signed) zeros and
         # nothing else uses the generator, so skip them (same values)
