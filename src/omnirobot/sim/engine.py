@@ -425,6 +425,13 @@ def _measure_function(sensing: str):
     return _sensors.measure_encoders if sensing == "encoders" else _sensors.measure_sampled
 
 
+def _jit_disabled() -> bool:
+    """Whether Numba runs everything as Python (``NUMBA_DISABLE_JIT=1``)."""
+    import numba
+
+    return bool(numba.config.DISABLE_JIT)
+
+
 def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
                nspec: registry.PlantSpec, actuator: str = "own",
                sensing: str = "ideal", m: int | None = None):  # fmt: skip
@@ -503,7 +510,10 @@ def _build_kernel(key, pspec, cspec, nspec, actuator, sensing, m, mode):
                         qualname=f"rk4_period_{tag}")  # fmt: skip
     saturate = _COMPILER.jit(_loop.saturate, dims, qualname=f"saturate_{tag}")
     size = _loop.work_size(int(pspec.n), m, nx)
-    workspace = (_stack_workspace(size) if size <= _STACK_WORK_MAX
+    # with NUMBA_DISABLE_JIT (make mutate, docs/testing.md) the kernel runs as Python,
+    # where an intrinsic cannot be called: the caller's buffer, as the Python path
+    on_stack = size <= _STACK_WORK_MAX and not _jit_disabled()
+    workspace = (_stack_workspace(size) if on_stack
                  else _COMPILER.jit(_loop.python_workspace))  # fmt: skip
     kernel = _COMPILER.jit(_loop.run_loop, {"_control": step, "rk4_period": rk4,
                                             "saturate": saturate, "_workspace": workspace,
