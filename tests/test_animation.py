@@ -24,8 +24,6 @@ from omnirobot.experiments.config import run_config, validate_config
 from omnirobot.figures import animation as an
 from omnirobot.io import RunFiles, write_run
 
-imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
-
 MAGENTA = "#ff00ff"  # the body-centre dot in the pixel tests: no other artist has it
 #: the largest distance (px, per axis) of the dot's centroid from the mapped pose in a
 #: rendered frame: the dot (a disk of radius 3 px at its exact position) is cut to the
@@ -188,6 +186,8 @@ def test_side_by_side(omni3, mecanum):
 
 
 def test_mp4_decoded_frame_shows_the_robot_where_the_run_was(omni3, tmp_path):
+    # the only test that needs the ffmpeg binary (the test extra installs it)
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
     anim = an.animate(omni3, fps=FPS, size=SMALL, centre_color=MAGENTA)
     out = tmp_path / "run.mp4"
     files = an.save_animation(anim, out)

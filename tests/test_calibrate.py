@@ -6,6 +6,7 @@ Tiny budgets: one table (circle), runs of 2 s, a trial two runs (SMC, GD-ASMC-RB
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import math
 from pathlib import Path
@@ -26,7 +27,12 @@ from omnirobot.experiments.calibrate import (
 from omnirobot.experiments.config import validate_config
 from omnirobot.experiments.study import open_backend
 
-pytest.importorskip("optuna")
+#: optuna (the test extra) runs the tunings and calibrations; the tests of definitions,
+#: files and bad input run without it (docs/testing.md §1)
+needs_optuna = pytest.mark.skipif(
+    importlib.util.find_spec("optuna") is None,
+    reason="optuna not installed (pip install -e '.[test]')",
+)
 
 try:  # Python >= 3.11
     import tomllib
@@ -110,6 +116,7 @@ def test_residual_and_distance_follow_their_definitions():
     assert distance([3.0, -4.0]) == pytest.approx(math.sqrt(12.5), rel=1e-12)
 
 
+@needs_optuna
 def test_synthetic_tables_recovered_within_budget(tmp_path, backend):
     """Tables made from our runs at a known setting: the calibration finds the setting
     (and a near-zero distance) in 16 trials."""
@@ -138,6 +145,7 @@ def test_synthetic_tables_recovered_within_budget(tmp_path, backend):
     assert meta["hash"] == cal.hash and "optuna" in meta["versions"]
 
 
+@needs_optuna
 def test_best_experiment_reproduces_the_calibrated_cells(tmp_path, backend):
     """omnirobot reproduce of best/I-circle.toml computes our cells of the best fit
     exactly (the same configurations, so the same floats)."""
@@ -164,6 +172,7 @@ def test_best_experiment_reproduces_the_calibrated_cells(tmp_path, backend):
     assert n == 12
 
 
+@needs_optuna
 def test_same_seed_same_trials_and_resume_repeats_none(tmp_path, backend):
     cal = parse_calibration(_data(trials=4, startup_trials=2))
     a = run_calibration(cal, tmp_path / "a", backend=backend)
@@ -187,6 +196,7 @@ def test_same_seed_same_trials_and_resume_repeats_none(tmp_path, backend):
         run_calibration(parse_calibration(_data(seed=5)), tmp_path / "a", backend=backend)
 
 
+@needs_optuna
 def test_fresh_never_removes_what_a_calibration_did_not_write(tmp_path, backend):
     """issue 14 item 2: ``calibrate --fresh`` removed calibration.*, trials.csv and a whole
     ``best/`` folder of any folder. In a folder without calibration.json it is refused
@@ -212,6 +222,7 @@ def test_fresh_never_removes_what_a_calibration_did_not_write(tmp_path, backend)
     assert (out / "notes.md").read_text() == "keep" and (out / "calibration.json").exists()
 
 
+@needs_optuna
 def test_diverging_trial_is_failed_with_its_reason(tmp_path, backend):
     text = TINY.replace(
         'key = "metrics.band"\nlow = 0.005\nhigh = 0.05\nlog = true',
@@ -254,7 +265,11 @@ def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, old, new, messag
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--storage", "postgresql://nobody@127.0.0.1:1/x"], "error: --storage: cannot open"),
+        pytest.param(
+            ["--storage", "postgresql://nobody@127.0.0.1:1/x"],
+            "error: --storage: cannot open",
+            marks=needs_optuna,
+        ),
         (["--trials", "0"], "error: --trials: must be an integer >= 1"),
         (["--seed", "-1"], "error: --seed: must be an integer >= 0"),
     ],

@@ -6,6 +6,7 @@ Tiny budgets: every run here is 1-3 s of simulated time, a trial one or two runs
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import math
 import shutil
@@ -26,7 +27,12 @@ from omnirobot.experiments.tune import (
     shipped_tunings,
 )
 
-pytest.importorskip("optuna")
+#: optuna (the test extra) runs the tunings and calibrations; the tests of definitions,
+#: files and bad input run without it (docs/testing.md §1)
+needs_optuna = pytest.mark.skipif(
+    importlib.util.find_spec("optuna") is None,
+    reason="optuna not installed (pip install -e '.[test]')",
+)
 
 try:  # Python >= 3.11
     import tomllib
@@ -133,6 +139,7 @@ def test_metric_names_are_those_of_metrics_json():
         assert metric_column(bad) is None
 
 
+@needs_optuna
 def test_known_optimum_found_within_budget(tmp_path, backend):
     """TPE finds the minimum of the closed-form ISE(kd) within 20 trials."""
     spec = _tuning(CONVEX)
@@ -156,6 +163,7 @@ def test_known_optimum_found_within_budget(tmp_path, backend):
     assert best["controller"]["kd"] == [kd, kd, kd]
 
 
+@needs_optuna
 def test_same_seed_same_trials_and_resume_repeats_none(tmp_path, backend):
     spec = _tuning(TINY)
     a = run_tuning(spec, tmp_path / "a", backend=backend, figures=False)
@@ -185,6 +193,7 @@ def test_same_seed_same_trials_and_resume_repeats_none(tmp_path, backend):
         run_tuning(_tuning(TINY, seed=5), tmp_path / "a", backend=backend, figures=False)
 
 
+@needs_optuna
 def test_diverging_trial_is_failed_with_its_reason(tmp_path, backend):
     text = TINY.replace('key = "controller.eta.2"\nlow = 1.0\nhigh = 40.0',
                         'key = "simulation.divergence_limit"\nchoices = [0.5, 1e6]')  # fmt: skip
@@ -199,6 +208,7 @@ def test_diverging_trial_is_failed_with_its_reason(tmp_path, backend):
     assert "## Failed trials" in (tmp_path / "t" / "tuning.md").read_text()
 
 
+@needs_optuna
 def test_several_objectives_write_the_pareto_front(tmp_path, backend):
     text = TINY + '\n[[objectives]]\nmetric = "physical.u_peak"\n'
     spec = _tuning(text, trials=6)
@@ -258,6 +268,7 @@ def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, change, message)
     assert not out.exists()
 
 
+@needs_optuna
 def test_unreachable_storage_is_one_line_exit_2_nothing_written(tmp_path):
     path = tmp_path / "t.toml"
     path.write_text(CONVEX)
@@ -291,6 +302,7 @@ def test_shipped_tunings_have_the_same_budget_and_scores(name):
     assert spec.heldout.resolved()["axes"] == ref.heldout.resolved()["axes"]
 
 
+@needs_optuna
 def test_tune_compare_runs_the_tuned_controllers_on_the_heldout_design(tmp_path, backend):
     from omnirobot.analysis.fair import compare_tunings, write_fair_comparison
 
@@ -331,6 +343,7 @@ def test_tune_compare_runs_the_tuned_controllers_on_the_heldout_design(tmp_path,
         compare_tunings([dirs[0], tmp_path / "other"], tmp_path / "cmp2", backend=backend)
 
 
+@needs_optuna
 def test_fresh_never_removes_what_a_tuning_did_not_write(tmp_path, backend):
     """issue 14 item 2: ``tune --fresh`` removed best.toml, trials.csv and whole
     ``figures/`` and ``pareto/`` folders of any folder; in a folder without tuning.json
