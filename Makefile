@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv test lint demo reproduce bench doc-tables clean
+.PHONY: venv test lint demo reproduce bench mutate doc-tables clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -35,10 +35,19 @@ bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[bench]'
 	$(BIN)/python benchmarks/bench.py
 
+# mutation testing (docs/testing.md): cosmic-ray over the modules of
+# tests/mutation/modules.toml, each with its subset of tests; resumable (.mutate/);
+# one module: make mutate MODULES=sliding; start over: make mutate FRESH=1
+MODULES ?=
+JOBS    ?= 2
+mutate: $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[mutate]'
+	$(BIN)/python tests/mutation/run.py --jobs $(JOBS) $(if $(MODULES),--modules $(MODULES)) $(if $(FRESH),--fresh)
+
 # the tables of measured figures in docs/ from their scripts (docs/tables.py); a test
 # fails when one is stale
 doc-tables: $(STAMP)
 	$(BIN)/python docs/tables.py --write
 
 clean:
-	rm -rf $(VENV) build *.egg-info src/*.egg-info .pytest_cache
+	rm -rf $(VENV) build *.egg-info src/*.egg-info .pytest_cache .mutate
