@@ -1,0 +1,530 @@
+"""Unit tests of the plain functions that ``make mutate`` found untested (docs/testing.md
+§3): each function called directly on small arrays and compared with its definition
+in the docs, rebuilt here with NumPy (closed forms, a brute-force search, np.clip of
+NumPy's own), never with the function under test.  No simulation: the whole file
+runs in well under a second, so it also comes first in the mutation subsets.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from omnirobot.control import limits, sliding
+from omnirobot.control import super_twisting as st
+
+RNG = np.random.default_rng(15)
+# S values on both sides of the boundary layers used below, and an exact zero
+S = np.array([-0.9, -0.05, -0.004, 0.0, 0.003, 0.04, 0.7])
+
+
+# --------------------------------------------------------------------------------------
+# control/sliding.py: the switching functions and the switching part (controllers.md)
+# --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("boundary", [0.01, 0.3])
+def test_switching_functions_are_sign_sat_and_tanh_of_s_over_the_boundary(boundary):
+    """sw(S) for kinds 0, 1, 2: sign(S), clip(S / phi, -1, 1), tanh(S / phi)."""
+    for s in S:
+        assert sliding.switch(s, 0, boundary) == np.sign(s)
+        assert sliding.switch(s, 1, boundary) == min(1.0, max(-1.0, s / boundary))
+        # math.tanh against NumPy's tanh: within an ulp or two of a value <= 1
+        assert abs(sliding.switch(s, 2, boundary) - np.tanh(s / boundary)) <= 4e-16
+
+
+@pytest.mark.parametrize("kind", [0, 1, 2])
+def test_switching_part_is_minus_eta_times_sw_per_axis(kind):
+    """out_i = -eta_i sw(S_i; phi_i), with eta and phi different per axis so that an
+    axis given another's gain shows."""
+    s = np.array([0.02, -0.5, 0.001])
+    eta = np.array([3.0, 20.0, 7.0])
+    phi = np.array([0.05, 0.2, 0.01])
+    out = np.full(3, np.nan)
+    sliding.switching_part(s, eta, kind, phi, out)
+    sw = [np.sign(s), np.clip(s / phi, -1.0, 1.0), np.tanh(s / phi)][kind]
+    # one product per entry; tanh as above: a few ulp of |eta| <= 20
+    np.testing.assert_allclose(out, -eta * sw, rtol=0, atol=1e-14)
+
+
+def test_smc_command_is_eq_14_in_acceleration_form():
+    """a = -(f_hat - beta_d'' + k edot + eta sw(S)) with sat switching."""
+    dq, dr, ddr, f_hat = (RNG.normal(size=3) for _ in range(4))
+    s = np.array([0.3, -0.01, 0.002])
+    k, eta, phi = np.array([25.0, 30.0, 58.0]), np.array([20.0, 10.0, 5.0]), np.full(3, 0.05)
+    a = np.full(3, np.nan)
+    sliding.smc_command(dq, dr, ddr, f_hat, s, k, eta, 1, phi, a)
+    expected = -(f_hat - ddr + k * (dq - dr) + eta * np.clip(s / phi, -1, 1))
+    # four terms of size <= 60 summed in another order: a few ulp of 60
+    np.testing.assert_allclose(a, expected, rtol=0, atol=1e-13)
+
+
+# --------------------------------------------------------------------------------------
+# control/limits.py: fit_switching and the anti-windup rules (controllers.md §7)
+# --------------------------------------------------------------------------------------
+
+
+def _fit_scale_by_search(uc, u_sw, u_limit, n=200001):
+    """The largest lam on a fine grid of [0, 1] with |u_eq + lam u_sw| <= max(u_limit,
+    |u_eq|) on every input, u_eq = uc - u_sw (the definition, by brute force)."""
+    lam = np.linspace(0.0, 1.0, n)
+    u_eq = uc - u_sw
+    bound = np.maximum(u_limit, np.abs(u_eq))
+    ok = np.all(np.abs(u_eq[None, :] + lam[:, None] * u_sw[None, :]) <= bound[None, :], axis=1)
+    return lam[ok].max()
+
+
+CASES = {
+    # (uc, u_sw, u_limit): the switching part fits
+    "fits": ([3.0, -2.0, 1.0], [1.0, -1.0, 0.5], 12.0),
+    # one input over the limit through a positive switching part
+    "positive": ([14.0, 2.0, -3.0], [4.0, 1.0, -1.0], 12.0),
+    # one over the limit through a negative switching part
+    "negative": ([1.0, -15.0, 2.0], [0.5, -6.0, 1.0], 12.0),
+    # the equivalent part alone saturates input 0; the switching part pushes further
+    "eq-saturates": ([16.0, 1.0, 0.0], [2.0, 0.0, 0.0], 12.0),
+    # the switching part pulls the saturated equivalent part back: no constraint
+    "pulls-back": ([13.0, 1.0, 0.0], [-2.0, 0.5, 0.0], 12.0),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_fit_scale_is_the_largest_lambda_that_fits(case):
+    uc, u_sw = (np.asarray(v, dtype=float) for v in CASES[case][:2])
+    u_limit = CASES[case][2]
+    lam = limits.fit_scale(uc, u_sw, u_limit)
+    # the grid step is 5e-6: the search finds the largest grid point below lam
+    assert _fit_scale_by_search(uc, u_sw, u_limit) <= lam + 1e-12
+    assert lam - _fit_scale_by_search(uc, u_sw, u_limit) <= 5e-6
+    assert 0.0 <= lam <= 1.0
+
+
+def test_saturates_and_pushes_further_are_their_definitions():
+    """saturates: some |uc_j| > u_limit (strictly); pushes_further: some input with
+    |uc_j| > u_limit and uc_j du_j > 0."""
+    u_limit = 12.0
+    for _ in range(300):
+        uc = RNG.choice([-13.0, -12.0, -5.0, 0.0, 5.0, 12.0, 13.0], size=3)
+        du = RNG.choice([-1.0, 0.0, 1.0], size=3)
+        over = np.abs(uc) > u_limit
+        assert limits.saturates(uc, u_limit) == bool(over.any())
+        assert limits.pushes_further(uc, du, u_limit) == bool((over & (uc * du > 0)).any())
+
+
+def _hook(fit, antiwindup, uc, u_sw, a_sw, du, u_limit=12.0):
+    p = SimpleNamespace(u_limit=u_limit, fit_switching=int(fit), antiwindup=antiwindup)
+    w = SimpleNamespace(a_aux=np.array([a_sw, np.zeros(3)]), u_aux=np.array([u_sw, du]))
+    return p, w
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_post_fit_switching_scales_the_switching_part(case):
+    """uc <- u_eq + lam u_sw and a <- a - (1 - lam) a_sw (controllers.md §7), lam the
+    brute-force fit; with lam = 1 nothing changes, to the bit."""
+    uc0, u_sw = (np.asarray(v, dtype=float) for v in CASES[case][:2])
+    a_sw = np.array([0.7, -1.3, 2.1])
+    a0 = np.array([1.0, 2.0, -3.0])
+    p, w = _hook(True, 0, uc0, u_sw, a_sw, np.zeros(3))
+    uc, a, zdot = uc0.copy(), a0.copy(), np.ones(4)
+    limits.post(None, a, None, None, p, w, zdot, uc)
+    lam = _fit_scale_by_search(uc0, u_sw, p.u_limit)
+    if lam == 1.0:
+        np.testing.assert_array_equal(uc, uc0)
+        np.testing.assert_array_equal(a, a0)
+    else:
+        # lam from the grid is within 5e-6 of the exact one; |u_sw| <= 6, |a_sw| <= 2.1
+        np.testing.assert_allclose(uc, uc0 - u_sw + lam * u_sw, rtol=0, atol=4e-5)
+        np.testing.assert_allclose(a, a0 - (1.0 - lam) * a_sw, rtol=0, atol=2e-5)
+        assert np.all(np.abs(uc) <= np.maximum(p.u_limit, np.abs(uc0 - u_sw)))
+    np.testing.assert_array_equal(zdot, 1.0)  # no anti-windup asked
+
+
+@pytest.mark.parametrize("rule", [1, 2])
+def test_post_anti_windup_freezes_zdot_exactly_when_its_rule_says(rule):
+    """freeze (1): zdot = 0 when some |uc_j| > u_limit; conditional (2): only when such
+    an input moves further out (uc_j du_j > 0); otherwise zdot untouched."""
+    seen = set()
+    for _ in range(200):
+        uc0 = RNG.choice([-14.0, -3.0, 0.5, 11.0, 13.0], size=3)
+        du = RNG.choice([-2.0, 0.0, 2.0], size=3)
+        p, w = _hook(False, rule, uc0, np.zeros(3), np.zeros(3), du)
+        uc, zdot = uc0.copy(), RNG.normal(size=5)
+        z0 = zdot.copy()
+        limits.post(None, np.zeros(3), None, None, p, w, zdot, uc)
+        over = np.abs(uc0) > p.u_limit
+        frozen = over.any() if rule == 1 else (over & (uc0 * du > 0)).any()
+        seen.add(bool(frozen))
+        np.testing.assert_array_equal(zdot, 0.0 if frozen else z0)
+        np.testing.assert_array_equal(uc, uc0)  # anti-windup never changes the input
+    assert seen == {True, False}
+
+
+# --------------------------------------------------------------------------------------
+# control/super_twisting.py: the law called directly (controllers.md, super-twisting)
+# --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("rows", [0, 1, 2])
+def test_super_twisting_law_and_its_hook_rows(rows):
+    """a = beta_d'' - f_hat - k edot - k1 |S|^(1/2) sign(S) + v, v' = -k2 sign(S); row 0
+    of a_aux the switching part -k1 |S|^(1/2) sign(S), row 1 the rate of a through v.
+    One axis has S = 0 exactly, where sign(S) = 0 (not a division by it)."""
+    q, dq, r, dr, ddr, f_nom = (RNG.normal(size=3) for _ in range(6))
+    # the third axis exactly on its surface, S = 0: sign(S) = 0 must zero both terms
+    r[2], dr[2] = q[2], dq[2]
+    z = np.array([0.4, -0.2, 0.1])
+    k, k1, k2 = np.array([20.0, 30.0, 45.0]), np.array([5.0, 7.0, 9.0]), np.array([1.0, 2.0, 3.0])
+    p = st.SuperTwistingParams(k, k1, k2, np.inf, 0, 0)
+    w = limits.LimitWork(np.full((rows, 3), np.nan), np.zeros((rows, 3)))
+    a, s, zdot = np.full(3, np.nan), np.full(3, np.nan), np.full(3, np.nan)
+    st.law(0.0, q, dq, r, dr, ddr, f_nom, z, p, w, a, s, zdot)
+    s_ref = (dq - dr) + k * (q - r)
+    sw = -k1 * np.sqrt(np.abs(s_ref)) * np.sign(s_ref)
+    # a few terms of size <= 150: a few ulp of 150
+    np.testing.assert_allclose(s, s_ref, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(a, ddr - f_nom - k * (dq - dr) + sw + z, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(zdot, -k2 * np.sign(s_ref))
+    assert s[2] == 0.0 and zdot[2] == 0.0
+    if rows > 0:
+        np.testing.assert_allclose(w.a_aux[0], sw, rtol=0, atol=1e-13)
+    if rows > 1:
+        np.testing.assert_array_equal(w.a_aux[1], zdot)
+
+
+# --------------------------------------------------------------------------------------
+# analysis/metrics.py: the definitions of docs/metrics.md and conventions §5
+# --------------------------------------------------------------------------------------
+
+#: a non-uniform, non-zero-based time grid, so that t - t[0], the end-point weights and
+#: the duration all matter
+T_GRID = 0.5 + np.cumsum(np.r_[0.0, RNG.uniform(0.005, 0.02, 400)])
+
+
+def test_error_integrals_are_their_trapezoid_definitions():
+    """rmse = sqrt(ISE / (t_end - t0)), IAE, ISE, ITAE = int (t - t0)|e| dt, max |e|,
+    against SciPy's trapezoid rule on the same grid."""
+    from scipy.integrate import trapezoid
+
+    from omnirobot.analysis import metrics as mt
+
+    e = 0.3 * np.sin(7.0 * T_GRID) - 0.1 * T_GRID
+    got = mt.error_integrals(T_GRID, e)
+    ise = trapezoid(e**2, T_GRID)
+    expected = {
+        "rmse": np.sqrt(ise / (T_GRID[-1] - T_GRID[0])),
+        "iae": trapezoid(np.abs(e), T_GRID),
+        "ise": ise,
+        "itae": trapezoid((T_GRID - T_GRID[0]) * np.abs(e), T_GRID),
+        "max_abs_error": np.abs(e).max(),
+    }
+    for key, value in expected.items():
+        # sums of 400 terms in another order: a few hundred ulp of the result at most
+        assert got[key] == pytest.approx(value, rel=1e-12, abs=0), key
+
+
+def test_control_energy_and_chattering_index_are_their_definitions():
+    """energy = int sum_i u_i^2 dt (trapezoid); chattering = sum_k |u[k+1] - u[k]| /
+    (t_end - t0) per channel."""
+    from scipy.integrate import trapezoid
+
+    from omnirobot.analysis import metrics as mt
+
+    u = np.column_stack([np.sign(np.sin(40 * T_GRID)), 2.0 * np.cos(T_GRID), 0.5 + 0 * T_GRID])
+    energy = trapezoid((u**2).sum(axis=1), T_GRID)
+    assert mt.control_energy(T_GRID, u) == pytest.approx(energy, rel=1e-12, abs=0)
+    tv = np.array([np.abs(np.diff(u[:, j])).sum() for j in range(3)])
+    np.testing.assert_allclose(
+        mt.chattering_index(T_GRID, u), tv / (T_GRID[-1] - T_GRID[0]), rtol=1e-12, atol=0
+    )
+
+
+def test_reaching_time_is_the_first_sample_at_or_past_zero():
+    from omnirobot.analysis import metrics as mt
+
+    t = np.arange(8) * 0.1 + 1.0
+    assert mt.reaching_time(t, [0.0, 1, 2, 3, 4, 5, 6, 7]) == t[0]  # starts on S = 0
+    assert mt.reaching_time(t, [3.0, 2, 1, 0.5, -0.1, 1, 2, 3]) == t[4]  # sign change
+    assert mt.reaching_time(t, [-3.0, -2, -1, 0.0, -1, 1, 2, 3]) == t[3]  # exact zero
+    assert mt.reaching_time(t, [2.0, np.nan, 1, 0.5, 0.2, 0.1, 0.1, 0.1]) is None
+    assert mt.reaching_time(t, [np.nan, -1, 0, 1, 1, 1, 1, 1]) is None
+
+
+def _indicators_by_definition(t, y, r, band, ss_fraction):
+    """POT, t_ss, e_ss of conventions §5 by direct transcription (no early exits)."""
+    A = 0.5 * (r.max() - r.min())
+    pot = 100.0 * max(0.0, y.max() - r.max(), r.min() - y.min()) / A
+    err = np.abs(y - r)
+    inside = err <= band * A
+    t_ss = None
+    for k in range(len(t)):  # first k after which every sample is inside
+        if inside[k:].all():
+            t_ss = t[k]
+            break
+    dur = t[-1] - t[0]
+    window = t >= t[-1] - ss_fraction * dur - 1e-9 * dur
+    return A, pot, t_ss, err[window].mean()
+
+
+@pytest.mark.parametrize("band, ss_fraction", [(0.02, 0.1), (0.2, 0.35), (1e-6, 1.0)])
+@pytest.mark.parametrize("side", ["above", "below"])
+def test_tracking_indicators_follow_conventions_5(band, ss_fraction, side):
+    """A decaying oscillation around a sinusoid: POT beyond the top (or the bottom) of
+    the reference, the settling time into the band, the mean error over the window."""
+    from omnirobot.analysis import metrics as mt
+
+    t = T_GRID
+    r = 2.0 + 1.5 * np.sin(3.0 * (t - t[0]))
+    sgn = 1.0 if side == "above" else -1.0
+    y = r + sgn * 0.6 * np.exp(-2.0 * (t - t[0])) * np.abs(np.cos(5.0 * t))
+    got = mt.tracking_indicators(t, y, r, band=band, ss_fraction=ss_fraction)
+    A, pot, t_ss, e_ss = _indicators_by_definition(t, y, r, band, ss_fraction)
+    # max / min / mean of the same samples: a few ulp
+    assert got["amplitude"] == pytest.approx(A, rel=1e-14)
+    assert got["POT"] == pytest.approx(pot, rel=1e-12)
+    assert got["POT"] > 1.0  # the overshoot is real
+    assert got["t_ss"] == t_ss
+    assert got["e_ss"] == pytest.approx(e_ss, rel=1e-12)
+    assert got["note"] is None
+
+
+def test_tracking_indicators_edge_cases():
+    """t_ss = t0 when always inside, None when the last sample is outside; a band
+    exactly met counts as inside; the full amplitude replaces a partial one; a zero or
+    tiny amplitude gives no POT and no t_ss but still e_ss."""
+    from omnirobot.analysis import metrics as mt
+
+    t = np.linspace(0.0, 1.0, 11)
+    r = np.sin(2 * np.pi * t)
+    A = 0.5 * (r.max() - r.min())
+    inside = r + 0.5 * 0.02 * A
+    assert mt.tracking_indicators(t, inside, r)["t_ss"] == 0.0
+    edge = r.copy()
+    edge[3] += 0.02 * A  # exactly on the band: inside
+    assert mt.tracking_indicators(t, edge, r)["t_ss"] == 0.0
+    late = r.copy()
+    late[-1] += 0.1
+    assert mt.tracking_indicators(t, late, r)["t_ss"] is None
+    mid = r.copy()
+    mid[4] += 0.1
+    assert mt.tracking_indicators(t, mid, r)["t_ss"] == t[5]
+    # a run that covers part of the reference: the full amplitude scales POT
+    part = mt.tracking_indicators(t, r + 0.01, r, full_amplitude=4.0 * A)
+    assert part["amplitude"] == 4.0 * A
+    assert part["POT"] == pytest.approx(100.0 * 0.01 / (4.0 * A), rel=1e-12)
+    # covering it (to within 0.1 %) keeps the run's own
+    assert mt.tracking_indicators(t, r, r, full_amplitude=A * 1.0005)["amplitude"] == A
+    for flat in (np.zeros_like(t), np.full_like(t, 5e-10) * (t > 0.5)):
+        out = mt.tracking_indicators(t, flat + 0.1, flat)
+        assert out["POT"] is None and out["t_ss"] is None and out["note"]
+        assert out["e_ss"] == pytest.approx(0.1, rel=1e-12)
+
+
+# --------------------------------------------------------------------------------------
+# sim/loop.py: the input limit, the parameter schedule and one RK4 period (conventions
+# §3), called with the module's bound names set here as the engine would set them
+# --------------------------------------------------------------------------------------
+
+
+def test_saturate_is_np_clip_and_passes_nan(monkeypatch):
+    from omnirobot.sim import loop
+
+    monkeypatch.setattr(loop, "_M", 5)
+    uc = np.array([-30.0, -12.0, 3.5, 12.0, np.nan])
+    u = np.zeros(5)
+    loop.saturate(uc, 12.0, True, u)
+    np.testing.assert_array_equal(u, np.clip(uc, -12.0, 12.0))
+    loop.saturate(uc, 12.0, False, u)  # no limit: the command itself
+    np.testing.assert_array_equal(u, uc)
+    loop.saturate(np.array([13.0, -13.0, 0.0, 1.0, 2.0]), 12.0, True, u)
+    np.testing.assert_array_equal(u, [12.0, -12.0, 0.0, 1.0, 2.0])
+
+
+def test_params_index_counts_the_changes_in_force():
+    """The index is the number of change times <= t_k + 1e-9 Ts (conventions §3, step 5)."""
+    from omnirobot.sim import loop
+
+    change_t = np.array([0.5, 1.0, 1.0 + 5e-4])
+    dt = 1e-3
+    for tk in [0.0, 0.4999, 0.5 - 0.5e-12, 0.5, 0.7, 1.0 - 2e-12, 1.0, 1.0004, 1.0005, 3.0]:
+        expected = np.searchsorted(change_t, tk + 1e-9 * dt, side="right")
+        assert loop.params_index(change_t, tk, dt) == expected, tk
+    assert loop.params_index(np.empty(0), 2.0, dt) == 0
+
+
+def _rk4_reference(f, t0, y0, h, steps):
+    """The classic RK4 on y' = f(t, y) (a textbook transcription)."""
+    y = y0.copy()
+    for m in range(steps):
+        t = t0 + m * h
+        k1 = f(t, y)
+        k2 = f(t + h / 2, y + h / 2 * k1)
+        k3 = f(t + h / 2, y + h / 2 * k2)
+        k4 = f(t + h, y + h * k3)
+        y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return y
+
+
+def test_rk4_period_is_the_classic_rk4_with_stage_times_and_extra_states(monkeypatch):
+    """Two coordinates, one extra state and a time-varying disturbance: qddot = -K q - C
+    qdot + B u + x e1 + d(t), xdot = -x / tau + u_0, with the input held; the period's
+    substeps equal the textbook RK4 of that first-order system."""
+    from omnirobot.sim import loop
+
+    K = np.array([[4.0, 1.0], [0.5, 9.0]])
+    C = np.array([[0.3, 0.0], [0.1, 0.2]])
+    B = np.array([[1.0, -0.5], [0.2, 2.0]])
+    tau = 0.05
+
+    def rates(q, dq, x, u, p, acc, xdot, tmp):
+        acc[:] = -K @ q - C @ dq + B @ u + np.array([x[0], 0.0])
+        xdot[0] = -x[0] / tau + u[0]
+
+    def dist(tt, k, kind, par, rand, ridx, is_sum, out):
+        out[0] = np.sin(7.0 * tt)
+        out[1] = 0.3 * tt
+
+    monkeypatch.setattr(loop, "_N", 2)
+    monkeypatch.setattr(loop, "_NX", 1)
+    monkeypatch.setattr(loop, "_rates", rates)
+    monkeypatch.setattr(loop, "disturbance_at", dist)
+    u = np.array([0.7, -1.1])
+    q0, dq0, x0 = np.array([0.2, -0.1]), np.array([0.5, 0.3]), np.array([0.4])
+
+    def f(t, y):
+        q, dq, x = y[:2], y[2:4], y[4:]
+        acc, xdot = np.zeros(2), np.zeros(1)
+        rates(q, dq, x, u, None, acc, xdot, None)
+        return np.concatenate([dq, acc + [np.sin(7.0 * t), 0.3 * t], xdot])
+
+    tk, Ts, substeps = 0.25, 0.01, 4
+    h = Ts / substeps
+    q, dq, x = q0.copy(), dq0.copy(), x0.copy()
+    w = [np.zeros(2) for _ in range(10)] + [np.zeros(1) for _ in range(5)]
+    qs, v2, v3, v4, a1, a2, a3, a4, d, tmp = w[:10]
+    xs, r1, r2, r3, r4 = w[10:]
+    e = np.empty(0)
+    loop.rk4_period(tk, 0, h, substeps, q, dq, x, u, None, True, np.ones(1), e, e, e, 0, d,
+                    qs, v2, v3, v4, a1, a2, a3, a4, xs, r1, r2, r3, r4, tmp)  # fmt: skip
+    ref = _rk4_reference(f, tk, np.concatenate([q0, dq0, x0]), h, substeps)
+    # the same arithmetic grouped differently: a few ulp of values <= 1
+    np.testing.assert_allclose(np.concatenate([q, dq, x]), ref, rtol=0, atol=1e-14)
+    # and it is not the exact flow: RK4's error is there but small (h^4)
+    from scipy.integrate import solve_ivp
+
+    exact = solve_ivp(f, (tk, tk + Ts), np.concatenate([q0, dq0, x0]), method="DOP853",
+                      rtol=1e-13, atol=1e-14).y[:, -1]  # fmt: skip
+    # local error of 4 RK4 steps of h = 2.5 ms on rates of size ~20 (tau = 50 ms):
+    # ~ 4 h^5 |y^(5)| / 120 ~ 1e-9
+    assert np.abs(np.concatenate([q, dq, x]) - exact).max() < 1e-8
+
+
+# --------------------------------------------------------------------------------------
+# plant/omni.py and plant/motor.py: eq. (1) term by term (conventions §1, motors.md)
+# --------------------------------------------------------------------------------------
+
+DELTA = np.array([np.pi / 6, 5 * np.pi / 6, 3 * np.pi / 2])
+
+
+def _B_w(phi, b1, b2):
+    """Column i: (-2 b1 sin(phi + d_i), 2 b1 cos(phi + d_i), b2) (conventions §1)."""
+    ang = phi + DELTA
+    return np.array([-2 * b1 * np.sin(ang), 2 * b1 * np.cos(ang), np.full(3, b2)])
+
+
+def test_omni_coefficients_drift_input_and_solve_are_eq_1():
+    from omnirobot.plant import omni
+
+    # parameters unlike the paper's, so that no factor is 1 by chance
+    M, Iv, Iw, r, L, c, k = 7.3, 0.41, 0.013, 0.052, 0.21, 0.09, 1.7
+    den_t, den_r = 3 * Iw + 2 * M * r**2, 3 * Iw * L**2 + Iv * r**2
+    expected = (-3 * c / den_t, 3 * Iw / den_t, -3 * c * L**2 / den_r, k * r / den_t,
+                k * r * L / den_r)  # fmt: skip
+    # a handful of products and quotients: a few ulp
+    np.testing.assert_allclose(omni.omni_coefficients(M, Iv, Iw, r, L, c, k), expected,
+                               rtol=1e-14, atol=0)  # fmt: skip
+    a1, a2, a3, b1, b2 = expected
+    for _ in range(20):
+        phi = RNG.uniform(-4, 4)
+        qd = RNG.normal(size=3)
+        u = RNG.normal(size=3) * 5
+        A = np.array([[a1, -a2 * qd[2], 0.0], [a2 * qd[2], a1, 0.0], [0.0, 0.0, a3]])
+        # sums of three products of size <= 1e3: a few ulp of 1e3
+        np.testing.assert_allclose(omni.omni_drift(*qd, a1, a2, a3), A @ qd, rtol=0, atol=1e-12)
+        acc = A @ qd + _B_w(phi, b1, b2) @ u
+        np.testing.assert_allclose(omni.omni_accel(phi, *qd, *u, a1, a2, a3, b1, b2), acc,
+                                   rtol=0, atol=1e-10)  # fmt: skip
+        v = RNG.normal(size=3) * 10
+        np.testing.assert_allclose(omni.omni_input_solve(phi, *v, b1, b2),
+                                   np.linalg.solve(_B_w(phi, b1, b2), v), rtol=0,
+                                   atol=1e-12)  # fmt: skip
+
+
+def test_driver_voltage_clips_to_the_current_limits_range():
+    """v within [keN w - R i_max, keN w + R i_max] (motors.md), bounds included."""
+    from omnirobot.plant.motor import driver_voltage
+
+    R, keN, i_max, w = 2.0, 0.3, 1.5, 10.0
+    lo, hi = keN * w - R * i_max, keN * w + R * i_max  # 0 and 6
+    for v in [-5.0, lo, 2.0, hi, 9.0]:
+        assert driver_voltage(v, w, R, keN, i_max, True) == min(max(v, lo), hi)
+        assert driver_voltage(v, w, R, keN, i_max, False) == v
+    # turning backwards the range moves down: [-6, 0]
+    assert driver_voltage(-8.0, -w, R, keN, i_max, True) == -keN * w - R * i_max
+    assert driver_voltage(1.0, -w, R, keN, i_max, True) == -keN * w + R * i_max
+
+
+# --------------------------------------------------------------------------------------
+# analysis/stats.py: the Wilcoxon p-value by enumeration, Holm's adjustment by hand
+# --------------------------------------------------------------------------------------
+
+
+def _wilcoxon_exact(d):
+    """Two-sided exact p of the signed-rank test (no ties, no zeros): the rank sum of
+    the positive differences over all 2^n sign patterns, equally likely under H0."""
+    n = len(d)
+    ranks = np.argsort(np.argsort(np.abs(d))) + 1
+    w = ranks[d > 0].sum()
+    signs = (np.arange(2**n)[:, None] >> np.arange(n)[None, :]) & 1
+    dist = signs @ np.arange(1, n + 1)
+    return min(1.0, 2 * min((dist <= w).mean(), (dist >= w).mean()))
+
+
+def test_paired_difference_p_value_means_and_dropped_pairs():
+    from omnirobot.analysis.stats import paired_difference
+
+    d = np.array([0.8, -0.3, 1.9, 0.45, -1.2, 2.6, 0.05, 1.1, -0.7, 3.3])
+    b = RNG.normal(size=d.size)
+    a = b + d
+    # NaN pairs are dropped, on either side
+    res = paired_difference(np.r_[a, np.nan, 1.0], np.r_[b, 2.0, np.nan], n_boot=500)
+    assert res.n == d.size
+    # exact p-values are ratios of small integers over 2^10: equal to a few ulp
+    assert res.p_value == pytest.approx(_wilcoxon_exact(d), rel=1e-12)
+    assert res.mean_diff == pytest.approx(d.mean(), rel=1e-14)
+    assert res.median_diff == pytest.approx(np.median(d), rel=1e-14)
+    assert res.mean_a == pytest.approx(a.mean(), rel=1e-14)
+    assert res.mean_b == pytest.approx(b.mean(), rel=1e-14)
+    assert res.ci_low < d.mean() < res.ci_high
+    one = paired_difference([1.0], [0.5], n_boot=100)  # one pair: no interval
+    assert one.n == 1 and one.ci_low is None and one.ci_high is None
+    same = paired_difference([1.0, 2.0, 3.0], [1.0, 2.0, 3.0], n_boot=100)
+    assert same.p_value == 1.0 and same.ci_low == same.ci_high == 0.0
+
+
+def test_holm_by_hand():
+    """p = (0.01, None, 0.04, 0.03, NaN, 0.5), m = 4: sorted 0.01, 0.03, 0.04, 0.5 ->
+    4 * 0.01, max(0.04, 3 * 0.03), max(0.09, 2 * 0.04), max(0.09, min(1, 0.5))."""
+    from omnirobot.analysis.stats import holm
+
+    got = holm([0.01, None, 0.04, 0.03, float("nan"), 0.5])
+    expected = [0.04, None, 0.09, 0.09, None, 0.5]
+    assert got[1] is None and got[4] is None
+    for g, e in zip(got, expected, strict=True):
+        if e is not None:
+            # one product per value: an ulp
+            assert g == pytest.approx(e, rel=1e-15)
+    # the running maximum carries 0.9 to the last; 2 x 0.55 is capped at 1
+    assert holm([0.2, 0.45, 0.6]) == [pytest.approx(0.6), pytest.approx(0.9), pytest.approx(0.9)]
+    assert holm([0.55, 0.7]) == [1.0, 1.0]
