@@ -528,3 +528,94 @@ def test_holm_by_hand():
     # the running maximum carries 0.9 to the last; 2 x 0.55 is capped at 1
     assert holm([0.2, 0.45, 0.6]) == [pytest.approx(0.6), pytest.approx(0.9), pytest.approx(0.9)]
     assert holm([0.55, 0.7]) == [1.0, 1.0]
+
+
+# --------------------------------------------------------------------------------------
+# control/asmc_rbf.py: one call of the law against conventions §4 and controllers.md §3
+# --------------------------------------------------------------------------------------
+
+
+def _one_adaptive_step(form, inputs, dead_zone, w_max=None, leakage=0.3):
+    """One call of asmc_rbf.law at a chosen state: axis 0 exactly on the dead zone's
+    edge (|S_0| = dead_zone: dead, since the zone is |S| <= dead_zone), axis 2 outside."""
+    import omnirobot as o
+    from omnirobot.control import asmc_rbf
+
+    light = o.RobotParams().scaled(M=-0.3, Iv=-0.3, c=-0.5)
+    centres = RNG.uniform(-1, 1, (3, 4, 6))
+    widths = RNG.uniform(1.5, 3.0, (3, 4))
+    gamma = np.array([3.0, 5.0, 7.0])
+    kinds = [inputs] * 3 if isinstance(inputs, str) else list(inputs)
+    if "state" not in kinds:
+        centres = centres[:, :, :5]
+    w0 = RNG.uniform(-0.15, 0.15, (3, 4))  # within any w_max below
+    ctrl = o.AdaptiveRBFSlidingModeController(
+        model=o.OmniRobot(light), form=form, n_units=4, centres=centres, widths=widths,
+        gamma=gamma, leakage=leakage, dead_zone=dead_zone, inputs=inputs, w0=w0,
+        prior="nominal", w_max=w_max, switching="tanh", boundary=0.2,
+    )  # fmt: skip
+    p, w = ctrl.law_params(), ctrl.law_work()
+    k = p.k
+    r, dr, ddr = RNG.normal(size=3), RNG.normal(size=3), RNG.normal(size=3)
+    dr[0] = 0.0  # so that dq_0 - dr_0 is dead_zone to the bit
+    q = r + np.array([0.0, 0.02, -0.03])
+    # S_0 = dead_zone exactly (e_0 = 0); phidot != 0, so that the a2 net learns
+    dq = dr + np.array([dead_zone, -0.4, 0.5])
+    f_nom = RNG.normal(size=3)
+    # the weights the law is handed: outside the box when projecting (the law clips)
+    z = RNG.uniform(-0.5, 0.5, 12) if w_max is not None else w0.ravel().copy()
+    a, s, zdot = np.full(3, np.nan), np.full(3, np.nan), np.full(12, np.nan)
+    asmc_rbf.law(0.0, q, dq, r, dr, ddr, f_nom, z, p, w, a, s, zdot)
+    # the expectation, from the docs' formulas
+    S = (dq - dr) + k * (q - r)
+    X = [np.r_[q[i] - r[i], dq[i] - dr[i], r[i], dr[i], ddr[i]] if kinds[i] == "tracking"
+         else np.r_[q, dq] for i in range(3)]  # fmt: skip
+    h = np.array([np.exp(-((X[i] - centres[i, :, : len(X[i])]) ** 2).sum(axis=1)
+                         / (2 * widths[i] ** 2)) for i in range(3)])  # fmt: skip
+    W = z.reshape(3, 4)  # after the law: clipped in place when projecting
+    Sd = np.where(np.abs(S) <= dead_zone, 0.0, S)
+    if form == "structured":
+        a_nom = np.array(o.OmniRobot(light).drift_coefficients())
+        ah = a_nom + (W * h).sum(axis=1)
+        fh = np.array([ah[0] * dq[0] - ah[1] * dq[2] * dq[1], ah[1] * dq[2] * dq[0] + ah[0] * dq[1],
+                       ah[2] * dq[2]])  # fmt: skip
+        xi = np.array([Sd[0] * dq[0] + Sd[1] * dq[1], dq[2] * (Sd[1] * dq[0] - Sd[0] * dq[1]),
+                       Sd[2] * dq[2]])  # fmt: skip
+    else:
+        fh = f_nom + (W * h).sum(axis=1)
+        xi = Sd
+    rate = gamma[:, None] * (h * xi[:, None] - leakage * W)
+    cmd = -(fh - ddr + k * (dq - dr) + p.eta * np.tanh(S / 0.2))
+    return S, s, zdot.reshape(3, 4), rate, a, cmd, W, z
+
+
+FORMS = [("structured", "tracking"), ("unstructured", ["state", "tracking", "state"])]
+
+
+@pytest.mark.parametrize("form, inputs", FORMS)
+def test_adaptive_law_one_call_update_dead_zone_edge_and_command(form, inputs):
+    S, s, zdot, rate, a, cmd, _, _ = _one_adaptive_step(form, inputs, dead_zone=0.05)
+    # S: one product and two sums per entry (sizes <= 3): a few ulp
+    np.testing.assert_allclose(s, S, rtol=0, atol=1e-14)
+    assert s[0] == 0.05  # on the edge of the dead zone: counted as inside
+    # h rebuilt with np.exp and summed in another order: a few ulp of |gamma h xi| <= 20
+    np.testing.assert_allclose(zdot, rate, rtol=0, atol=1e-12)
+    # the command: terms of size <= 60, a few ulp
+    np.testing.assert_allclose(a, cmd, rtol=0, atol=1e-12)
+    if form == "unstructured":  # net 0 learns from S_0 alone: only its leakage acts
+        assert np.all(zdot[0] == rate[0])
+
+
+def test_adaptive_law_projection_clips_the_weights_and_stops_outward_rates():
+    """With w_max the law first clips z into |w_ij| <= w_max_i (in place), then zeroes
+    the rates that point outward from a bound (controllers.md §7)."""
+    w_max = np.array([0.2, 0.3, 0.25])
+    _, _, zdot, rate, _, _, _, z = _one_adaptive_step("structured", "tracking", 0.0, w_max)
+    W = z.reshape(3, 4)
+    assert np.all(np.abs(W) <= w_max[:, None])
+    assert np.any(np.abs(W) == w_max[:, None])  # some weights were clipped onto a bound
+    outward = ((W >= w_max[:, None]) & (rate > 0)) | ((W <= -w_max[:, None]) & (rate < 0))
+    assert outward.any()
+    # rates from the clipped weights: zero where outward, the update law elsewhere
+    np.testing.assert_allclose(zdot[~outward], rate[~outward], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(zdot[outward], 0.0)
