@@ -15,7 +15,7 @@ import pytest
 from omnirobot.control import limits, sliding
 from omnirobot.control import super_twisting as st
 
-RNG = np.random.default_rng(15)
+RNG = np.random.default_rng(15)  # module-level draws only; each test has its own
 # S values on both sides of the boundary layers used below, and an exact zero
 S = np.array([-0.9, -0.05, -0.004, 0.0, 0.003, 0.04, 0.7])
 
@@ -51,7 +51,8 @@ def test_switching_part_is_minus_eta_times_sw_per_axis(kind):
 
 def test_smc_command_is_eq_14_in_acceleration_form():
     """a = -(f_hat - beta_d'' + k edot + eta sw(S)) with sat switching."""
-    dq, dr, ddr, f_hat = (RNG.normal(size=3) for _ in range(4))
+    rng = np.random.default_rng(100)  # its own draws: any test order
+    dq, dr, ddr, f_hat = (rng.normal(size=3) for _ in range(4))
     s = np.array([0.3, -0.01, 0.002])
     k, eta, phi = np.array([25.0, 30.0, 58.0]), np.array([20.0, 10.0, 5.0]), np.full(3, 0.05)
     a = np.full(3, np.nan)
@@ -104,10 +105,11 @@ def test_fit_scale_is_the_largest_lambda_that_fits(case):
 def test_saturates_and_pushes_further_are_their_definitions():
     """saturates: some |uc_j| > u_limit (strictly); pushes_further: some input with
     |uc_j| > u_limit and uc_j du_j > 0."""
+    rng = np.random.default_rng(101)  # its own draws: any test order
     u_limit = 12.0
     for _ in range(300):
-        uc = RNG.choice([-13.0, -12.0, -5.0, 0.0, 5.0, 12.0, 13.0], size=3)
-        du = RNG.choice([-1.0, 0.0, 1.0], size=3)
+        uc = rng.choice([-13.0, -12.0, -5.0, 0.0, 5.0, 12.0, 13.0], size=3)
+        du = rng.choice([-1.0, 0.0, 1.0], size=3)
         over = np.abs(uc) > u_limit
         assert limits.saturates(uc, u_limit) == bool(over.any())
         assert limits.pushes_further(uc, du, u_limit) == bool((over & (uc * du > 0)).any())
@@ -145,12 +147,13 @@ def test_post_fit_switching_scales_the_switching_part(case):
 def test_post_anti_windup_freezes_zdot_exactly_when_its_rule_says(rule):
     """freeze (1): zdot = 0 when some |uc_j| > u_limit; conditional (2): only when such
     an input moves further out (uc_j du_j > 0); otherwise zdot untouched."""
+    rng = np.random.default_rng(102)  # its own draws: any test order
     seen = set()
     for _ in range(200):
-        uc0 = RNG.choice([-14.0, -3.0, 0.5, 11.0, 13.0], size=3)
-        du = RNG.choice([-2.0, 0.0, 2.0], size=3)
+        uc0 = rng.choice([-14.0, -3.0, 0.5, 11.0, 13.0], size=3)
+        du = rng.choice([-2.0, 0.0, 2.0], size=3)
         p, w = _hook(False, rule, uc0, np.zeros(3), np.zeros(3), du)
-        uc, zdot = uc0.copy(), RNG.normal(size=5)
+        uc, zdot = uc0.copy(), rng.normal(size=5)
         z0 = zdot.copy()
         limits.post(None, np.zeros(3), None, None, p, w, zdot, uc)
         over = np.abs(uc0) > p.u_limit
@@ -171,7 +174,8 @@ def test_super_twisting_law_and_its_hook_rows(rows):
     """a = beta_d'' - f_hat - k edot - k1 |S|^(1/2) sign(S) + v, v' = -k2 sign(S); row 0
     of a_aux the switching part -k1 |S|^(1/2) sign(S), row 1 the rate of a through v.
     One axis has S = 0 exactly, where sign(S) = 0 (not a division by it)."""
-    q, dq, r, dr, ddr, f_nom = (RNG.normal(size=3) for _ in range(6))
+    rng = np.random.default_rng(103)  # its own draws: any test order
+    q, dq, r, dr, ddr, f_nom = (rng.normal(size=3) for _ in range(6))
     # the third axis exactly on its surface, S = 0: sign(S) = 0 must zero both terms
     r[2], dr[2] = q[2], dq[2]
     z = np.array([0.4, -0.2, 0.1])
@@ -434,6 +438,7 @@ def _B_w(phi, b1, b2):
 
 
 def test_omni_coefficients_drift_input_and_solve_are_eq_1():
+    rng = np.random.default_rng(104)  # its own draws: any test order
     from omnirobot.plant import omni
 
     # parameters unlike the paper's, so that no factor is 1 by chance
@@ -446,16 +451,16 @@ def test_omni_coefficients_drift_input_and_solve_are_eq_1():
                                rtol=1e-14, atol=0)  # fmt: skip
     a1, a2, a3, b1, b2 = expected
     for _ in range(20):
-        phi = RNG.uniform(-4, 4)
-        qd = RNG.normal(size=3)
-        u = RNG.normal(size=3) * 5
+        phi = rng.uniform(-4, 4)
+        qd = rng.normal(size=3)
+        u = rng.normal(size=3) * 5
         A = np.array([[a1, -a2 * qd[2], 0.0], [a2 * qd[2], a1, 0.0], [0.0, 0.0, a3]])
         # sums of three products of size <= 1e3: a few ulp of 1e3
         np.testing.assert_allclose(omni.omni_drift(*qd, a1, a2, a3), A @ qd, rtol=0, atol=1e-12)
         acc = A @ qd + _B_w(phi, b1, b2) @ u
         np.testing.assert_allclose(omni.omni_accel(phi, *qd, *u, a1, a2, a3, b1, b2), acc,
                                    rtol=0, atol=1e-10)  # fmt: skip
-        v = RNG.normal(size=3) * 10
+        v = rng.normal(size=3) * 10
         np.testing.assert_allclose(omni.omni_input_solve(phi, *v, b1, b2),
                                    np.linalg.solve(_B_w(phi, b1, b2), v), rtol=0,
                                    atol=1e-12)  # fmt: skip
@@ -492,10 +497,11 @@ def _wilcoxon_exact(d):
 
 
 def test_paired_difference_p_value_means_and_dropped_pairs():
+    rng = np.random.default_rng(105)  # its own draws: any test order
     from omnirobot.analysis.stats import paired_difference
 
     d = np.array([0.8, -0.3, 1.9, 0.45, -1.2, 2.6, 0.05, 1.1, -0.7, 3.3])
-    b = RNG.normal(size=d.size)
+    b = rng.normal(size=d.size)
     a = b + d
     # NaN pairs are dropped, on either side
     res = paired_difference(np.r_[a, np.nan, 1.0], np.r_[b, 2.0, np.nan], n_boot=500)
@@ -538,17 +544,18 @@ def test_holm_by_hand():
 def _one_adaptive_step(form, inputs, dead_zone, w_max=None, leakage=0.3):
     """One call of asmc_rbf.law at a chosen state: axis 0 exactly on the dead zone's
     edge (|S_0| = dead_zone: dead, since the zone is |S| <= dead_zone), axis 2 outside."""
+    rng = np.random.default_rng(106)  # its own draws: any test order
     import omnirobot as o
     from omnirobot.control import asmc_rbf
 
     light = o.RobotParams().scaled(M=-0.3, Iv=-0.3, c=-0.5)
-    centres = RNG.uniform(-1, 1, (3, 4, 6))
-    widths = RNG.uniform(1.5, 3.0, (3, 4))
+    centres = rng.uniform(-1, 1, (3, 4, 6))
+    widths = rng.uniform(1.5, 3.0, (3, 4))
     gamma = np.array([3.0, 5.0, 7.0])
     kinds = [inputs] * 3 if isinstance(inputs, str) else list(inputs)
     if "state" not in kinds:
         centres = centres[:, :, :5]
-    w0 = RNG.uniform(-0.15, 0.15, (3, 4))  # within any w_max below
+    w0 = rng.uniform(-0.15, 0.15, (3, 4))  # within any w_max below
     ctrl = o.AdaptiveRBFSlidingModeController(
         model=o.OmniRobot(light), form=form, n_units=4, centres=centres, widths=widths,
         gamma=gamma, leakage=leakage, dead_zone=dead_zone, inputs=inputs, w0=w0,
@@ -556,14 +563,16 @@ def _one_adaptive_step(form, inputs, dead_zone, w_max=None, leakage=0.3):
     )  # fmt: skip
     p, w = ctrl.law_params(), ctrl.law_work()
     k = p.k
-    r, dr, ddr = RNG.normal(size=3), RNG.normal(size=3), RNG.normal(size=3)
+    r, dr, ddr = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
     dr[0] = 0.0  # so that dq_0 - dr_0 is dead_zone to the bit
     q = r + np.array([0.0, 0.02, -0.03])
     # S_0 = dead_zone exactly (e_0 = 0); phidot != 0, so that the a2 net learns
     dq = dr + np.array([dead_zone, -0.4, 0.5])
-    f_nom = RNG.normal(size=3)
+    f_nom = rng.normal(size=3)
     # the weights the law is handed: outside the box when projecting (the law clips)
-    z = RNG.uniform(-0.5, 0.5, 12) if w_max is not None else w0.ravel().copy()
+    # (beyond both bounds in every net, so that with leakage 0 the rates of half of them,
+    # sign(h xi_i) = sign(xi_i), point outward)
+    z = np.tile([0.5, -0.5], 6) if w_max is not None else w0.ravel().copy()
     a, s, zdot = np.full(3, np.nan), np.full(3, np.nan), np.full(12, np.nan)
     asmc_rbf.law(0.0, q, dq, r, dr, ddr, f_nom, z, p, w, a, s, zdot)
     # the expectation, from the docs' formulas
@@ -610,12 +619,15 @@ def test_adaptive_law_projection_clips_the_weights_and_stops_outward_rates():
     """With w_max the law first clips z into |w_ij| <= w_max_i (in place), then zeroes
     the rates that point outward from a bound (controllers.md §7)."""
     w_max = np.array([0.2, 0.3, 0.25])
-    _, _, zdot, rate, _, _, _, z = _one_adaptive_step("structured", "tracking", 0.0, w_max)
+    _, _, zdot, rate, _, _, _, z = _one_adaptive_step("structured", "tracking", 0.0, w_max,
+                                                      leakage=0.0)  # fmt: skip
     W = z.reshape(3, 4)
     assert np.all(np.abs(W) <= w_max[:, None])
-    assert np.any(np.abs(W) == w_max[:, None])  # some weights were clipped onto a bound
+    np.testing.assert_array_equal(np.abs(W), np.repeat(w_max[:, None], 4, axis=1))  # clipped
     outward = ((W >= w_max[:, None]) & (rate > 0)) | ((W <= -w_max[:, None]) & (rate < 0))
-    assert outward.any()
+    # two of the four weights of each net whose xi_i != 0 (nets a1 and a3; the a2 net's xi
+    # is 0 here, S_x = xdot = 0)
+    assert outward.sum() == 4
     # rates from the clipped weights: zero where outward, the update law elsewhere
     np.testing.assert_allclose(zdot[~outward], rate[~outward], rtol=0, atol=1e-12)
     np.testing.assert_array_equal(zdot[outward], 0.0)

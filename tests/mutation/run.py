@@ -255,7 +255,7 @@ def command(mod: dict, tree: Path) -> str:
     )
 
 
-def baseline(mod: dict, tree: Path) -> None:
+def baseline(mod: dict, tree: Path) -> float:
     """The subset must pass on the unmutated code (else every mutant looks killed)."""
     t0 = time.monotonic()
     outcome, output = run_tests(command(mod, tree), 10 * mod.get("timeout", 60))
@@ -269,17 +269,31 @@ def run(mods: list[dict], sessions: dict[str, Path], checks: set[str], jobs: int
     for i in range(jobs):
         trees.put(make_tree(i))
     tasks = []
+    todo = {}
     for mod in mods:
         with use_db(str(sessions[mod["name"]]), WorkDB.Mode.open) as db:
-            pending = list(db.pending_work_items)
+            todo[mod["name"]] = list(db.pending_work_items)
+
+    def check(mod):
+        tree = trees.get()
+        try:
+            return baseline(mod, tree)
+        finally:
+            trees.put(tree)
+
+    due = [m for m in mods if todo[m["name"]] and m["name"] in checks]
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        took = dict(zip([m["name"] for m in due], pool.map(check, due), strict=True))
+    for mod in mods:
+        pending = todo[mod["name"]]
         if not pending:
             continue
-        took = ""
-        if mod["name"] in checks:
-            tree = trees.get()
-            took = f" (its tests pass unmutated in {baseline(mod, tree):.1f} s)"
-            trees.put(tree)
-        print(f"{mod['name']}: {len(pending)} mutants to run{took}", flush=True)
+        note = (
+            f" (its tests pass unmutated in {took[mod['name']]:.1f} s)"
+            if mod["name"] in took
+            else ""
+        )
+        print(f"{mod['name']}: {len(pending)} mutants to run{note}", flush=True)
         tasks += [(mod, item) for item in pending]
     if not tasks:
         return
