@@ -88,6 +88,8 @@ CASES = {
     "eq-saturates": ([16.0, 1.0, 0.0], [2.0, 0.0, 0.0], 12.0),
     # the switching part pulls the saturated equivalent part back: no constraint
     "pulls-back": ([13.0, 1.0, 0.0], [-2.0, 0.5, 0.0], 12.0),
+    # an input without switching part before the one that needs the scale
+    "zero-first": ([1.0, 14.0, -2.0], [0.0, 4.0, -1.0], 12.0),
 }
 
 
@@ -541,14 +543,20 @@ def test_holm_by_hand():
 # --------------------------------------------------------------------------------------
 
 
-def _one_adaptive_step(form, inputs, dead_zone, w_max=None, leakage=0.3):
+def _one_adaptive_step(form, inputs, dead_zone, w_max=None, leakage=0.3, tau_c=0.0, hook=None):
     """One call of asmc_rbf.law at a chosen state: axis 0 exactly on the dead zone's
     edge (|S_0| = dead_zone: dead, since the zone is |S| <= dead_zone), axis 2 outside."""
     rng = np.random.default_rng(106)  # its own draws: any test order
     import omnirobot as o
     from omnirobot.control import asmc_rbf
 
-    light = o.RobotParams().scaled(M=-0.3, Iv=-0.3, c=-0.5)
+    light = o.RobotParams(tau_c=tau_c).scaled(M=-0.3, Iv=-0.3, c=-0.5)
+    # the hook's rows (control/limits.py): none, the switching part, and the rate of a
+    limits_opts = {
+        None: {},
+        "fit": dict(u_limit=12.0, fit_switching=True),
+        "conditional": dict(u_limit=12.0, fit_switching=True, antiwindup="conditional"),
+    }[hook]
     centres = rng.uniform(-1, 1, (3, 4, 6))
     widths = rng.uniform(1.5, 3.0, (3, 4))
     gamma = np.array([3.0, 5.0, 7.0])
@@ -559,7 +567,7 @@ def _one_adaptive_step(form, inputs, dead_zone, w_max=None, leakage=0.3):
     ctrl = o.AdaptiveRBFSlidingModeController(
         model=o.OmniRobot(light), form=form, n_units=4, centres=centres, widths=widths,
         gamma=gamma, leakage=leakage, dead_zone=dead_zone, inputs=inputs, w0=w0,
-        prior="nominal", w_max=w_max, switching="tanh", boundary=0.2,
+        prior="nominal", w_max=w_max, switching="tanh", boundary=0.2, **limits_opts,
     )  # fmt: skip
     p, w = ctrl.law_params(), ctrl.law_work()
     k = p.k
@@ -583,11 +591,16 @@ def _one_adaptive_step(form, inputs, dead_zone, w_max=None, leakage=0.3):
                          / (2 * widths[i] ** 2)) for i in range(3)])  # fmt: skip
     W = z.reshape(3, 4)  # after the law: clipped in place when projecting
     Sd = np.where(np.abs(S) <= dead_zone, 0.0, S)
+
+    def A_qdot(c):  # A_w(phidot) qdot with coefficients c (conventions §1)
+        return np.array([c[0] * dq[0] - c[1] * dq[2] * dq[1], c[1] * dq[2] * dq[0] + c[0] * dq[1],
+                         c[2] * dq[2]])  # fmt: skip
+
     if form == "structured":
         a_nom = np.array(o.OmniRobot(light).drift_coefficients())
-        ah = a_nom + (W * h).sum(axis=1)
-        fh = np.array([ah[0] * dq[0] - ah[1] * dq[2] * dq[1], ah[1] * dq[2] * dq[0] + ah[0] * dq[1],
-                       ah[2] * dq[2]])  # fmt: skip
+        fh = A_qdot(a_nom + (W * h).sum(axis=1))
+        if tau_c:  # the known rest of the nominal drift (controllers.md §3.2)
+            fh = fh + (f_nom - A_qdot(a_nom))
         xi = np.array([Sd[0] * dq[0] + Sd[1] * dq[1], dq[2] * (Sd[1] * dq[0] - Sd[0] * dq[1]),
                        Sd[2] * dq[2]])  # fmt: skip
     else:
@@ -595,15 +608,28 @@ def _one_adaptive_step(form, inputs, dead_zone, w_max=None, leakage=0.3):
         xi = Sd
     rate = gamma[:, None] * (h * xi[:, None] - leakage * W)
     cmd = -(fh - ddr + k * (dq - dr) + p.eta * np.tanh(S / 0.2))
+    rows = w.a_aux.shape[0]
+    if rows > 0:  # row 0: the switching part -eta sw(S)
+        np.testing.assert_allclose(w.a_aux[0], -p.eta * np.tanh(S / 0.2), rtol=0, atol=1e-13)
+    if rows > 1:  # row 1: da = (d a / d w) zdot, a = -(f_hat - ...) linear in the weights
+        dw = (zdot.reshape(3, 4) * h).sum(axis=1)
+        da = -A_qdot(dw) if form == "structured" else -dw
+        np.testing.assert_allclose(w.a_aux[1], da, rtol=0, atol=1e-12)
     return S, s, zdot.reshape(3, 4), rate, a, cmd, W, z
 
 
 FORMS = [("structured", "tracking"), ("unstructured", ["state", "tracking", "state"])]
 
 
+@pytest.mark.parametrize("hook", [None, "fit", "conditional"])
+@pytest.mark.parametrize("tau_c", [0.0, 0.02])
 @pytest.mark.parametrize("form, inputs", FORMS)
-def test_adaptive_law_one_call_update_dead_zone_edge_and_command(form, inputs):
-    S, s, zdot, rate, a, cmd, _, _ = _one_adaptive_step(form, inputs, dead_zone=0.05)
+def test_adaptive_law_one_call_update_dead_zone_edge_and_command(form, inputs, tau_c, hook):
+    """The update law, the dead zone's edge, the estimate (with a nominal Coulomb
+    friction: its rest added, structured form) and the hook's rows (none, the switching
+    part, and the rate of the command through the weights)."""
+    S, s, zdot, rate, a, cmd, _, _ = _one_adaptive_step(form, inputs, 0.05, tau_c=tau_c,
+                                                        hook=hook)  # fmt: skip
     # S: one product and two sums per entry (sizes <= 3): a few ulp
     np.testing.assert_allclose(s, S, rtol=0, atol=1e-14)
     assert s[0] == 0.05  # on the edge of the dead zone: counted as inside
