@@ -657,3 +657,24 @@ def test_adaptive_law_projection_clips_the_weights_and_stops_outward_rates():
     # rates from the clipped weights: zero where outward, the update law elsewhere
     np.testing.assert_allclose(zdot[~outward], rate[~outward], rtol=0, atol=1e-12)
     np.testing.assert_array_equal(zdot[outward], 0.0)
+
+
+def test_metric_options_ranges_and_a_zero_error():
+    """band > 0, ss_fraction in [0, 1] (both ends allowed; 0: the last sample alone);
+    a zero error has rmse 0 (not NaN)."""
+    from omnirobot.analysis import metrics as mt
+
+    t = np.linspace(0.0, 2.0, 21)
+    r = np.sin(t)
+    y = r + 0.01 * t
+    with pytest.raises(ValueError, match="band"):
+        mt.tracking_indicators(t, y, r, band=0.0)
+    for bad in (-1e-9, 1.0 + 1e-9):
+        with pytest.raises(ValueError, match="ss_fraction"):
+            mt.tracking_indicators(t, y, r, ss_fraction=bad)
+    last = mt.tracking_indicators(t, y, r, ss_fraction=0.0)["e_ss"]
+    assert last == pytest.approx(0.01 * t[-1], rel=1e-12)
+    every = mt.tracking_indicators(t, y, r, ss_fraction=1.0)["e_ss"]
+    assert every == pytest.approx(np.mean(0.01 * t), rel=1e-12)
+    zero = mt.error_integrals(t, np.zeros_like(t))
+    assert zero["rmse"] == 0.0 and zero["ise"] == 0.0 and zero["max_abs_error"] == 0.0
