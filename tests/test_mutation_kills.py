@@ -253,6 +253,7 @@ def test_reaching_time_is_the_first_sample_at_or_past_zero():
     assert mt.reaching_time(t, [0.0, 1, 2, 3, 4, 5, 6, 7]) == t[0]  # starts on S = 0
     assert mt.reaching_time(t, [3.0, 2, 1, 0.5, -0.1, 1, 2, 3]) == t[4]  # sign change
     assert mt.reaching_time(t, [-3.0, -2, -1, 0.0, -1, 1, 2, 3]) == t[3]  # exact zero
+    assert mt.reaching_time(t, [-1.0, -0.5, 0.5, 1, 1, 1, 1, 1]) == t[2]  # from S(0) = -1
     assert mt.reaching_time(t, [2.0, np.nan, 1, 0.5, 0.2, 0.1, 0.1, 0.1]) is None
     assert mt.reaching_time(t, [np.nan, -1, 0, 1, 1, 1, 1, 1]) is None
 
@@ -543,7 +544,8 @@ def test_holm_by_hand():
 # --------------------------------------------------------------------------------------
 
 
-def _one_adaptive_step(form, inputs, dead_zone, w_max=None, leakage=0.3, tau_c=0.0, hook=None):
+def _one_adaptive_step(form, inputs, dead_zone, w_max=None, leakage=0.3, tau_c=0.0, hook=None,
+                       prior="nominal"):  # fmt: skip
     """One call of asmc_rbf.law at a chosen state: axis 0 exactly on the dead zone's
     edge (|S_0| = dead_zone: dead, since the zone is |S| <= dead_zone), axis 2 outside."""
     rng = np.random.default_rng(106)  # its own draws: any test order
@@ -567,7 +569,7 @@ def _one_adaptive_step(form, inputs, dead_zone, w_max=None, leakage=0.3, tau_c=0
     ctrl = o.AdaptiveRBFSlidingModeController(
         model=o.OmniRobot(light), form=form, n_units=4, centres=centres, widths=widths,
         gamma=gamma, leakage=leakage, dead_zone=dead_zone, inputs=inputs, w0=w0,
-        prior="nominal", w_max=w_max, switching="tanh", boundary=0.2, **limits_opts,
+        prior=prior, w_max=w_max, switching="tanh", boundary=0.2, **limits_opts,
     )  # fmt: skip
     p, w = ctrl.law_params(), ctrl.law_work()
     k = p.k
@@ -598,13 +600,13 @@ def _one_adaptive_step(form, inputs, dead_zone, w_max=None, leakage=0.3, tau_c=0
 
     if form == "structured":
         a_nom = np.array(o.OmniRobot(light).drift_coefficients())
-        fh = A_qdot(a_nom + (W * h).sum(axis=1))
+        fh = A_qdot((a_nom if prior == "nominal" else 0.0) + (W * h).sum(axis=1))
         if tau_c:  # the known rest of the nominal drift (controllers.md §3.2)
             fh = fh + (f_nom - A_qdot(a_nom))
         xi = np.array([Sd[0] * dq[0] + Sd[1] * dq[1], dq[2] * (Sd[1] * dq[0] - Sd[0] * dq[1]),
                        Sd[2] * dq[2]])  # fmt: skip
     else:
-        fh = f_nom + (W * h).sum(axis=1)
+        fh = (f_nom if prior == "nominal" else 0.0) + (W * h).sum(axis=1)
         xi = Sd
     rate = gamma[:, None] * (h * xi[:, None] - leakage * W)
     cmd = -(fh - ddr + k * (dq - dr) + p.eta * np.tanh(S / 0.2))
@@ -678,3 +680,13 @@ def test_metric_options_ranges_and_a_zero_error():
     assert every == pytest.approx(np.mean(0.01 * t), rel=1e-12)
     zero = mt.error_integrals(t, np.zeros_like(t))
     assert zero["rmse"] == 0.0 and zero["ise"] == 0.0 and zero["max_abs_error"] == 0.0
+
+
+@pytest.mark.parametrize("form, inputs", FORMS)
+def test_adaptive_law_with_zero_prior_estimates_with_the_nets_alone(form, inputs):
+    """prior = "zero" (the paper): a_hat = w^T h (structured), f_hat = w^T h
+    (unstructured), no nominal value added."""
+    S, s, zdot, rate, a, cmd, _, _ = _one_adaptive_step(form, inputs, 0.05, prior="zero")
+    # as in the test above: a few ulp
+    np.testing.assert_allclose(zdot, rate, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a, cmd, rtol=0, atol=1e-12)
