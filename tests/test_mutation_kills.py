@@ -316,6 +316,12 @@ def test_tracking_indicators_edge_cases():
     mid = r.copy()
     mid[4] += 0.1
     assert mt.tracking_indicators(t, mid, r)["t_ss"] == t[5]
+    late2 = r.copy()
+    late2[-2] += 0.1  # the last sample alone is inside: settled there
+    assert mt.tracking_indicators(t, late2, r)["t_ss"] == t[-1]
+    # an amplitude exactly at the floor (1e-9) is above it: POT is given
+    at_floor = mt.tracking_indicators(t, 2e-9 * (t > 0.5), 2e-9 * (t > 0.5))
+    assert at_floor["amplitude"] == 1e-9 and at_floor["POT"] == 0.0
     # a run that covers part of the reference: the full amplitude scales POT
     part = mt.tracking_indicators(t, r + 0.01, r, full_amplitude=4.0 * A)
     assert part["amplitude"] == 4.0 * A
@@ -358,6 +364,9 @@ def test_params_index_counts_the_changes_in_force():
         expected = np.searchsorted(change_t, tk + 1e-9 * dt, side="right")
         assert loop.params_index(change_t, tk, dt) == expected, tk
     assert loop.params_index(np.empty(0), 2.0, dt) == 0
+    # a change exactly at t_k + 1e-9 Ts is in force (<=, not <)
+    tk = 0.75
+    assert loop.params_index(np.array([tk + 1e-9 * dt]), tk, dt) == 1
 
 
 def _rk4_reference(f, t0, y0, h, steps):
@@ -690,3 +699,60 @@ def test_adaptive_law_with_zero_prior_estimates_with_the_nets_alone(form, inputs
     # as in the test above: a few ulp
     np.testing.assert_allclose(zdot, rate, rtol=0, atol=1e-12)
     np.testing.assert_allclose(a, cmd, rtol=0, atol=1e-12)
+
+
+def test_e_ss_window_starts_at_its_bound_with_the_slack_of_the_duration():
+    """The window is t >= t_end - ss_fraction D - 1e-9 D (D the duration): a sample
+    exactly at that bound and one 5e-10 D inside the slack are both in it."""
+    from omnirobot.analysis import metrics as mt
+
+    D = 10.0
+    bound = D - 0.1 * D - 1e-9 * D
+    t = np.array([0.0, 5.0, bound, 9.0 - 5e-9, 9.5, D])
+    r = np.zeros_like(t)
+    y = np.array([0.0, 0.0, 1.0, 2.0, 0.0, 0.0])  # errors only at the two edge samples
+    e_ss = mt.tracking_indicators(t, y, r, ss_fraction=0.1)["e_ss"]
+    assert e_ss == pytest.approx((1.0 + 2.0) / 4, rel=1e-15)  # 4 samples, both edges in
+
+
+def test_control_step_solves_the_hook_rows_and_calls_the_hook(monkeypatch):
+    """Step 3 (conventions §3): f_hat, the law, uc = G_hat^-1 a, then every row of
+    lw.a_aux solved into lw.u_aux and the post hook, in that order."""
+    from omnirobot.sim import loop
+
+    calls = []
+    G = np.array([[2.0, 0.0, 1.0], [0.0, 4.0, 0.0], [1.0, 0.0, 3.0]])
+
+    def drift(q, dq, p, out):
+        calls.append("drift")
+        out[:] = -dq
+
+    def law(t, q, dq, r, dr, ddr, fn, z, lp, lw, a, s, zdot):
+        calls.append("law")
+        a[:] = fn + 1.0
+        lw.a_aux[0] = [1.0, 2.0, 3.0]
+        lw.a_aux[1] = [-1.0, 0.5, 0.0]
+
+    def solve(q, a, nom, u):
+        u[:] = np.linalg.solve(G, a)
+
+    def post(q, a, s, z, lp, lw, zdot, uc):
+        calls.append("post")
+        np.testing.assert_allclose(lw.u_aux, np.linalg.solve(G, lw.a_aux.T).T, rtol=1e-15)
+        uc *= 0.5
+
+    for name, value in dict(_drift=drift, _law=law, _solve=solve, _post=post,
+                            _USES_DRIFT=True, _USES_POST=True).items():  # fmt: skip
+        monkeypatch.setattr(loop, name, value)
+    lw = SimpleNamespace(a_aux=np.zeros((2, 3)), u_aux=np.full((2, 3), np.nan))
+    dq = np.array([0.3, -0.2, 0.1])
+    fn, a, uc = np.zeros(3), np.zeros(3), np.zeros(3)
+    z = s = zdot = np.zeros(3)
+    loop.control_step(0.0, dq, dq, dq, dq, dq, z, None, None, lw, fn, a, s, zdot, uc)
+    assert calls == ["drift", "law", "post"]
+    np.testing.assert_allclose(uc, 0.5 * np.linalg.solve(G, 1.0 - dq), rtol=1e-15)
+    monkeypatch.setattr(loop, "_USES_POST", False)  # without a hook: no rows, no call
+    calls.clear()
+    lw.u_aux[:] = np.nan
+    loop.control_step(0.0, dq, dq, dq, dq, dq, z, None, None, lw, fn, a, s, zdot, uc)
+    assert calls == ["drift", "law"] and np.isnan(lw.u_aux).all()
