@@ -32,6 +32,7 @@ def test_the_docs_have_generated_tables():
         "tuning_tables.py",
         "mujoco_tables.py",
         "limits_study_table.py",
+        "mujoco_paper_table.py",
     }
     # the Python snippets of controllers.md §5 and §7: scripts whose code the page shows
     shown = {c.path for c in tables.codes() if c.page.name == "controllers.md"}
