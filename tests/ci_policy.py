@@ -8,9 +8,17 @@ summary names every skipped test with its reason.  Locally a skip stays a skip
 
 from __future__ import annotations
 
+import importlib.util
 import os
 
 import pytest
+
+#: optuna (the test extra) runs the tunings and calibrations; the tests of definitions,
+#: files and bad input run without it (docs/testing.md §3)
+needs_optuna = pytest.mark.skipif(
+    importlib.util.find_spec("optuna") is None,
+    reason="optuna not installed (pip install -e '.[test]')",
+)
 
 _SKIPPED: list[tuple[str, str]] = []
 

@@ -28,13 +28,20 @@ from pathlib import Path
 SRC = Path(__file__).resolve().parents[1] / "src"
 
 
-def cli(*args: str, cwd: Path | None = None, env: dict | None = None, timeout: float = 300):
-    """``python -m omnirobot.cli ARGS`` with this checkout's ``src`` on the path."""
+def _process_env(env: dict | None) -> dict:
+    """This process's environment with this checkout's ``src`` first on ``PYTHONPATH``,
+    then ``env`` over it (for a new interpreter)."""
     full_env = dict(os.environ)
     full_env["PYTHONPATH"] = os.pathsep.join(
         [str(SRC)] + ([full_env["PYTHONPATH"]] if full_env.get("PYTHONPATH") else [])
     )
     full_env.update(env or {})
+    return full_env
+
+
+def cli(*args: str, cwd: Path | None = None, env: dict | None = None, timeout: float = 300):
+    """``python -m omnirobot.cli ARGS`` with this checkout's ``src`` on the path."""
+    full_env = _process_env(env)
     return subprocess.run(
         [sys.executable, "-m", "omnirobot.cli", *args],
         capture_output=True,
@@ -127,11 +134,7 @@ class CliSession:
     _MARK = "\x1e@@omnirobot-session@@"
 
     def __init__(self, env: dict | None = None, timeout: float = 600) -> None:
-        full_env = dict(os.environ)
-        full_env["PYTHONPATH"] = os.pathsep.join(
-            [str(SRC)] + ([full_env["PYTHONPATH"]] if full_env.get("PYTHONPATH") else [])
-        )
-        full_env.update(env or {})
+        full_env = _process_env(env)
         self.timeout = timeout
         self.proc = subprocess.Popen(
             [sys.executable, "-c", _SESSION_LOOP, str(Path(__file__).parent), self._MARK],

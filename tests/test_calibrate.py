@@ -6,13 +6,13 @@ Tiny budgets: one table (circle), runs of 2 s, a trial two runs (SMC, GD-ASMC-RB
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+from ci_policy import needs_optuna
 from cli_process import cli, cli_in
 
 from omnirobot.errors import ConfigError
@@ -26,13 +26,6 @@ from omnirobot.experiments.calibrate import (
 )
 from omnirobot.experiments.config import validate_config
 from omnirobot.experiments.study import open_backend
-
-#: optuna (the test extra) runs the tunings and calibrations; the tests of definitions,
-#: files and bad input run without it (docs/testing.md §3)
-needs_optuna = pytest.mark.skipif(
-    importlib.util.find_spec("optuna") is None,
-    reason="optuna not installed (pip install -e '.[test]')",
-)
 
 try:  # Python >= 3.11
     import tomllib

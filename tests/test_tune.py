@@ -6,7 +6,6 @@ Tiny budgets: every run here is 1-3 s of simulated time, a trial one or two runs
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import math
 import shutil
@@ -14,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ci_policy import needs_optuna
 from cli_process import cli, cli_in
 
 from omnirobot.errors import ConfigError
@@ -25,13 +25,6 @@ from omnirobot.experiments.tune import (
     parse_tuning,
     run_tuning,
     shipped_tunings,
-)
-
-#: optuna (the test extra) runs the tunings and calibrations; the tests of definitions,
-#: files and bad input run without it (docs/testing.md §3)
-needs_optuna = pytest.mark.skipif(
-    importlib.util.find_spec("optuna") is None,
-    reason="optuna not installed (pip install -e '.[test]')",
 )
 
 try:  # Python >= 3.11
