@@ -241,14 +241,19 @@ def _runs(page) -> int:
     return int(found.group(1)) if found else 0
 
 
-def _wait_run(page, after: int, timeout: float = RUN_MS) -> str:
-    """Wait for the page's run number ``after + 1`` (or later); its status line."""
+def _wait_run(page, after: int, timeout: float = RUN_MS, says: str = "") -> str:
+    """Wait for the page's run number ``after + 1`` (or later) whose status line holds
+    ``says``; that status line.  The line is read once per poll: reading its number and
+    its text in two round trips to the browser could pair an old number with a newer
+    line (a run that finished in between would then be waited for again)."""
     deadline = time.monotonic() + timeout / 1000
     while time.monotonic() < deadline:
-        if _runs(page) > after:
-            return _status(page)
+        status = _status(page)
+        found = re.match(r"#(\d+) ", status)
+        if found and int(found.group(1)) > after and says in status:
+            return status
         page.wait_for_timeout(50)
-    raise AssertionError(f"no run after #{after}; status {_status(page)!r}")
+    raise AssertionError(f"no run after #{after} that says {says!r}; status {_status(page)!r}")
 
 
 @pytest.fixture(scope="module")
@@ -349,13 +354,13 @@ def test_bad_value_shows_the_cli_message_and_the_server_keeps_serving(page, serv
     page.wait_for_timeout(500)
     assert proc.poll() is None  # the server lives
     _set(page, "f-extra", "")
-    n = _runs(page)  # B ran meanwhile (its values are good): count from here
+    # B may run meanwhile (its values are good), and "not run: a value is refused" has
+    # no number: any numbered line that says A ran comes from the value set next, as A
+    # has been refused since the first value above
+    n = _runs(page)
     # a good value that differs from the run on show (which is not run again)
     _set(page, "f-A-controller-eta", "[19.0, 20.0, 20.0]")
-    deadline = time.monotonic() + RUN_MS / 1000
-    while "ran A" not in _wait_run(page, n) and time.monotonic() < deadline:
-        n = _runs(page)
-    assert "ran A" in _status(page)
+    _wait_run(page, n, says="ran A")
     assert page.locator(".error-A div").first.inner_text().strip() == ""
     n = _runs(page)
     _set(page, "f-A-controller-eta", "[20.0, 20.0, 20.0]")
@@ -398,8 +403,10 @@ def test_long_run_shows_progress_and_cancels(page):
     # the configuration of the run on show again: nothing runs, the plots stay
     assert "A: smc unchanged" in _wait_run(page, n + 1, FIRST_RUN_MS)
     n = _runs(page)
-    _set(page, "f-A-controller-eta", "[19.0, 20.0, 20.0]")
-    assert "ran A" in _wait_run(page, n, FIRST_RUN_MS)  # the new workers run
+    # a value no other test sets, so that it differs from the run on show whatever the
+    # test before left behind
+    _set(page, "f-A-controller-eta", "[18.0, 20.0, 20.0]")
+    _wait_run(page, n, FIRST_RUN_MS, says="ran A")  # the new workers run
     n = _runs(page)
     _set(page, "f-A-controller-eta", "[20.0, 20.0, 20.0]")
     _wait_run(page, n)
