@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import sys
@@ -539,3 +540,18 @@ def test_help_fits_80_columns():
         assert len(lines) > 5, name
         wide = [line for line in lines if len(line) > 80]
         assert wide == [], (name, wide[:3])
+
+        # the prose above the first section ("Arguments:", "Options:") is wrapped once,
+        # by the terminal: within a paragraph, no line is so short that the next line's
+        # first word would have fitted after it with room to spare.  The 70 leaves 8 of
+        # the 78 columns click fills as slack, so only a clearly ragged break fails
+        # (the docstring's own line breaks kept and broken again give a one-word line
+        # after a full one).
+        def section(line: str) -> bool:
+            return line.strip() in ("Arguments:", "Options:", "Commands:") or "─" in line
+
+        prose = [line.rstrip() for line in itertools.takewhile(lambda x: not section(x), lines)]
+        for line, after in itertools.pairwise(prose):
+            if line.strip() and after.strip() and not after.lstrip().startswith(("-", "*")):
+                room = len(line) + 1 + len(after.split()[0])
+                assert room > 70, (name, line, after)

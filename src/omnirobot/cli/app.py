@@ -50,6 +50,11 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # plain help (click's formatter): it wraps each paragraph to the terminal once,
+    # where Typer's Rich panels keep the docstring's line breaks and break them again
+    # on an 80-column terminal, and Rich markup swallows "[app]" of
+    # "pip install 'omnirobot[app]'" as a tag
+    rich_markup_mode=None,
 )
 
 AXIS_UNITS = dict(zip(AXES, POSE_UNITS, strict=True))

@@ -30,7 +30,6 @@ import csv
 import io
 import math
 import os
-import re
 import shutil
 import time
 import warnings
@@ -310,18 +309,11 @@ def _names(value: Any, key: str, allowed: Sequence[str]) -> list[str]:
 def _parse(
     data: dict[str, Any], source: str, folder: Path | None, printed: dict[str, Any]
 ) -> Calibration:
-    from omnirobot.experiments.experiment import NAME_PATTERN
+    from omnirobot.experiments.experiment import parse_name
     from omnirobot.experiments.study import _apply_items, _Ctx, _hash, _load_base, _validate
 
     _check_keys(data, _TOP_KEYS, "calibration", "a calibration file (top level)")
-    name = data.get("name")
-    if name is None:
-        raise ConfigError("name: required key is missing")
-    if not isinstance(name, str) or not re.fullmatch(NAME_PATTERN, name):
-        raise ConfigError(
-            "name: must be a folder-safe name: letters, digits and _ . + - "
-            f"(got {format_number(name)})"
-        )
+    name = parse_name(data)
     description = data.get("description", "")
     if not isinstance(description, str):
         raise ConfigError(f"description: must be a string (got {format_number(description)})")

@@ -126,6 +126,25 @@ NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$"
 _NAME_RULE = "a folder-safe name: letters, digits and _ . + - (not starting with one of those)"
 
 
+def parse_name(data: dict[str, Any]) -> str:
+    """The required top-level ``name`` of a study, tuning or calibration file.
+
+    Raises
+    ------
+    ConfigError
+        When it is missing or not a folder-safe name (:data:`NAME_PATTERN`).
+    """
+    name = data.get("name")
+    if name is None:
+        raise ConfigError("name: required key is missing")
+    if not isinstance(name, str) or not re.fullmatch(NAME_PATTERN, name):
+        raise ConfigError(
+            "name: must be a folder-safe name: letters, digits and _ . + - "
+            f"(got {format_number(name)})"
+        )
+    return name
+
+
 # ---------------------------------------------------------------------------
 # the experiment file (pydantic)
 # ---------------------------------------------------------------------------

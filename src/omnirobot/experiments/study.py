@@ -111,9 +111,9 @@ from omnirobot.experiments.config import (
     validate_config,
 )
 from omnirobot.experiments.experiment import (
-    NAME_PATTERN,
     find_shipped_or_file,
     local_timestamp,
+    parse_name,
     shipped_files,
 )
 from omnirobot.schema import AXES
@@ -909,14 +909,7 @@ def _parse(
     for k in data:
         if k not in _TOP_KEYS:
             raise ConfigError(f"{k}: unknown key; allowed at the top level: {', '.join(_TOP_KEYS)}")
-    name = data.get("name")
-    if name is None:
-        raise ConfigError("name: required key is missing")
-    if not isinstance(name, str) or not re.fullmatch(NAME_PATTERN, name):
-        raise ConfigError(
-            "name: must be a folder-safe name: letters, digits and _ . + - "
-            f"(got {format_number(name)})"
-        )
+    name = parse_name(data)
     description = data.get("description", "")
     _check_type(description, str, "description", "a string")
     design_seed = data.get("seed", 0)

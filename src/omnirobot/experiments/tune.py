@@ -412,18 +412,11 @@ def _design(data: dict[str, Any], where: str, seed: int) -> dict[str, Any]:
 
 
 def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Tuning:
-    from omnirobot.experiments.experiment import NAME_PATTERN
+    from omnirobot.experiments.experiment import parse_name
     from omnirobot.experiments.study import _validate
 
     _check_keys(data, _TOP_KEYS, "tuning", "a tuning file (top level)")
-    name = data.get("name")
-    if name is None:
-        raise ConfigError("name: required key is missing")
-    if not isinstance(name, str) or not re.fullmatch(NAME_PATTERN, name):
-        raise ConfigError(
-            "name: must be a folder-safe name: letters, digits and _ . + - "
-            f"(got {format_number(name)})"
-        )
+    name = parse_name(data)
     description = data.get("description", "")
     if not isinstance(description, str):
         raise ConfigError(f"description: must be a string (got {format_number(description)})")
