@@ -28,7 +28,7 @@ exactly (docs/metrics.md §7).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from typing import Any
 
 import numpy as np
@@ -566,6 +566,43 @@ def reaching_time(t: ArrayLike, s: ArrayLike) -> float | None:
 # ---------------------------------------------------------------------------
 
 
+#: the metrics of :func:`compute_metrics`, by the function that computes them together:
+#: per axis, then of the control input (``"control"``)
+METRIC_GROUPS: dict[str, tuple[str, ...]] = {
+    "tracking": ("amplitude", "POT", "t_ss", "e_ss", "note"),
+    "integrals": ("rmse", "iae", "ise", "itae", "max_abs_error"),
+    "transient": (
+        "transient_overshoot_pct",
+        "transient_settling_time",
+        "transient_rise_time",
+        "transient_peak_time",
+    ),
+    "reaching": ("reaching_time",),
+}
+CONTROL_METRIC_NAMES = ("energy", "chattering_index", "max_abs", "rms")
+
+
+def check_metric_names(only: Collection[str] | None) -> set[str]:
+    """The metrics ``only`` asks for (all when ``None``), as a set.
+
+    Raises
+    ------
+    ValueError
+        When a name is not one of :data:`METRIC_GROUPS` or :data:`CONTROL_METRIC_NAMES`.
+    """
+    known = {*CONTROL_METRIC_NAMES, *(m for g in METRIC_GROUPS.values() for m in g)}
+    if only is None:
+        return known
+    if isinstance(only, str):
+        raise ValueError(f"only: must be a collection of metric names, got {only!r}")
+    wanted = set(only)
+    if not wanted <= known:
+        raise ValueError(
+            f"only: unknown metric(s) {sorted(wanted - known)}; known: {sorted(known)}"
+        )
+    return wanted
+
+
 def compute_metrics(
     t: ArrayLike,
     q: ArrayLike,
@@ -576,6 +613,7 @@ def compute_metrics(
     band: float = 0.02,
     ss_fraction: float = 0.1,
     reference_amplitude: ArrayLike | None = None,
+    only: Collection[str] | None = None,
 ) -> dict[str, Any]:
     """All quality indicators of a run, per axis, as a JSON-ready dict.
 
@@ -602,6 +640,12 @@ def compute_metrics(
     reference_amplitude : array_like, shape (len(axes),), optional
         The reference's own amplitude per axis over its whole course (NaN: not
         known), for the coverage rule of :func:`tracking_indicators`.
+    only : collection of str, optional
+        Compute only these metrics (names as below, e.g. ``{"POT", "rmse"}``, as a
+        study that keeps a few does); default all.  A metric comes with the others of
+        its group (:data:`METRIC_GROUPS`: e.g. ``rmse`` with the other error
+        integrals, ``t_ss`` with its ``note``), each computed as without ``only``;
+        the metrics of the groups not asked for are left out of the dict.
 
     Returns
     -------
@@ -637,32 +681,43 @@ def compute_metrics(
         if full.shape != (k,):
             raise ValueError(f"reference_amplitude must have {k} entries, got {full.size}")
     uu = None if u is None else _as_matrix(u, n, "u")
+    wanted = check_metric_names(only)
+    groups = {g for g, names in METRIC_GROUPS.items() if wanted & set(names)}
 
     out: dict[str, Any] = {}
     for j, name in enumerate(axes):
         e = qq[:, j] - rr[:, j]
         row: dict[str, Any] = {}
-        for key, val in tracking_indicators(
-            tt, qq[:, j], rr[:, j], band=band, ss_fraction=ss_fraction, full_amplitude=full[j]
-        ).items():
-            row[key] = val if isinstance(val, str) else _json_float(val)
-        for key, val in error_integrals(tt, e).items():
-            row[key] = _json_float(val)
-        for key, val in error_transient(tt, e, settling_threshold=band).items():
-            row[f"transient_{key}"] = _json_float(val)
-        if sv is not None:
+        if "tracking" in groups:
+            for key, val in tracking_indicators(
+                tt, qq[:, j], rr[:, j], band=band, ss_fraction=ss_fraction,
+                full_amplitude=full[j],
+            ).items():  # fmt: skip
+                row[key] = val if isinstance(val, str) else _json_float(val)
+        if "integrals" in groups:
+            for key, val in error_integrals(tt, e).items():
+                row[key] = _json_float(val)
+        if "transient" in groups:
+            for key, val in error_transient(tt, e, settling_threshold=band).items():
+                row[f"transient_{key}"] = _json_float(val)
+        if sv is not None and "reaching" in groups:
             row["reaching_time"] = _json_float(reaching_time(tt, sv[:, j]))
         out[name] = row
 
-    if uu is not None:
-        duration = float(tt[-1] - tt[0])
-        sq = _trapezoid(uu * uu, tt)
-        out["control"] = {
-            "energy": _json_float(control_energy(tt, uu)),
-            "chattering_index": [_json_float(v) for v in chattering_index(tt, uu)],
-            "max_abs": [_json_float(v) for v in np.max(np.abs(uu), axis=0)],
-            "rms": [_json_float(math.sqrt(v / duration)) for v in np.atleast_1d(sq)],
-        }
+    control = wanted & set(CONTROL_METRIC_NAMES)
+    if uu is not None and control:
+        part: dict[str, Any] = {}
+        if "energy" in control:
+            part["energy"] = _json_float(control_energy(tt, uu))
+        if "chattering_index" in control:
+            part["chattering_index"] = [_json_float(v) for v in chattering_index(tt, uu)]
+        if "max_abs" in control:
+            part["max_abs"] = [_json_float(v) for v in np.max(np.abs(uu), axis=0)]
+        if "rms" in control:
+            duration = float(tt[-1] - tt[0])
+            sq = _trapezoid(uu * uu, tt)
+            part["rms"] = [_json_float(math.sqrt(v / duration)) for v in np.atleast_1d(sq)]
+        out["control"] = part
     return out
 
 

@@ -1125,6 +1125,17 @@ def _expand(
 # ---------------------------------------------------------------------------
 
 
+def _metric_names(keep: Sequence[str]) -> set[str]:
+    """The metrics of :func:`~omnirobot.analysis.metrics.compute_metrics` behind the
+    kept columns (``POT_x`` -> ``POT``, ``rms_u1`` -> ``rms``): a worker computes only
+    those (and the others of their groups)."""
+    names = set()
+    for col in keep:
+        m = re.fullmatch(r"(.+)_(x|y|phi)", col) or re.fullmatch(r"(.+)_u([123])", col)
+        names.add(m.group(1) if m else col)
+    return names
+
+
 def _row_metrics(metrics: dict[str, Any] | None, keep: Sequence[str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for col in keep:
@@ -1211,9 +1222,12 @@ def run_chunk(
     for keep_mode, idx in (("metrics", fast), ("full", full)):
         if not idx:
             continue
+        # a run whose time series is kept has all its metrics (the result's own); the
+        # others compute only the kept ones
         batch = simulate_batch(
-            [items[k][2] for k in idx], workers=workers, keep=keep_mode, progress=report
-        )
+            [items[k][2] for k in idx], workers=workers, keep=keep_mode, progress=report,
+            metrics=_metric_names(keep) if keep_mode == "metrics" else None,
+        )  # fmt: skip
         for k, br in zip(idx, batch.runs, strict=True):
             run = items[k][0]
             if br.lost:

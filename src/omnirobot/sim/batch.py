@@ -41,7 +41,7 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
@@ -282,7 +282,9 @@ def _validate(scn: Scenario, engine: str) -> str:
 # --------------------------------------------------------------------------------------
 
 
-def _run_one(index: int, scn: Scenario, engine: str, keep: str, refs) -> BatchRun:
+def _run_one(
+    index: int, scn: Scenario, engine: str, keep: str, refs, only: tuple[str, ...] | None = None
+) -> BatchRun:
     start = time.perf_counter()
     try:
         args = scn.simulate_kwargs()
@@ -291,7 +293,7 @@ def _run_one(index: int, scn: Scenario, engine: str, keep: str, refs) -> BatchRu
         # their own (as a single run does)
         result = _engine.run(**args, config=config, engine=engine,
                              ref_cache=refs if engine == "compiled" else None)  # fmt: skip
-        metrics = result.metrics() if keep == "metrics" else None
+        metrics = result.metrics(only=only) if keep == "metrics" else None
     except SimulationDiverged as exc:
         return BatchRun(
             index, scn.name, False, str(exc), engine=engine,
@@ -394,12 +396,12 @@ _CHILD_REFS: dict = {}
 
 def _child_chunk(indices: list[int]) -> list[BatchRun]:
     """Run some scenarios of ``_FORK_JOB`` in a forked worker process."""
-    resolved, engines, keep = _FORK_JOB  # type: ignore[misc]
+    resolved, engines, keep, only = _FORK_JOB  # type: ignore[misc]
     with _single_threaded_blas():
-        return [_run_one(i, resolved[i], engines[i], keep, _CHILD_REFS) for i in indices]
+        return [_run_one(i, resolved[i], engines[i], keep, _CHILD_REFS, only) for i in indices]
 
 
-def _run_processes(resolved, engines, keep, workers, progress) -> list[BatchRun]:
+def _run_processes(resolved, engines, keep, only, workers, progress) -> list[BatchRun]:
     """Run the scenarios on ``workers`` forked processes, in chunks."""
     global _FORK_JOB
     n = len(resolved)
@@ -411,7 +413,7 @@ def _run_processes(resolved, engines, keep, workers, progress) -> list[BatchRun]
         # Python >= 3.12 warns about fork() in a multi-threaded process; the workers
         # only run this module's code (they take no lock another thread may hold)
         warnings.filterwarnings("ignore", message=".*fork.*", category=DeprecationWarning)
-        _FORK_JOB = (resolved, engines, keep)  # inherited by the forked workers
+        _FORK_JOB = (resolved, engines, keep, only)  # inherited by the forked workers
         try:
             with WorkerPool(workers, start_method="fork") as pool:
                 for outcome in pool.map(_child_chunk, chunks, keys=chunks):
@@ -450,6 +452,7 @@ def simulate_batch(
     engine: str = "auto",
     progress: Callable[[int, int], None] | None = None,
     parallel: str = "auto",
+    metrics: Collection[str] | None = None,
 ) -> BatchResult:
     """Run many scenarios, in parallel over the cores; results equal single runs.
 
@@ -473,6 +476,10 @@ def simulate_batch(
     parallel : {"auto", "threads", "processes"}
         How ``workers > 1`` run (see the module docstring); ``"processes"`` needs
         ``fork`` (Linux) and falls back to threads elsewhere.
+    metrics : collection of str, optional
+        With ``keep="metrics"``: compute only these metrics (and the others of their
+        groups, :func:`omnirobot.analysis.metrics.compute_metrics`'s ``only``), e.g.
+        the few a study keeps; default all.
 
     Returns
     -------
@@ -494,6 +501,11 @@ def simulate_batch(
         raise ValueError(f"workers: must be an integer >= 1, got {workers!r}")
     if parallel not in PARALLEL:
         raise ValueError(f"parallel: must be one of {PARALLEL}, got {parallel!r}")
+    only = None
+    if metrics is not None:
+        from omnirobot.analysis.metrics import check_metric_names
+
+        only = tuple(sorted(check_metric_names(metrics)))  # checked before anything runs
 
     items = list(scenarios)
     resolved: list[Scenario] = []
@@ -522,7 +534,7 @@ def simulate_batch(
     done = 0
 
     def task(i: int) -> None:
-        runs[i] = _run_one(i, resolved[i], engines[i], keep, refs)
+        runs[i] = _run_one(i, resolved[i], engines[i], keep, refs, only)
 
     use_processes = (
         workers > 1
@@ -531,7 +543,7 @@ def simulate_batch(
         and (parallel == "processes" or (parallel == "auto" and keep == "metrics"))
     )
     if use_processes:
-        done_runs = _run_processes(resolved, engines, keep, min(workers, n), progress)
+        done_runs = _run_processes(resolved, engines, keep, only, min(workers, n), progress)
         return BatchResult(
             runs=sorted(done_runs, key=lambda r: r.index),
             keep=keep,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -131,6 +132,7 @@ class SimulationResult:
         band: float | None = None,
         ss_fraction: float | None = None,
         supply_check: float | None = None,
+        only: Collection[str] | None = None,
     ) -> dict:
         """Quality indicators of docs/conventions.md §5 per axis, plus the extra figures,
         and the physical figures under ``"physical"`` (:meth:`physical`).
@@ -140,7 +142,10 @@ class SimulationResult:
         (``config["config"]["metrics"]``, present for runs made from a
         :class:`~omnirobot.experiments.config.RunConfig`), else 0.02 and 0.1; so does
         the pose the indicators are computed on (``signal``: ``"true"``, the default,
-        or ``"measured"``, ``q_meas``); ``supply_check`` as in :meth:`physical`.
+        or ``"measured"``, ``q_meas``); ``supply_check`` as in :meth:`physical`;
+        ``only``: compute only these metrics and their groups
+        (:func:`~omnirobot.analysis.metrics.compute_metrics`; the physical figures
+        always).
         """
         from omnirobot.analysis.metrics import compute_metrics
 
@@ -162,6 +167,7 @@ class SimulationResult:
             band=band,
             ss_fraction=ss_fraction,
             reference_amplitude=self.reference_amplitude,
+            only=only,
         )
         out["physical"] = self.physical(supply_check)
         return out
