@@ -456,6 +456,33 @@ def _study_kernel_share(name: str, sample: int = 64) -> dict:
     return {"runs": len(study.runs), "kernel_s_per_run": kernel / len(runs), "sample": len(runs)}
 
 
+def _study_worker_cpu(name: str, sample: int, rounds: int) -> dict:
+    """A study worker's CPU time per run (``run_chunk`` on ``sample`` runs spread over
+    the design, one process, best of ``rounds``): computing every metric (before) and
+    only the kept ones (after, today's), alternated, with the rows compared."""
+    from omnirobot.experiments import study as study_mod
+
+    study = study_mod.load_study(name)
+    runs = [r for r in study.runs if not r.timeseries]
+    runs = runs[:: max(1, len(runs) // sample)][:sample]
+    payload = {"runs": [{"run_id": r.run_id, "config": r.config, "timeseries": False}
+                        for r in runs], "keep": study.keep, "every": 1}  # fmt: skip
+    study_mod.run_chunk(payload, workers=1)  # kernels loaded
+    kept = study_mod._metric_names
+    best = {"all": float("inf"), "kept": float("inf")}
+    rows = {}
+    try:
+        for _ in range(rounds):
+            for mode in best:
+                study_mod._metric_names = kept if mode == "kept" else (lambda keep: None)
+                c0 = time.process_time()
+                rows[mode] = study_mod.run_chunk(payload, workers=1)["rows"]
+                best[mode] = min(best[mode], (time.process_time() - c0) / len(runs))
+    finally:
+        study_mod._metric_names = kept
+    return {**best, "same_rows": rows["all"] == rows["kept"], "sample": len(runs)}
+
+
 def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
                   cli_cold: float | None = None) -> list[tuple]:  # fmt: skip
     """The figures of issue 13, every one measured in this call (best of N, the before
@@ -537,6 +564,18 @@ def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
             None,
         )
     )
+    worker = _study_worker_cpu("paper-robustness", 48 if quick else 200, 1 if quick else 3)
+    rows.append(
+        (
+            f"study worker CPU per run (ms): every metric -> the kept ones "
+            f"(rows {'identical' if worker['same_rows'] else 'DIFFER'})",
+            worker["all"] * 1e3,
+            worker["kept"] * 1e3,
+            worker["all"] / worker["kept"],
+            "",
+            None,
+        )
+    )
     if cli_warm is not None:
         rows.append(
             (
@@ -591,7 +630,8 @@ def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
         rtxt = "" if r is None else (f"{r:.2f}x" if r >= 0.01 else f"{r:.1e}")
         print(f"{text:<76} {cell(before):>9} {cell(after):>9} {rtxt:>8}  {target}{mark}")
     print("(before/after: the direct vs the factored Gaussians; ratio of the reference row: "
-          "circle evaluation / direct kernel; of the study: ideal / end to end)")  # fmt: skip
+          "circle evaluation / direct kernel; of the study: ideal / end to end; of the worker: "
+          "before / after)")  # fmt: skip
     return rows
 
 
