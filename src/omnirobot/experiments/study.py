@@ -1270,12 +1270,6 @@ def _worker_chunk(payload: dict[str, Any]) -> dict[str, Any]:
     return run_chunk(payload, workers=1)
 
 
-def _worker_init() -> None:
-    from omnirobot.sim import engine
-
-    engine.compile_engine(warm=True)
-
-
 def _worker_info() -> dict[str, Any]:
     """Run on every Dask worker before the study: is omnirobot there, which version?"""
     return {"omnirobot": __version__, "code": code_fingerprint(), "pid": os.getpid()}
@@ -1346,7 +1340,9 @@ class _ProcessBackend(_Backend):
         from omnirobot.sim.pool import WorkerPool
 
         self.workers = workers
-        self.pool = WorkerPool(workers, initializer=_worker_init)
+        # no warm-up at start: a worker loads (or compiles) the kernels of its first
+        # chunk's runs there (simulate_batch), not those of every registered controller
+        self.pool = WorkerPool(workers)
 
     def run(self, chunks, progress):
         for c in chunks:
