@@ -1078,6 +1078,22 @@ def _blocks(axes: list[Axis]) -> list[list[int]]:
     return blocks
 
 
+def _copy_json(value: Any) -> Any:
+    """A deep copy of JSON data (dicts, lists, tuples and immutable scalars): the same
+    result as :func:`copy.deepcopy` on it, several times faster (a study copies one
+    resolved configuration per run)."""
+    kind = type(value)
+    if kind is dict:
+        return {k: _copy_json(v) for k, v in value.items()}
+    if kind is list:
+        return [_copy_json(v) for v in value]
+    if kind is tuple:
+        return tuple(_copy_json(v) for v in value)
+    if kind in (str, int, float, bool) or value is None:
+        return value
+    return copy.deepcopy(value)
+
+
 def _expand(
     base: dict[str, Any],
     axes: list[Axis],
@@ -1090,7 +1106,7 @@ def _expand(
     runs: list[StudyRun] = []
     seen: dict[str, int] = {}
     for combo in itertools.product(*choices):
-        data = copy.deepcopy(base)
+        data = _copy_json(base)
         values: dict[str, Any] = {}
         raw: dict[str, Any] = {}
         picks = {i: pos for block, pos in zip(blocks, combo, strict=True) for i in block}
@@ -1106,7 +1122,7 @@ def _expand(
         text = ", ".join(f"{k} = {format_number(v)}" for k, v in raw.items())
         cell = _validate(data, f"run ({text}): " if text else "run: ")
         for seed in seeds:
-            cfg = copy.deepcopy(cell)
+            cfg = _copy_json(cell)
             cfg["simulation"]["seed"] = seed
             run_id = _hash(cfg)
             if run_id in seen:  # the same configuration twice (e.g. repeated draws)
