@@ -880,3 +880,17 @@ def test_fresh_removes_only_what_a_study_wrote(tmp_path, capsys):
     (stopped / "rows").mkdir(parents=True)
     (stopped / ".study.lock").write_text("")
     assert run_study(small_study(), stopped, fresh=True, max_chunks=1).ran > 0
+
+
+def test_json_copy_is_a_deep_copy():
+    """study._copy_json (each run's configuration) equals copy.deepcopy and shares no
+    container with its source: changing the copy leaves the source as it was."""
+    from omnirobot.experiments.study import _copy_json
+
+    src = {"a": [1, 2.5, {"b": None, "c": (True, "x")}], "d": {"e": [[], {}]}, "f": 3}
+    out = _copy_json(src)
+    assert out == copy.deepcopy(src) and type(out["a"][2]["c"]) is tuple
+    out["a"][2]["b"] = 1
+    out["d"]["e"][0].append(0)
+    out["a"].append(9)
+    assert src == {"a": [1, 2.5, {"b": None, "c": (True, "x")}], "d": {"e": [[], {}]}, "f": 3}
