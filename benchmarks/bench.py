@@ -217,6 +217,67 @@ def time_command(cmd, env) -> float:
     return time.perf_counter() - t0
 
 
+def _tree_pss_mb(pid: int) -> float:
+    """Proportional set size (MB) of process ``pid`` and all its descendants (shared
+    pages split between the processes that map them; Linux /proc)."""
+    total, todo = 0.0, [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            with open(f"/proc/{p}/smaps_rollup") as fh:
+                total += next(int(x.split()[1]) for x in fh if x.startswith("Pss:")) / 1024
+            for tid in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{tid}/children") as fh:
+                    todo += [int(c) for c in fh.read().split()]
+        except (OSError, StopIteration):
+            pass  # ended meanwhile
+    return total
+
+
+def peak_memory_of_command(cmd, env) -> tuple[float, float]:
+    """Run ``cmd``; ``(peak MB, wall s)``: the peak, sampled every 0.05 s, of the PSS of
+    the command's process and its workers together."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    peak = 0.0
+    while proc.poll() is None:
+        peak = max(peak, _tree_pss_mb(proc.pid))
+        time.sleep(0.05)
+    if proc.returncode != 0:
+        raise subprocess.CalledProcessError(proc.returncode, cmd)
+    return peak, time.perf_counter() - t0
+
+
+STUDY_10K = """
+name = "robustness-10k"
+description = "paper-robustness with 70 seeds: 10080 runs of 10 s (the memory bench)"
+base = "paper"
+condition = "noise"
+repetitions = 70
+keep = ["POT", "e_ss", "t_ss", "rmse"]
+[[axes]]
+key = "reference"
+values = ["circle", "rose", "astroid", "eight"]
+[[axes]]
+key = "controller"
+values = ["smc", "asmc-rbf"]
+[[axes]]
+key = "model_error.M"
+values = [-0.3, 0.0, 0.3]
+[[axes]]
+key = "model_error.c"
+values = [-0.5, 0.0, 0.5]
+[[axes]]
+key = "plant.motor.type"
+values = ["paper", "pololu-37d-10"]
+group = "actuator"
+[[axes]]
+key = "simulation.substeps"
+values = [1, 2]
+group = "actuator"
+"""
+
+
 MEMORY_SCRIPT = textwrap.dedent(
     """
     import json, os, resource, sys, threading, time
@@ -609,6 +670,14 @@ def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
             )
         )
     if not quick:
+        with tempfile.TemporaryDirectory() as tmp:
+            design = Path(tmp) / "robustness-10k.toml"
+            design.write_text(STUDY_10K)
+            peak, wall10k = peak_memory_of_command(
+                cli_command() + ["study", str(design), "--out", str(Path(tmp) / "s"),
+                                 "--workers", "2"], env)  # fmt: skip
+        rows.append((f"study of 10,080 runs of 10 s, 2 workers: peak memory (MB; {wall10k:.0f} s)",
+                     None, peak, None, "< 1 GB", peak < 1024))  # fmt: skip
         share = _study_kernel_share("paper-robustness")
         with tempfile.TemporaryDirectory() as tmp:
             wall = time_command(cli_command() + ["study", "paper-robustness", "--out",
