@@ -474,7 +474,7 @@ def test_inlining_modes_build_the_same_kernel_arithmetic(monkeypatch):
         for name in ("q", "qd", "u", "u_cmd", "s", "z"):
             np.testing.assert_array_equal(getattr(res, name), getattr(base, name),
                                           err_msg=f"{mode}: {name}")  # fmt: skip
-        kernels[mode] = engine.kernel_for(omni, asmc, omni)
+        kernels[mode] = engine.kernel_for(omni, asmc, omni, constants=engine.law_constants(ctrl))
     assert kernels["never"] is not kernels["always"]
     monkeypatch.setenv("OMNIROBOT_JIT_INLINE", "sometimes")
     with pytest.raises(ValueError, match=r"^OMNIROBOT_JIT_INLINE: must be one of always, never"):

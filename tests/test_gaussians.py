@@ -13,6 +13,7 @@ import omnirobot as om
 from omnirobot.control import asmc_rbf as rbf
 from omnirobot.errors import ConfigError
 from omnirobot.experiments.config import validate_config
+from omnirobot.sim import engine
 
 #: the factored form's round-off against the direct form, relative (the issue's bound;
 #: docs/controllers.md §3.7 derives about 3e-13 at the guard's edge)
@@ -186,3 +187,73 @@ def test_guard_counts_the_spacing_term():
             hd = _direct(x, 5, p, 0, 2)
             assert hd[1] > 1e-300  # a normal number, not subnormal
             assert np.max(np.abs(hf - hd) / hd) <= REL
+
+
+def test_the_form_is_a_constant_of_the_kernel():
+    """``_FACTORED`` (law_constants) picks the kernel: a "direct" controller, and a
+    "factored" one whose plan factors no net, share the kernel without the factored
+    form; a factored one has its own (docs/controllers.md §3.7)."""
+    omni, asmc = om.OmniRobot.spec, om.AdaptiveRBFSlidingModeController.spec
+    direct = om.AdaptiveRBFSlidingModeController()
+    factored = om.AdaptiveRBFSlidingModeController(gaussians="factored")
+    # narrow units: no net factors (test_plan_applies_only_where_the_maths_holds)
+    none = om.AdaptiveRBFSlidingModeController(gaussians="factored", widths=0.1)
+    consts = {c: engine.law_constants(c) for c in (direct, factored, none)}
+    assert consts[direct] == consts[none] == (("_FACTORED", False),)
+    assert consts[factored] == (("_FACTORED", True),)
+    k_direct = engine.kernel_for(omni, asmc, omni, constants=consts[direct])
+    assert engine.kernel_for(omni, asmc, omni, constants=consts[none]) is k_direct
+    k_factored = engine.kernel_for(omni, asmc, omni, constants=consts[factored])
+    assert k_factored is not k_direct
+    # each its own name, so the on-disk cache never loads one for the other
+    assert "_factored0_" in k_direct.py_func.__qualname__
+    assert "_factored1_" in k_factored.py_func.__qualname__
+
+
+def test_a_false_constant_compiles_no_factored_code():
+    """With ``_FACTORED`` bound to False the compiled hidden layer has no factored
+    branch: its typed IR reads no ``p.f_steps`` and, with calls kept
+    (``OMNIROBOT_JIT_INLINE=never``), gaussian_factored is never typed, so never
+    compiled.  Bound to True both forms are there (the direct one is its fallback).
+    Fresh compilers, so that no other test's copies are counted."""
+    ctrl = om.AdaptiveRBFSlidingModeController(gaussians="factored")
+    p = ctrl.law_params()
+    x = np.linspace(-0.3, 0.4, 5)
+    out = {}
+    for mode in ("always", "never"):
+        for value in (False, True):
+            compiler = engine._Compiler()
+            compiler.mode = mode
+            layer = compiler.jit(rbf.hidden_layer, constants=(("_FACTORED", value),))
+            h = np.zeros((3, 5))
+            layer(x, 5, p, 0, h)
+            out[value] = h[0].copy()
+            typed = str(layer.overloads[layer.signatures[0]].type_annotation)
+            assert typed.count("attr=f_steps") == int(value), (mode, value)
+            assert typed.count("attr=centres") == 1  # the direct form: always there
+            if mode == "never":
+                copies = {d.py_func.__name__: d for d in compiler.memo.values()}
+                assert len(copies["gaussian_units"].signatures) == 1
+                assert len(copies["gaussian_factored"].signatures) == int(value)
+        # the same units either way, within the form's round-off (REL)
+        np.testing.assert_allclose(out[True], out[False], rtol=REL, atol=0)
+
+
+def test_python_path_binds_the_same_constants():
+    """The Python path's law is a copy whose hidden layer reads the controller's
+    ``_FACTORED``; a law without constants is the function itself."""
+    bound = engine._python_constants(rbf.law, (("_FACTORED", False),))
+    assert bound is not rbf.law
+    assert bound.__globals__["hidden_layer"].__globals__["_FACTORED"] is False
+    assert engine._python_constants(rbf.law, ()) is rbf.law
+    smc = om.SlidingModeController()
+    assert engine.law_constants(smc) == ()
+
+
+def test_bad_law_constants_are_one_line_errors():
+    class Odd(om.AdaptiveRBFSlidingModeController):
+        def law_constants(self):
+            return {"_FACTORED": 0.5}
+
+    with pytest.raises(ValueError, match=r"^Odd.law_constants\(\): _FACTORED must be a bool"):
+        engine.law_constants(Odd())

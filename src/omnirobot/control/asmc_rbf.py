@@ -336,15 +336,25 @@ def gaussian_factored(x, n_in, c0, delta, inv2b2, alpha, steps, i, h):
     return True
 
 
+#: whether :func:`hidden_layer` contains the factored form: a compile-time constant of
+#: the law, bound per kernel from :meth:`AdaptiveRBFSlidingModeController.law_constants`
+#: (docs/controllers.md §3.7, docs/extending.md §1.9).  Unbound (``True``), the plan's
+#: ``p.factored`` alone decides, which gives the same values: a kernel bound to
+#: ``False`` is only run with a plan that factors no net.
+_FACTORED = True
+
+
 def hidden_layer(x, n_in, p, i, h):
     """The units of net ``i`` (eq. 16): the factored form where the configuration and
     the input allow it (:func:`factor_plan`, :func:`gaussian_factored`), else the
     direct one (:func:`gaussian_units`).  The law and
-    :meth:`AdaptiveRBFSlidingModeController.activations` call it, on both engines."""
-    if p.factored[i]:
-        if gaussian_factored(x, n_in, p.f_c0, p.f_delta, p.f_inv2b2, p.f_alpha, p.f_steps,
-                             i, h):  # fmt: skip
-            return
+    :meth:`AdaptiveRBFSlidingModeController.activations` call it, on both engines.
+    With ``_FACTORED`` bound to ``False`` the factored branch is not compiled."""
+    if _FACTORED:
+        if p.factored[i]:
+            if gaussian_factored(x, n_in, p.f_c0, p.f_delta, p.f_inv2b2, p.f_alpha,
+                                 p.f_steps, i, h):  # fmt: skip
+                return
     gaussian_units(x, n_in, p.centres, p.widths, i, h)
 
 
@@ -694,6 +704,12 @@ class AdaptiveRBFSlidingModeController(InputLimits, SlidingController):
             *self.factor_plan,
             *self._limit_params(),
         )  # fmt: skip
+
+    def law_constants(self) -> dict[str, bool]:
+        """The law's compile-time constant ``_FACTORED``: whether any net takes the
+        factored form (a ``"direct"`` controller, or a ``"factored"`` one whose plan
+        factors no net, runs the kernel without it; docs/controllers.md §3.7)."""
+        return {"_FACTORED": bool(self.factor_plan.factored.any())}
 
     def law_work(self) -> RBFWork:
         n = self.n

@@ -71,6 +71,14 @@ class Controller:
         """The parameters of the registered law (a named tuple of arrays and numbers)."""
         raise NotImplementedError
 
+    def law_constants(self) -> dict[str, bool | int]:
+        """Compile-time constants of the registered law: module-level names (``_NAME``)
+        that the law, or a function it calls, reads, with the values this controller
+        needs (bools or ints).  The engines bind them into their copies of those
+        functions, one kernel per set of values, so that a branch on a constant that is
+        off is not compiled (docs/extending.md §1.9).  Default: none."""
+        return {}
+
     def law_work(self) -> tuple:
         """Work arrays of the registered law (a named tuple; allocated once per run)."""
         return (np.zeros(1),)

@@ -85,6 +85,7 @@ __all__ = [
     "ensure_compiled",
     "execute",
     "kernel_for",
+    "law_constants",
     "prepare",
     "python_control_step",
     "run",
@@ -179,7 +180,8 @@ def unsupported_reason(plant, controller, sensors=None) -> str | None:
     if int(nominal.n) != int(plant.n):
         return f"nominal model has {nominal.n} coordinates, the plant {plant.n}"
     failed = _FAILED.get(_key(pspec, cspec, nspec, actuator_of(plant),
-                              _sensors.sensing_kind(sensors), _inputs_of(plant)))  # fmt: skip
+                              _sensors.sensing_kind(sensors), _inputs_of(plant),
+                              law_constants(controller)))  # fmt: skip
     if failed is not None:
         return (
             f"the kernel of ({pspec.name}, {cspec.name}, {nspec.name}) failed to compile: {failed}"
@@ -245,9 +247,81 @@ def _copy(fn, namespace: dict, qualname: str | None = None):
     return copy
 
 
+def law_constants(controller) -> tuple[tuple[str, bool | int], ...]:
+    """The compile-time constants of a registered controller's law,
+    ``controller.law_constants()`` (docs/extending.md §1.9), as sorted ``(name, value)``
+    pairs: a part of the kernel's key.  ``ValueError`` for anything but module-level
+    names bound to bools or ints."""
+    get = getattr(controller, "law_constants", None)
+    raw = get() if callable(get) else {}
+    if not isinstance(raw, dict):
+        raise ValueError(
+            f"{type(controller).__name__}.law_constants(): must return a dict, got {raw!r}"
+        )
+    out = []
+    for name, value in sorted(raw.items()):
+        if not (isinstance(name, str) and name.isidentifier()):
+            raise ValueError(
+                f"{type(controller).__name__}.law_constants(): names must be identifiers, "
+                f"got {name!r}"
+            )
+        if isinstance(value, np.bool_):
+            value = bool(value)
+        elif isinstance(value, np.integer):
+            value = int(value)
+        if not isinstance(value, (bool, int)):
+            raise ValueError(
+                f"{type(controller).__name__}.law_constants(): {name} must be a bool or an "
+                f"int, got {value!r}"
+            )
+        out.append((name, value))
+    return tuple(out)
+
+
+def _constants_read(fn, constants: tuple) -> tuple:
+    """The pairs of ``constants`` whose names ``fn`` or a function it calls reads (the
+    ones its copies must bind)."""
+    if not constants:
+        return ()
+    names: set[str] = set()
+    for f in _tree([fn]):
+        names |= _global_names(f.__code__)
+    return tuple(item for item in constants if item[0] in names)
+
+
+def _constants_tag(constants: tuple) -> str:
+    """The part of a kernel's name that says its constants (``_factored0``)."""
+    return "".join(f"_{name.strip('_').lower()}{int(value)}" for name, value in constants)
+
+
+_PY_CONSTANTS: dict[tuple, Any] = {}
+
+
+def _python_constants(fn, constants: tuple):
+    """The Python path's copy of ``fn`` with ``constants`` bound: ``fn`` itself if
+    neither it nor a callee reads them, else a copy whose globals bind them and whose
+    callees that read them are such copies (as :meth:`_Compiler.jit` does)."""
+    own = _constants_read(fn, constants)
+    if not own:
+        return fn
+    key = (id(fn), own)
+    copy = _PY_CONSTANTS.get(key)
+    if copy is not None:
+        return copy[1]
+    ns = dict(fn.__globals__)
+    for name in sorted(_global_names(fn.__code__)):
+        obj = ns.get(name)
+        if isinstance(obj, types.FunctionType):
+            ns[name] = _python_constants(obj, own)
+    ns.update(own)
+    copy = _copy(fn, ns)
+    _PY_CONSTANTS[key] = (fn, copy)  # (fn kept alive: its id() is not reused)
+    return copy
+
+
 class _Compiler:
     """Compiled copies of plain functions, each calling the compiled copies of its
-    callees (one copy per function per process)."""
+    callees (one copy per function, inlining mode and set of constants per process)."""
 
     def __init__(self) -> None:
         self.memo: dict[tuple[int, str], Any] = {}
@@ -257,21 +331,26 @@ class _Compiler:
         self.mode = "always"
 
     def jit(self, fn, bindings: dict | None = None, qualname: str | None = None,
-            inline: str = "always", cache: bool = False):  # fmt: skip
+            inline: str = "always", cache: bool = False, constants: tuple = ()):  # fmt: skip
         """A compiled copy of ``fn`` with ``bindings``; only the top-level kernel is
         cached on disk (``cache=True``): its cached code holds its callees.  In the
-        mode ``"never"`` nothing is inlined at Numba's level."""
+        mode ``"never"`` nothing is inlined at Numba's level.  ``constants`` (sorted
+        ``(name, value)`` pairs, :func:`law_constants`) are bound in ``fn`` and in
+        every callee that reads one of them, down the call tree."""
         import numba
 
         with self.lock:
             mode = self.mode
-            if bindings is None and (id(fn), mode) in self.memo:
-                return self.memo[(id(fn), mode)]
+            own = _constants_read(fn, constants)
+            memo_key = (id(fn), mode, own)
+            if bindings is None and memo_key in self.memo:
+                return self.memo[memo_key]
             ns = dict(fn.__globals__)
             for callee in _plain_callees(fn):
                 name = next(k for k in _global_names(fn.__code__) if ns.get(k) is callee)
                 ns[name] = self.jit(callee, inline="never" if callee.__name__ in _NOT_INLINED
-                                    else "always")  # fmt: skip
+                                    else "always", constants=own)  # fmt: skip
+            ns.update(own)
             for name, value in (bindings or {}).items():
                 ns[name] = value
             if mode == "never":
@@ -279,7 +358,7 @@ class _Compiler:
             compiled = numba.njit(cache=cache, nogil=True, inline=inline, error_model="numpy",
                                   _nrt=False)(_copy(fn, ns, qualname))  # fmt: skip
             if bindings is None:
-                self.memo[(id(fn), mode)] = compiled
+                self.memo[memo_key] = compiled
             return compiled
 
 
@@ -390,9 +469,9 @@ def extra_states(plant, sensing: str = "ideal") -> int:
 
 
 def _key(pspec, cspec, nspec, actuator: str = "own", sensing: str = "ideal",
-         m: int | None = None) -> tuple:  # fmt: skip
+         m: int | None = None, constants: tuple = ()) -> tuple:  # fmt: skip
     return (pspec.name, cspec.name, nspec.name, cspec.uses_drift, actuator, sensing,
-            int(pspec.m if m is None else m), jit_inline())  # fmt: skip
+            int(pspec.m if m is None else m), tuple(constants), jit_inline())  # fmt: skip
 
 
 def _rates_function(accel, wheel_speeds, actuator: str, bind, sensing: str = "ideal",
@@ -439,27 +518,31 @@ def _jit_disabled() -> bool:
 
 def kernel_for(pspec: registry.PlantSpec, cspec: registry.ControllerSpec,
                nspec: registry.PlantSpec, actuator: str = "own",
-               sensing: str = "ideal", m: int | None = None):  # fmt: skip
+               sensing: str = "ideal", m: int | None = None,
+               constants: tuple = ()):  # fmt: skip
     """The compiled loop of a (plant, controller, nominal model) triple, the plant's
     actuator (:data:`ACTUATORS`), the kind of sensing
-    (:data:`~omnirobot.sim.sensors.SENSING`) and the plant's number of inputs ``m``
+    (:data:`~omnirobot.sim.sensors.SENSING`), the plant's number of inputs ``m``
     (default ``pspec.m``; a plant whose instances differ in their inputs, such as the
-    wheel-table model, gets one kernel per ``m``), built on first use; compiled, or
-    loaded from Numba's on-disk cache, on its first call."""
-    key = _key(pspec, cspec, nspec, actuator, sensing, m)
-    m, mode = key[-2], key[-1]
+    wheel-table model, gets one kernel per ``m``) and the law's compile-time
+    ``constants`` (:func:`law_constants` of the controller; ``()``: the module's own
+    values), built on first use; compiled, or loaded from Numba's on-disk cache, on
+    its first call."""
+    key = _key(pspec, cspec, nspec, actuator, sensing, m, constants)
+    m, constants, mode = key[-3], key[-2], key[-1]
     with _KERNEL_LOCK, _COMPILER.lock:
         kernel = _KERNELS.get(key)
         if kernel is not None:
             return kernel
         _COMPILER.mode = mode
         try:
-            return _build_kernel(key, pspec, cspec, nspec, actuator, sensing, m, mode)
+            return _build_kernel(key, pspec, cspec, nspec, actuator, sensing, m, mode,
+                                 constants)  # fmt: skip
         finally:
             _COMPILER.mode = "always"
 
 
-def _build_kernel(key, pspec, cspec, nspec, actuator, sensing, m, mode):
+def _build_kernel(key, pspec, cspec, nspec, actuator, sensing, m, mode, constants=()):
     """The body of :func:`kernel_for` (under its locks, with ``_COMPILER.mode`` set)."""
     roots = [_loop.run_loop, _loop.control_step, cspec.law, pspec.accel, nspec.drift,
              nspec.solve_input]  # fmt: skip
@@ -479,18 +562,20 @@ def _build_kernel(key, pspec, cspec, nspec, actuator, sensing, m, mode):
         tag = f"{tag}_{sensing}"
     if m != pspec.m:
         tag = f"{tag}_m{m}"
+    # the law's constants pick the code: each set of values is its own kernel
+    tag = f"{tag}{_constants_tag(constants)}"
     if mode != "always":
         tag = f"{tag}_inline_{mode}"
     tag = "".join(ch if ch.isalnum() else "_" for ch in tag)
     # this module's source too: the bindings and the stack workspace are made here
     tag = f"{tag}_{_source_hash(functions + [_stack_workspace])}"
-    post = {} if cspec.post is None else {"_post": _COMPILER.jit(cspec.post),
-                                            "_USES_POST": True}  # fmt: skip
+    post = {} if cspec.post is None else {
+        "_post": _COMPILER.jit(cspec.post, constants=constants), "_USES_POST": True}  # fmt: skip
     step = _COMPILER.jit(
         _loop.control_step,
-        {"_law": _COMPILER.jit(cspec.law), "_drift": _COMPILER.jit(nspec.drift),
-         "_solve": _COMPILER.jit(nspec.solve_input), "_USES_DRIFT": bool(cspec.uses_drift),
-         **post},
+        {"_law": _COMPILER.jit(cspec.law, constants=constants),
+         "_drift": _COMPILER.jit(nspec.drift), "_solve": _COMPILER.jit(nspec.solve_input),
+         "_USES_DRIFT": bool(cspec.uses_drift), **post},
         qualname=f"control_step_{tag}",
     )  # fmt: skip
     nx = _actuator_states(actuator, m)
@@ -575,11 +660,13 @@ def _physics_loop(period, control, n: int, m: int, nx: int, sensing: str, measur
 _STEPS: dict[tuple, Any] = {}
 
 
-def _compiled_step(cspec: registry.ControllerSpec, nspec: registry.PlantSpec):
-    """The compiled control step of a (controller, nominal model) pair, called from a
-    Python loop (a plant that steps itself): the same bindings as in
-    :func:`kernel_for`, so the same arithmetic as the Python step, bit for bit."""
-    key = (cspec.name, nspec.name, cspec.uses_drift, jit_inline())
+def _compiled_step(cspec: registry.ControllerSpec, nspec: registry.PlantSpec,
+                   constants: tuple = ()):  # fmt: skip
+    """The compiled control step of a (controller, nominal model) pair and the law's
+    ``constants``, called from a Python loop (a plant that steps itself): the same
+    bindings as in :func:`kernel_for`, so the same arithmetic as the Python step, bit
+    for bit."""
+    key = (cspec.name, nspec.name, cspec.uses_drift, tuple(constants), jit_inline())
     with _KERNEL_LOCK, _COMPILER.lock:
         step = _STEPS.get(key)
         if step is not None:
@@ -588,22 +675,26 @@ def _compiled_step(cspec: registry.ControllerSpec, nspec: registry.PlantSpec):
         if cspec.post is not None:
             roots.append(cspec.post)
         tag = "".join(ch if ch.isalnum() else "_" for ch in f"{cspec.name}_{nspec.name}")
-        tag = f"{tag}_{int(cspec.uses_drift)}_{_source_hash(_tree(roots))}"
-        post = {} if cspec.post is None else {"_post": _COMPILER.jit(cspec.post),
-                                                "_USES_POST": True}  # fmt: skip
+        tag = f"{tag}_{int(cspec.uses_drift)}{_constants_tag(constants)}"
+        tag = f"{tag}_{_source_hash(_tree(roots))}"
+        post = {} if cspec.post is None else {
+            "_post": _COMPILER.jit(cspec.post, constants=constants),
+            "_USES_POST": True}  # fmt: skip
         step = _COMPILER.jit(
             _loop.control_step,
-            {"_law": _COMPILER.jit(cspec.law), "_drift": _COMPILER.jit(nspec.drift),
-             "_solve": _COMPILER.jit(nspec.solve_input), "_USES_DRIFT": bool(cspec.uses_drift),
-             **post},
+            {"_law": _COMPILER.jit(cspec.law, constants=constants),
+             "_drift": _COMPILER.jit(nspec.drift), "_solve": _COMPILER.jit(nspec.solve_input),
+             "_USES_DRIFT": bool(cspec.uses_drift), **post},
             qualname=f"control_step_alone_{tag}", inline="never", cache=True,
         )  # fmt: skip
         _STEPS[key] = step
         return step
 
 
-def _python_step(law, drift, solve, uses_drift: bool, post=None):
-    hook = {} if post is None else {"_post": post, "_USES_POST": True}
+def _python_step(law, drift, solve, uses_drift: bool, post=None, constants: tuple = ()):
+    law = _python_constants(law, constants)
+    hook = {} if post is None else {"_post": _python_constants(post, constants),
+                                    "_USES_POST": True}  # fmt: skip
     return _copy(_loop.control_step, {**vars(_loop), "_law": law, "_drift": drift,
                                       "_solve": solve, "_USES_DRIFT": uses_drift,
                                       **hook})  # fmt: skip
@@ -658,7 +749,8 @@ def _python_controller_step(controller):
     if cspec is None or _instance_overrides(controller):
         return _object_control(controller), (np.zeros(1),), (np.zeros(1),), np.zeros(1)
     drift, solve, nom = _nominal_functions(controller.model)
-    step = _python_step(cspec.law, drift, solve, bool(cspec.uses_drift), cspec.post)
+    step = _python_step(cspec.law, drift, solve, bool(cspec.uses_drift), cspec.post,
+                        law_constants(controller))  # fmt: skip
     return step, controller.law_params(), controller.law_work(), nom
 
 
@@ -668,7 +760,8 @@ def python_control_step(controller, t, q, dq, r, dr, ddr, z):
     cspec = _registered_controller(controller) or type(controller).spec
     model = controller.model
     drift, solve, nom = _nominal_functions(model)
-    step = _python_step(cspec.law, drift, solve, bool(cspec.uses_drift), cspec.post)
+    step = _python_step(cspec.law, drift, solve, bool(cspec.uses_drift), cspec.post,
+                        law_constants(controller))  # fmt: skip
     n = int(model.n)
     m = _inputs_of(model)
     z = np.asarray(z, dtype=float)
@@ -905,7 +998,8 @@ def prepare(
                                    _actuator_states(actuator, m))  # fmt: skip
         if compiled:
             step = _compiled_step(_registered_controller(controller),
-                                  _registered_plant(controller.model))  # fmt: skip
+                                  _registered_plant(controller.model),
+                                  law_constants(controller))  # fmt: skip
             lp, lw, nom = controller.law_params(), controller.law_work(), controller.model.packed()
         else:
             step, lp, lw, nom = _python_controller_step(controller)
@@ -919,7 +1013,7 @@ def prepare(
         pspec = _registered_plant(plant)
         cspec = _registered_controller(controller)
         nspec = _registered_plant(controller.model)
-        kernel = kernel_for(pspec, cspec, nspec, actuator, kind, m)
+        kernel = kernel_for(pspec, cspec, nspec, actuator, kind, m, law_constants(controller))
         lp, lw, nom = controller.law_params(), controller.law_work(), controller.model.packed()
     else:
         step, lp, lw, nom = _python_controller_step(controller)
@@ -1101,7 +1195,8 @@ def run(plant, controller, reference, duration=10.0, dt=1e-3, substeps=1, noise=
             raise
         key = _key(_registered_plant(plant), _registered_controller(controller),
                    _registered_plant(controller.model), actuator_of(plant),
-                   _sensors.sensing_kind(sensors), _inputs_of(plant))  # fmt: skip
+                   _sensors.sensing_kind(sensors), _inputs_of(plant),
+                   law_constants(controller))  # fmt: skip
         _FAILED[key] = message
         names = f"({key[0]}, {key[1]}, {key[2]})"
         if engine == "compiled":
@@ -1125,12 +1220,14 @@ def compile_engine(warm: bool = False) -> list:
     kernels = []
     omni = registry.plant_spec("omni")
     for cspec in registry.controllers().values():
-        kernels.append(kernel_for(omni, cspec, omni))
-        if warm:
-            try:
-                ctrl = cspec.cls(OmniRobot())
-            except Exception:  # noqa: BLE001 - a plug-in without defaults: build it when used
-                continue
+        try:
+            ctrl = cspec.cls(OmniRobot())
+        except Exception:  # noqa: BLE001 - a plug-in without defaults: build it when used
+            ctrl = None
+        # the default controller's constants: the kernel its runs use
+        kernels.append(kernel_for(omni, cspec, omni, constants=law_constants(ctrl)
+                                  if ctrl is not None else ()))  # fmt: skip
+        if warm and ctrl is not None:
             run(OmniRobot(), ctrl, CurveReference(), duration=1e-3, dt=1e-3, engine="compiled")
     return kernels
 
@@ -1147,7 +1244,7 @@ def ensure_compiled(pairs) -> None:
         kind = _sensors.sensing_kind(sensors)
         key = _key(_registered_plant(plant), _registered_controller(controller),
                    _registered_plant(controller.model), actuator_of(plant), kind,
-                   _inputs_of(plant))  # fmt: skip
+                   _inputs_of(plant), law_constants(controller))  # fmt: skip
         if key in seen:
             continue
         seen.add(key)
