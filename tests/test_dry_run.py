@@ -127,10 +127,19 @@ def test_reproduce_dry_run_counts_runs_figures_and_output(tmp_path):
     )
     assert f"estimate: {periods:,} control periods ({steps:,} RK4 steps); " in proc.stdout
     assert _seconds(periods, 2) in proc.stdout
-    # timeseries.csv: t, 8 columns per coordinate (3), 2 per input (3), the states (smc
-    # none, asmc-rbf 3 nets x 5 units); 17 bytes a value at most, and 8 more for run.mat
+    # the columns: t, 8 per coordinate (3), 2 per input (3), the states (smc none,
+    # asmc-rbf 3 nets x 5 units); timeseries.parquet (the default) of one row in 10:
+    # 8 bytes of t and 4 of each other value, zstd's worst case (1/128 and 64 bytes a
+    # column), 1024 bytes a column and 4096 a file beyond the values
+    # (experiment.series_bytes); run.mat: every row, 8 bytes a value
     rows = {"plain": 501, "fine": 1001}
-    size = sum(rows[c] * (1 + 24 + 6 + nz) * (17 + 8) for c in rows for nz in (0, 15)) * 4
+
+    def run_bytes(rows: int, cols: int) -> int:
+        kept = (rows - 1) // 10 + 1
+        data = kept * (8 + 4 * (cols - 1))
+        return data + data // 128 + 64 * cols + 1024 * cols + 4096 + rows * cols * 8
+
+    size = sum(run_bytes(rows[c], 1 + 24 + 6 + nz) for c in rows for nz in (0, 15)) * 4
     assert f"run files up to {size / 2**20:.3g} MB" in proc.stdout
     assert _nothing_new(before, tmp_path) and not out.exists()
 

@@ -448,7 +448,7 @@ def test_two_invocations_give_identical_tables(tmp_path):
     assert ta == tb
     assert (a / "report.md").read_bytes() == (b / "report.md").read_bytes()
     for run in load_experiment(str(path)).runs:
-        for name in ("timeseries.csv", "metrics.json", "config.json", "run.toml"):
+        for name in ("timeseries.parquet", "metrics.json", "config.json", "run.toml"):
             assert (a / run.folder / name).read_bytes() == (b / run.folder / name).read_bytes()
 
 
@@ -470,7 +470,7 @@ def test_output_layout_and_provenance(tmp_path):
                 "config.json",
                 "metrics.json",
                 "run.toml",
-                "timeseries.csv",
+                "timeseries.parquet",
             ]
     assert (out / "tables" / "nominal" / "table_II_rose.md").is_file()
     assert (out / "tables" / "nominal" / "table_III_astroid.csv").is_file()

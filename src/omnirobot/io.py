@@ -2,10 +2,21 @@
 
 A run folder holds:
 
-``timeseries.csv``
-    one row per sample, the columns of :meth:`SimulationResult.columns`
-    (``t, x, y, phi, x_ref, y_ref, phi_ref, u1, u2, u3`` first), written with
-    ``%.10g`` (10 significant digits); optionally ``timeseries.npz`` (full precision);
+the time series, in one or more formats (``fmt``), one row per kept sample (every
+``every``-th sample of the run, ``t_0`` first; 1: all), the columns of
+:meth:`SimulationResult.columns` (``t, x, y, phi, x_ref, y_ref, phi_ref, u1, u2, u3``
+first):
+
+    ``timeseries.csv``
+        text, values written with ``%.10g`` (10 significant digits);
+    ``timeseries.parquet``
+        Parquet (zstd), ``t`` as float64 (exact), every other column as float32: each
+        value rounded to the nearest float32, a relative error of at most
+        ``2**-24`` (about 6e-8: 7 significant digits; :data:`PARQUET_REL_ERROR`), and
+        values beyond float32's range become inf (docs/simulation.md §6);
+    ``timeseries.npz``
+        NumPy's ``.npz``, float64: the values exactly;
+
 ``metrics.json``
     :meth:`SimulationResult.metrics`: per-axis tables ``"x"``, ``"y"``, ``"phi"``
     (``POT``, ``e_ss``, ``t_ss``, ``rmse``, ...), ``"control"`` and ``"physical"`` (peak
@@ -45,8 +56,14 @@ __all__ = [
 ]
 
 #: time-series formats ``write_run`` can write
-FORMATS = ("csv", "npz")
+FORMATS = ("csv", "npz", "parquet")
 CSV_FORMAT = "%.10g"
+#: the largest relative error of a value of ``timeseries.parquet`` (float32, rounded to
+#: nearest: half an ulp of the 24-bit significand) for values in float32's normal range
+PARQUET_REL_ERROR = 2.0**-24
+#: the file names of the formats, in the order :func:`read_run` prefers them
+TIMESERIES_FILES = {"npz": "timeseries.npz", "parquet": "timeseries.parquet",
+                    "csv": "timeseries.csv"}  # fmt: skip
 
 
 def json_default(obj: Any) -> Any:
@@ -172,6 +189,7 @@ def write_run(
     metrics: dict[str, Any] | None = None,
     band: float | None = None,
     ss_fraction: float | None = None,
+    every: int = 1,
 ) -> dict[str, Path]:
     """Write the files of one run into ``out_dir`` (created if needed).
 
@@ -182,13 +200,18 @@ def write_run(
     out_dir : path
         Folder of the run.
     fmt : str or iterable of str
-        Time-series formats: ``"csv"`` (``timeseries.csv``, 10 significant digits)
-        and/or ``"npz"`` (``timeseries.npz``, full precision).
+        Time-series formats (the module docstring), none or more of ``"csv"``
+        (``timeseries.csv``, 10 significant digits), ``"parquet"``
+        (``timeseries.parquet``, float32 values, about 7 significant digits) and
+        ``"npz"`` (``timeseries.npz``, full precision); empty: no time series.
     metrics : dict, optional
         Metrics already computed (default: ``result.metrics(band, ss_fraction)``).
     band, ss_fraction : float, optional
         Options of the metrics; default: those of the run's configuration
         (``result.config["config"]["metrics"]``), else 0.02 and 0.1.
+    every : int
+        Keep every ``every``-th sample (``t_0, t_every, ...``) in the time series
+        (default 1: all).  The metrics are those of the whole run.
 
     Returns
     -------
@@ -198,14 +221,17 @@ def write_run(
     Raises
     ------
     ValueError
-        Unknown format.
+        Unknown format, or ``every`` not an integer >= 1.
     OSError
         The folder or a file cannot be written.
     """
     formats = (fmt,) if isinstance(fmt, str) else tuple(fmt)
     unknown = [f for f in formats if f not in FORMATS]
-    if unknown or not formats:
-        raise ValueError(f"fmt: must be one or more of {', '.join(FORMATS)}, got {formats!r}")
+    if unknown:
+        raise ValueError(f"fmt: must be none or more of {', '.join(FORMATS)}, got {formats!r}")
+    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
+        raise ValueError(f"every: must be an integer >= 1, got {every!r}")
+    every = int(every)
     if metrics is None:
         metrics = result.metrics(band=band, ss_fraction=ss_fraction)
     cols = result.columns()
@@ -217,8 +243,9 @@ def write_run(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
+    kept = {n: np.asarray(cols[n], dtype=float)[::every] for n in names}
     if "csv" in formats:
-        table = np.column_stack([np.asarray(cols[n], dtype=float) for n in names])
+        table = np.column_stack([kept[n] for n in names])
         path = out / "timeseries.csv"
         atomic_write(
             path,
@@ -228,9 +255,12 @@ def write_run(
         )
         written[path.name] = path
     if "npz" in formats:
-        arrays = {n: np.asarray(cols[n], dtype=float) for n in names}
         path = out / "timeseries.npz"
-        atomic_write(path, lambda fh: np.savez(fh, **arrays), binary=True)
+        atomic_write(path, lambda fh: np.savez(fh, **kept), binary=True)
+        written[path.name] = path
+    if "parquet" in formats:
+        path = out / "timeseries.parquet"
+        write_parquet_series(path, kept, every)
         written[path.name] = path
     path = out / "metrics.json"
     write_json(path, metrics)
@@ -239,6 +269,34 @@ def write_run(
     write_json(path, getattr(result, "config", {}) or {})
     written[path.name] = path
     return written
+
+
+def write_parquet_series(path: Path, columns: dict[str, np.ndarray], every: int = 1) -> None:
+    """``timeseries.parquet`` (the module docstring), atomically: ``t`` as float64, the
+    other columns as float32 (rounded to nearest), plain values in the byte-stream-split
+    encoding, zstd-compressed, with the key-value metadata ``omnirobot.precision =
+    "float32"`` and ``omnirobot.every``."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    arrays = {}
+    with np.errstate(over="ignore"):  # beyond float32's range: inf, as documented
+        for name, values in columns.items():
+            kind = np.float64 if name == "t" else np.float32
+            arrays[name] = pa.array(np.asarray(values, dtype=float).astype(kind))
+    meta = {"omnirobot.precision": "float32", "omnirobot.every": str(int(every))}
+    table = pa.table(arrays).replace_schema_metadata(meta)
+    # plain values split by byte (BYTE_STREAM_SPLIT) compress best: a third smaller
+    # than dictionary encoding, which gains nothing on values that hardly repeat
+    options = {"compression": "zstd", "use_dictionary": False, "use_byte_stream_split": True}
+    atomic_write(path, lambda fh: pq.write_table(table, fh, **options), binary=True)
+
+
+def _read_parquet(path: Path) -> dict[str, np.ndarray]:
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path)
+    return {n: table.column(n).to_numpy().astype(float) for n in table.column_names}
 
 
 @dataclass
@@ -255,12 +313,15 @@ class RunFiles:
         ``metrics.json``.
     config : dict
         ``config.json``.
+    source : str
+        The time-series file the columns come from (``"timeseries.parquet"``, ...).
     """
 
     path: Path
     columns: dict[str, np.ndarray] = field(default_factory=dict)
     metrics: dict[str, Any] = field(default_factory=dict)
     config: dict[str, Any] = field(default_factory=dict)
+    source: str = ""
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.columns[name]
@@ -285,9 +346,10 @@ def read_run(out_dir: str | os.PathLike[str], source: str | None = None) -> RunF
     ----------
     out_dir : path
         The run folder.
-    source : {"csv", "npz"}, optional
-        Which time-series file to read; default: ``timeseries.npz`` if present (full
-        precision), else ``timeseries.csv``.
+    source : {"csv", "npz", "parquet"}, optional
+        Which time-series file to read; default: the most precise one present,
+        ``timeseries.npz`` (full precision), else ``timeseries.parquet`` (float32), else
+        ``timeseries.csv``.  The columns are float64 arrays in every case.
 
     Raises
     ------
@@ -295,16 +357,23 @@ def read_run(out_dir: str | os.PathLike[str], source: str | None = None) -> RunF
         If the folder has no time series, ``metrics.json`` or ``config.json``.
     """
     folder = Path(out_dir)
-    npz, csv = folder / "timeseries.npz", folder / "timeseries.csv"
     if source not in (None, *FORMATS):
         raise ValueError(f"source: must be one of {', '.join(FORMATS)} or None, got {source!r}")
-    if source == "npz" or (source is None and npz.is_file()):
-        with np.load(npz) as data:
+    if source is None:
+        source = next((f for f, name in TIMESERIES_FILES.items() if (folder / name).is_file()),
+                      None)  # fmt: skip
+        if source is None:
+            names = ", ".join(TIMESERIES_FILES[f] for f in ("csv", "parquet", "npz"))
+            raise FileNotFoundError(f"no time series ({names}) in {folder}")
+    path = folder / TIMESERIES_FILES[source]
+    if source == "npz":
+        with np.load(path) as data:
             columns = {n: data[n].copy() for n in data.files}
-    elif csv.is_file() or source == "csv":
-        columns = _read_csv(csv)
+    elif source == "parquet":
+        columns = _read_parquet(path)
     else:
-        raise FileNotFoundError(f"no timeseries.csv or timeseries.npz in {folder}")
+        columns = _read_csv(path)
     metrics = json.loads((folder / "metrics.json").read_text(encoding="utf-8"))
     config = json.loads((folder / "config.json").read_text(encoding="utf-8"))
-    return RunFiles(path=folder, columns=columns, metrics=metrics, config=config)
+    return RunFiles(path=folder, columns=columns, metrics=metrics, config=config,
+                    source=path.name)  # fmt: skip

@@ -832,8 +832,37 @@ def reproduce(
         typer.Option(
             "--format",
             metavar="FMT",
-            help="Run files: csv (timeseries.csv, always written) and/or mat (also a "
-            "MATLAB run.mat per run, scipy.io.savemat). Repeatable.",
+            help="mat: also a MATLAB run.mat per run (every sample, float64, "
+            "scipy.io.savemat); csv: the same as --timeseries csv. Repeatable.",
+        ),
+    ] = None,
+    timeseries: Annotated[
+        str | None,
+        typer.Option(
+            "--timeseries",
+            metavar="FORMAT",
+            help="Each run's time series (outputs.timeseries): parquet (the default: t "
+            "exact, the other columns float32, about 7 significant digits), csv (10 "
+            "significant digits), npz (float64, exact) or none. With --every 1, npz keeps "
+            "the full-precision series of every sample.",
+        ),
+    ] = None,
+    every: Annotated[
+        str | None,
+        typer.Option(
+            "--every",
+            metavar="K",
+            help="Keep every K-th sample in the time series (outputs.every, default 10; 1: "
+            "all). Metrics, tables and figures use every sample.",
+        ),
+    ] = None,
+    figure_formats: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--figure-format",
+            metavar="FMT",
+            help="Figure formats (outputs.formats): png, svg, pdf. Repeatable; replaces "
+            "the experiment's list.",
         ),
     ] = None,
     only: Annotated[
@@ -880,10 +909,11 @@ def reproduce(
 
     Runs = conditions x references x controllers x seeds; each run's configuration is
     the experiment's base + the condition's settings + the reference + the controller's
-    settings + the seed. Writes, under --out: experiment.toml, runs/.../{timeseries.csv,
-    metrics.json, config.json, run.toml[, run.mat]}, tables/ (Tables I-IV and the
-    physical figures per condition, Markdown and CSV, summary.csv and physical.csv),
-    figures/, report.md, report.html and provenance.json.
+    settings + the seed. Writes, under --out: experiment.toml,
+    runs/.../{timeseries.parquet (or .csv, .npz: --timeseries), metrics.json,
+    config.json, run.toml[, run.mat]}, tables/ (Tables I-IV and the physical figures
+    per condition, Markdown and CSV, summary.csv and physical.csv), figures/,
+    report.md, report.html and provenance.json.
 
     Everything is validated before anything is written. Exit codes: 0 done (runs that
     diverge are reported as failed in the report), 1 files could not be written, 2 bad
@@ -892,10 +922,20 @@ def reproduce(
     from omnirobot.errors import ConfigError
     from omnirobot.experiments.experiment import load_experiment, run_experiment
 
-    fmts = formats or ["csv"]
+    fmts = formats or []
     bad = [f for f in fmts if f not in REPRODUCE_FORMATS]
     if bad:
         raise _fail(f"--format: must be csv or mat (got {bad[0]!r})")
+    if "csv" in fmts:  # the earlier spelling of --timeseries csv
+        if timeseries not in (None, "csv"):
+            raise _fail(f"--format csv: contradicts --timeseries {timeseries}; give one")
+        timeseries = "csv"
+    keep_every = None
+    if every is not None:
+        try:
+            keep_every = int(every)
+        except ValueError:
+            raise _fail(f"--every: must be an integer >= 1 (got {every!r})") from None
     workers = None
     if jobs is not None:
         try:
@@ -911,6 +951,11 @@ def reproduce(
             only=only or [],
             figures=False if no_figures else None,
             mat=True if "mat" in fmts else None,
+            outputs={
+                "timeseries": timeseries,
+                "every": keep_every,
+                "formats": figure_formats or None,
+            },  # fmt: skip
         )
     except ConfigError as exc:
         raise _fail(str(exc)) from None
@@ -1564,8 +1609,9 @@ def animate(
         list[str],
         typer.Argument(
             metavar="RUN_DIR...",
-            help="Run folders written by omnirobot run --out DIR (config.json and "
-            "timeseries.csv or .npz); several are drawn together.",
+            help="Run folders written by omnirobot run --out DIR or omnirobot reproduce "
+            "(config.json and timeseries.csv, .parquet or .npz); several are drawn "
+            "together.",
         ),
     ],
     out: Annotated[

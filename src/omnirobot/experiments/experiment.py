@@ -107,6 +107,7 @@ __all__ = [
     "OutputsSpec",
     "RunRecord",
     "RunSpec",
+    "TIMESERIES_FORMATS",
     "estimate_experiment",
     "experiment_to_toml",
     "find_experiment",
@@ -227,14 +228,40 @@ class ExperimentCondition(_SetMixin):
     )
 
 
+#: the time-series files of an experiment's runs: ``outputs.timeseries`` -> the
+#: format of :func:`omnirobot.io.write_run` (``"none"``: no time series)
+TIMESERIES_FORMATS = {"parquet": ("parquet",), "csv": ("csv",), "npz": ("npz",), "none": ()}
+
+
 class OutputsSpec(_Spec):
-    """What an experiment writes besides the run files, tables and report."""
+    """What an experiment writes besides the metrics, tables and report."""
+
+    timeseries: Literal["parquet", "csv", "npz", "none"] = Field(
+        "parquet",
+        description="Each run's time series: 'parquet' (timeseries.parquet: t exact, the "
+        "other columns float32, about 7 significant digits), 'csv' (timeseries.csv, 10 "
+        "significant digits), 'npz' (timeseries.npz, float64: exact) or 'none' "
+        "(docs/simulation.md §6).",
+    )
+    every: int = Field(
+        10,
+        ge=1,
+        le=10**6,
+        description="Keep every k-th control period's sample in the time series (1: "
+        "all); the metrics, tables and figures use every sample.",
+    )
 
     figures: bool = Field(True, description="Draw the figures (Figs. 4-7 analogues).")
     formats: list[Literal["png", "svg", "pdf"]] = Field(
-        default_factory=lambda: ["png", "svg"],
+        default_factory=lambda: ["png"],
         min_length=1,
-        description="Figure formats; report.html embeds the PNGs (SVG if no PNG).",
+        description="Figure formats: png (200 dpi), svg and pdf (vector); report.html "
+        "embeds the PNGs (SVG if no PNG).",
+    )
+    png_palette: bool = Field(
+        True,
+        description="PNG figures with a 256-colour palette (a third of the size, the same "
+        "to the eye); false: RGBA as matplotlib writes it.",
     )
     mat: bool = Field(False, description="Also write each run as a MATLAB run.mat.")
 
@@ -348,7 +375,8 @@ def _describe_spec_error(err: dict[str, Any]) -> str:
         return f"{name}: must be one of {ctx.get('expected', '?')}{got}"
     if kind == "string_pattern_mismatch":
         return f"{name}: must be {_NAME_RULE}{got}"
-    bounds = {"greater_than_equal": ">=", "greater_than": ">", "less_than": "<"}
+    bounds = {"greater_than_equal": ">=", "greater_than": ">", "less_than": "<",
+              "less_than_equal": "<="}  # fmt: skip
     if kind in bounds:
         limit = next(iter(ctx.values()), "?")
         return f"{name}: must be {bounds[kind]} {format_number(limit)}{got}"
@@ -497,6 +525,7 @@ def parse_experiment(
     only: Sequence[str] = (),
     figures: bool | None = None,
     mat: bool | None = None,
+    outputs: dict[str, Any] | None = None,
 ) -> Experiment:
     """Validate an experiment mapping (parsed TOML) and expand its runs.
 
@@ -512,6 +541,10 @@ def parse_experiment(
         Keep only these conditions (the CLI's ``--only``); empty: all.
     figures, mat : bool, optional
         Override ``outputs.figures`` / ``outputs.mat``.
+    outputs : dict, optional
+        Override other fields of ``outputs`` (the CLI's ``--timeseries``, ``--every``,
+        ``--figure-format``): validated as the file's are, an error names the option
+        ``--<field>``.
 
     Raises
     ------
@@ -556,10 +589,26 @@ def parse_experiment(
                     f"--only {name}: no such condition; conditions: {', '.join(names)}"
                 )
         changes["conditions"] = [c for c in spec.conditions if c.name in only]
-    outputs = spec.outputs.model_copy(
-        update={k: v for k, v in (("figures", figures), ("mat", mat)) if v is not None}
-    )
-    changes["outputs"] = outputs
+    update = {k: v for k, v in (outputs or {}).items() if v is not None}
+    update.update({k: v for k, v in (("figures", figures), ("mat", mat)) if v is not None})
+    if update:
+        merged = {**spec.outputs.model_dump(), **update}
+        try:
+            new_outputs = OutputsSpec.model_validate(merged)
+        except ValidationError as exc:
+            err = exc.errors(include_url=False)[0]
+            loc = tuple(err["loc"])
+            text = one_line(_describe_spec_error(err))
+            if not loc:  # a check of several fields: its message names the first
+                loc = (re.split(r"[\[.:]", text, maxsplit=1)[0],)
+                text = text[len(loc[0]) :]
+            else:
+                text = text[len(_key(loc)) :]
+            option = {"formats": "figure-format"}.get(str(loc[0]), str(loc[0]))
+            raise ConfigError(f"--{option}{text}") from None
+    else:
+        new_outputs = spec.outputs
+    changes["outputs"] = new_outputs
     spec = spec.model_copy(update=changes)
     runs = _expand(spec, prefix)
     return Experiment(config=spec, runs=runs, source=source or "<data>", overrides=overrides)
@@ -618,6 +667,7 @@ def load_experiment(
     *,
     figures: bool | None = None,
     mat: bool | None = None,
+    outputs: dict[str, Any] | None = None,
 ) -> Experiment:
     """Find, read, validate and expand an experiment (see :func:`parse_experiment`).
 
@@ -628,9 +678,8 @@ def load_experiment(
     data = load_config_data(path)  # ConfigError: file and line of a syntax error
     shipped = not Path(name_or_file).is_file()
     source = str(path) if not shipped else f"{name_or_file} ({path})"
-    return parse_experiment(
-        data, source=source, overrides=overrides, only=only, figures=figures, mat=mat
-    )
+    return parse_experiment(data, source=source, overrides=overrides, only=only,
+                            figures=figures, mat=mat, outputs=outputs)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------
@@ -657,8 +706,11 @@ def experiment_to_toml(cfg: ExperimentConfig) -> str:
         f"seeds = {toml_value(list(cfg.seeds))}",
         "",
         "[outputs]",
+        f"timeseries = {toml_value(cfg.outputs.timeseries)}",
+        f"every = {toml_value(cfg.outputs.every)}",
         f"figures = {toml_value(cfg.outputs.figures)}",
         f"formats = {toml_value(list(cfg.outputs.formats))}",
+        f"png_palette = {toml_value(cfg.outputs.png_palette)}",
         f"mat = {toml_value(cfg.outputs.mat)}",
     ]
 
@@ -821,6 +873,31 @@ def local_timestamp() -> str:
 #: bytes of one value of ``timeseries.csv`` at most: ``%.10g`` writes up to 16
 #: characters (``-1.234567891e-05``) and a separator; most values take fewer
 CSV_VALUE_BYTES = 17
+#: bytes of a time-series file beyond its values, at most: per column (``.npz``: the
+#: array's header of 128 bytes and two zip entries naming it; ``.parquet``: the page
+#: header, the column's metadata and statistics in the footer) and per file (the
+#: zip's end record; the Parquet footer's schema and key-value metadata)
+SERIES_COLUMN_BYTES = 1024
+SERIES_FILE_BYTES = 4096
+
+
+def series_bytes(fmt: str, rows: int, columns: int) -> int:
+    """The size of one run's time-series file at most (``--dry-run``'s estimate):
+    ``rows`` kept samples of ``columns`` columns (``t`` first) in the format ``fmt`` of
+    :func:`omnirobot.io.write_run`.  CSV: :data:`CSV_VALUE_BYTES` a value and the
+    header; npz: 8 bytes a value; Parquet: 8 bytes a value of ``t`` and 4 of the others
+    (float32) before compression, and zstd's worst case on incompressible data (1/128
+    more); plus the overheads above."""
+    if fmt == "csv":
+        return rows * columns * CSV_VALUE_BYTES + columns * 64
+    if fmt == "npz":
+        data = rows * columns * 8
+    elif fmt == "parquet":
+        data = rows * (8 + 4 * (columns - 1))
+        data += data // 128 + 64 * columns
+    else:
+        raise ValueError(f"fmt: must be csv, npz or parquet, got {fmt!r}")
+    return data + columns * SERIES_COLUMN_BYTES + SERIES_FILE_BYTES
 
 
 def estimate_experiment(experiment: Experiment, workers: int) -> dict[str, Any]:
@@ -832,10 +909,11 @@ def estimate_experiment(experiment: Experiment, workers: int) -> dict[str, Any]:
       (the five of :func:`omnirobot.figures.plotting.plot_comparison`, and the weights
       figure where a controller of the group has states) x ``outputs.formats``; 0
       without figures;
-    - ``run_bytes_out``: the run files at most, ``timeseries.csv`` (rows x the columns of
-      :meth:`omnirobot.sim.result.SimulationResult.columns` x :data:`CSV_VALUE_BYTES`)
-      and, with ``outputs.mat``, ``run.mat`` (8 bytes a value); the figures, tables and
-      report are not counted.
+    - ``run_bytes_out``: the run files at most: the time series of ``outputs.timeseries``
+      (the kept rows, every ``outputs.every``-th, x the columns of
+      :meth:`omnirobot.sim.result.SimulationResult.columns`, :func:`series_bytes`) and,
+      with ``outputs.mat``, ``run.mat`` (every row, 8 bytes a value); the figures,
+      tables and report are not counted.
 
     Raises
     ------
@@ -858,7 +936,11 @@ def estimate_experiment(experiment: Experiment, workers: int) -> dict[str, Any]:
         if sensing == "encoders":
             columns += 2 * m  # the counts and the wheel speeds estimated from them
         rows = int(round(run.config.simulation.duration / run.config.simulation.dt)) + 1
-        out += rows * columns * (CSV_VALUE_BYTES + (8 if cfg.mat else 0))
+        kept = (rows - 1) // cfg.every + 1  # t_0, t_every, ...
+        for fmt in TIMESERIES_FORMATS[cfg.timeseries]:
+            out += series_bytes(fmt, kept, columns)
+        if cfg.mat:
+            out += rows * columns * 8
         if nz:
             stateful.add(run.group)
     groups = experiment.groups()
@@ -1016,6 +1098,8 @@ def _group_job(
                 "metrics": record.metrics,
                 "toml": config_to_toml(spec.config, comments=False),
                 "mat": cfg.outputs.mat,
+                "timeseries": list(TIMESERIES_FORMATS[cfg.outputs.timeseries]),
+                "every": cfg.outputs.every,
                 "error": record.error,
             }
             for spec, record, result in items
@@ -1023,6 +1107,7 @@ def _group_job(
         "figures": cfg.outputs.figures and bool(results),
         "results": results,
         "formats": list(cfg.outputs.formats),
+        "palette": cfg.outputs.png_palette,
         "figure_dir": f"figures/{cond}/{ref}",
         "title": f"{ref.capitalize()}, {condition.label}",
     }
@@ -1034,11 +1119,19 @@ def _write_group(job: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, s
     Runs in a worker process (spawn) or in the caller.  Returns the written figure
     files per figure and the PNGs' embeddable data URIs.
     """
-    from omnirobot.io import atomic_write, write_json, write_run
+    from omnirobot.io import TIMESERIES_FILES, atomic_write, write_json, write_run
 
     out = Path(job["out"])
     for run in job["runs"]:
         folder = out / run["folder"]
+        # a time-series file of an earlier reproduction in another format (or of a run
+        # that now fails) would contradict this one, and read_run might prefer it
+        keep = {TIMESERIES_FILES[f] for f in run["timeseries"]} if run["result"] else set()
+        for name in set(TIMESERIES_FILES.values()) - keep:
+            try:
+                (folder / name).unlink()
+            except FileNotFoundError:
+                pass
         if run["result"] is None:
             folder.mkdir(parents=True, exist_ok=True)
             failure = {"status": "failed", "error": run["error"]}
@@ -1052,7 +1145,8 @@ def _write_group(job: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, s
         atomic_write(folder / "run.toml", lambda fh, t=run["toml"]: fh.write(t))
         if run["mat"]:
             write_mat(run["result"], folder / "run.mat", metrics=run["metrics"])
-        write_run(run["result"], folder, metrics=run["metrics"])  # config.json last
+        write_run(run["result"], folder, run["timeseries"], metrics=run["metrics"],
+                  every=run["every"])  # config.json last  # fmt: skip
     figures: dict[str, list[str]] = {}
     images: dict[str, str] = {}
     if not job["figures"]:
@@ -1069,12 +1163,12 @@ def _write_group(job: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, s
     formats = job["formats"]
     for name, fig in figs.items():
         base = out / job["figure_dir"] / name
-        paths = save_figure(fig, base, formats=formats[:1])
+        paths = save_figure(fig, base, formats=formats[:1], palette=job["palette"])
         if len(formats) > 1:
             # the layout is settled by the first draw: keep it for the other formats
             # instead of running the constrained layout again (a third of the time)
             fig.set_layout_engine("none")
-            paths += save_figure(fig, base, formats=formats[1:])
+            paths += save_figure(fig, base, formats=formats[1:], palette=job["palette"])
         rel = [p.relative_to(out).as_posix() for p in paths]
         figures[name] = rel
         png = [p for p in paths if p.suffix == ".png"]

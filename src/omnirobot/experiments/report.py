@@ -1362,6 +1362,30 @@ def _world_evidence(out: list[str], title: str, note: str, where: str,
             out += [c.evidence, ""]
 
 
+def _series_files(outputs) -> tuple[list[str], str]:
+    """The time-series files of the report's file list and what they hold (their
+    precision and sampling: docs/simulation.md §6)."""
+    from omnirobot.experiments.experiment import TIMESERIES_FORMATS
+    from omnirobot.io import TIMESERIES_FILES
+
+    formats = TIMESERIES_FORMATS[outputs.timeseries]
+    if not formats:
+        return [], 'No time series (`outputs.timeseries = "none"`).'
+    precision = {
+        "parquet": "Parquet, `t` exact (float64), the other columns float32 (about 7 "
+        "significant digits: relative error at most 2^-24 = 6e-8)",
+        "csv": "CSV, 10 significant digits",
+        "npz": "NumPy `.npz`, float64 (exact)",
+    }[formats[0]]
+    k = outputs.every
+    rows = "every sample" if k == 1 else f"one sample in {k} (t_0, t_{k}, t_{2 * k}, ...)"
+    note = (
+        f"The time series: {precision}, {rows} (`outputs.timeseries`, `outputs.every`); "
+        "the metrics, tables and figures use every sample at full precision."
+    )
+    return [TIMESERIES_FILES[f] for f in formats], note
+
+
 def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[Claim],
                     real_claims: list[Claim] | None = None,
                     mujoco_claims: list[Claim] | None = None) -> str:  # fmt: skip
@@ -1573,20 +1597,30 @@ def render_markdown(result: ExperimentResult, tables: list[Table], claims: list[
                 "lllrl",
             )
         )
+    series, series_note = _series_files(exp.outputs)
     out += [
         "",
         "## Files",
         "",
         "- `experiment.toml`: the resolved experiment; `provenance.json`: versions, "
         "command line, times.",
-        "- `runs/<condition>/<reference>/<controller>/`: `timeseries.csv`, `metrics.json`, "
-        "`config.json`, `run.toml`"
-        + (", `run.mat`" if exp.outputs.mat else "")
-        + " (a failed run: `failed.json`, `run.toml`).",
+        "- `runs/<condition>/<reference>/<controller>/`: "
+        + "".join(f"`{name}`, " for name in series)
+        + "`metrics.json`, `config.json`, `run.toml`"
+        + (", `run.mat` (every sample, float64)" if exp.outputs.mat else "")
+        + " (a failed run: `failed.json`, `run.toml`)."
+        + (f" {series_note}" if series_note else ""),
         "- `tables/<condition>/table_<I..IV>_<reference>.{md,csv}`, "
         "`tables/<condition>/physical.{md,csv}`, `tables/summary.csv`, "
         "`tables/physical.csv`.",
-        "- `figures/<condition>/<reference>/<figure>.{" + ",".join(exp.outputs.formats) + "}`.",
+        "- `figures/<condition>/<reference>/<figure>.{"
+        + ",".join(exp.outputs.formats)
+        + "}`"
+        + (
+            " (PNG: 200 dpi, a 256-colour palette)."
+            if "png" in exp.outputs.formats and exp.outputs.png_palette
+            else "."
+        ),
         "",
     ]
     _ = roles

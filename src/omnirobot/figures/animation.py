@@ -236,7 +236,7 @@ def _digests(folder: Path) -> dict[str, str]:
     import hashlib
 
     out = {}
-    for name in ("config.json", "timeseries.npz", "timeseries.csv"):
+    for name in ("config.json", "timeseries.npz", "timeseries.parquet", "timeseries.csv"):
         path = folder / name
         if path.is_file():
             out[name] = hashlib.sha256(path.read_bytes()).hexdigest()

@@ -47,6 +47,7 @@ __all__ = [
     "new_figure",
     "plot_comparison",
     "plot_result",
+    "palette_png",
     "save_figure",
 ]
 
@@ -1073,6 +1074,7 @@ def save_figure(
     fig: Figure,
     path_without_suffix: str | os.PathLike[str],
     formats: Sequence[str] = ("png", "svg"),
+    palette: bool = False,
 ) -> list[Path]:
     """Write a figure in several formats, each atomically.
 
@@ -1092,6 +1094,11 @@ def save_figure(
         Formats known to matplotlib (``png``, ``svg``, ``pdf``, ``eps``, ...).
         PNG (and rasterised parts of other formats) are written at 200 dpi, so a
         7 x 4.5 in figure becomes a 1400 x 900 pixel PNG.
+    palette : bool
+        Write PNGs with a palette of 256 colours (Pillow's median-cut quantisation of
+        matplotlib's RGBA image, :func:`palette_png`): about a third of the size, and
+        the same line art to the eye (docs/simulation.md §6).  Default: RGBA as
+        matplotlib writes it.
 
     Returns
     -------
@@ -1119,10 +1126,36 @@ def save_figure(
     for fmt in fmts:
         target = base.with_name(f"{base.name}.{fmt}")
         metadata = {"Date": None} if fmt in ("svg", "pdf") else None
-        atomic_write(
-            target,
-            lambda fh, f=fmt, m=metadata: fig.savefig(fh, format=f, dpi=200, metadata=m),
-            binary=True,
-        )
+        if fmt == "png" and palette:
+            atomic_write(target, lambda fh: palette_png(fig, fh), binary=True)
+        else:
+            atomic_write(
+                target,
+                lambda fh, f=fmt, m=metadata: fig.savefig(fh, format=f, dpi=200, metadata=m),
+                binary=True,
+            )
         written.append(target)
     return written
+
+
+#: colours of a palette PNG (:func:`palette_png`)
+PALETTE_COLOURS = 256
+
+
+def palette_png(fig: Figure, fh: Any, dpi: int = 200) -> None:
+    """Write ``fig`` to the binary file ``fh`` as a PNG with a palette of
+    :data:`PALETTE_COLOURS` colours: matplotlib's RGBA image at ``dpi``, made opaque
+    (the figure's background is), quantised by Pillow's median cut, which keeps the few
+    colours of line art (the background, the palette, black and the greys of text and
+    grid) exactly and gives the anti-aliased edges their nearest of the rest."""
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    buf.seek(0)
+    with Image.open(buf) as im:
+        rgb = im.convert("RGB")
+    rgb.quantize(PALETTE_COLOURS, method=Image.Quantize.MEDIANCUT).save(fh, format="PNG",
+                                                                        optimize=True)  # fmt: skip
