@@ -8,8 +8,11 @@ An experiment file (e.g. the shipped ``omnirobot/data/experiments/paper.toml``) 
     seeds = [0]
 
     [outputs]
+    timeseries = "parquet"      # each run's series: parquet (float32), csv, npz (exact), none
+    every = 10                  # one sample in 10 in the series (1: all)
     figures = true
-    formats = ["png", "svg"]
+    formats = ["png"]           # add "svg" or "pdf" for vector figures
+    png_palette = true          # 256-colour PNGs (a third of the size)
     mat = false
 
     [[controllers]]             # one table per controller
@@ -57,9 +60,10 @@ the experiment file, e.g. ``conditions[2].set.plant.u_max: must be > 0 V (got -1
     experiment.toml              the resolved experiment (re-loadable)
     provenance.json              versions, command line, start/end and wall time
     runs/<condition>/<reference>/<controller>[-s<seed>]/
-        timeseries.csv, metrics.json, config.json, run.toml [, run.mat]
+        timeseries.parquet (or .csv, .npz; none), metrics.json, config.json, run.toml
+        [, run.mat]
     tables/<condition>/table_<I..IV>_<reference>.{md,csv}, tables/summary.csv
-    figures/<condition>/<reference>/<figure>.{png,svg}
+    figures/<condition>/<reference>/<figure>.{png[,svg,pdf]}
     report.md, report.html
 
 Every file is written atomically (temporary file + ``os.replace``); ``report.md``,
