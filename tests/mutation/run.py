@@ -5,9 +5,10 @@ For each module of ``tests/mutation/modules.toml`` this makes cosmic-ray's mutan
 loop that runs zero times, ...) of the functions listed there, applies each mutant in
 turn to a private copy of ``src/`` and ``tests/`` and runs the module's subset of tests
 on it with ``NUMBA_DISABLE_JIT=1`` (the laws and the loop run as Python: no compilation
-per mutant).  A mutant is *killed* when its tests fail (or time out), *survives*
-otherwise; a survivor listed in ``tests/mutation/equivalent.toml`` with the reason it
-changes no behaviour is counted as *equivalent* and left out of the score.
+per mutant; a module with ``jit = true`` keeps the JIT on).  A mutant is *killed*
+when its tests fail (or time out), *survives* otherwise; a survivor listed in
+``tests/mutation/equivalent.toml`` with the reason it changes no behaviour is counted
+as *equivalent* and left out of the score.
 
 The sessions (cosmic-ray's work databases, one per module) live in ``.mutate/`` and are
 resumable: an interrupted run continues where it stopped.  A module whose source
@@ -96,7 +97,7 @@ OPERATORS = (
 
 
 def load_modules() -> list[dict]:
-    """The entries of modules.toml: name, path, functions, tests, timeout."""
+    """The entries of modules.toml: name, path, functions, tests, timeout, jit."""
     with open(HERE / "modules.toml", "rb") as fh:
         data = tomllib.load(fh)
     return data["module"]
@@ -202,7 +203,7 @@ def open_session(mod: dict, fresh: bool) -> tuple[Path, bool]:
     meta_path = STATE / f"{mod['name']}.json"
     meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     source = _sha([ROOT / mod["path"]]) + ":" + ",".join(mod["functions"])
-    tests = _sha(test_files(mod)) + ":" + " ".join(mod["tests"])
+    tests = _sha(test_files(mod)) + ":" + " ".join(mod["tests"]) + f":jit={mod.get('jit', False)}"
     check = meta.get("tests") != tests
     if fresh or not db_path.exists() or meta.get("source") != source:
         check = True
@@ -245,10 +246,12 @@ def make_tree(i: int) -> Path:
 
 def command(mod: dict, tree: Path) -> str:
     """The test command of a module in a worker's tree: its subset, stop at the first
-    failure, no cache written, the laws as Python."""
+    failure, no cache written, the laws as Python unless the module says ``jit = true``
+    (docs/testing.md §5)."""
     tests = " ".join(shlex.quote(str(tree / t)) for t in mod["tests"])
+    jit = "" if mod.get("jit", False) else "NUMBA_DISABLE_JIT=1 "
     return (
-        f"env PYTHONPATH={shlex.quote(str(tree / 'src'))} NUMBA_DISABLE_JIT=1 "
+        f"env PYTHONPATH={shlex.quote(str(tree / 'src'))} {jit}"
         f"OMNIROBOT_CI=0 PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 {shlex.quote(sys.executable)} "
         f"-m pytest -x -q -p no:cacheprovider "
         f"--rootdir {shlex.quote(str(tree))} {tests}"
