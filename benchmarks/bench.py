@@ -38,6 +38,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import resource
 import shutil
 import subprocess
@@ -248,34 +249,17 @@ def peak_memory_of_command(cmd, env) -> tuple[float, float]:
     return peak, time.perf_counter() - t0
 
 
-STUDY_10K = """
-name = "robustness-10k"
-description = "paper-robustness with 70 seeds: 10080 runs of 10 s (the memory bench)"
-base = "paper"
-condition = "noise"
-repetitions = 70
-keep = ["POT", "e_ss", "t_ss", "rmse"]
-[[axes]]
-key = "reference"
-values = ["circle", "rose", "astroid", "eight"]
-[[axes]]
-key = "controller"
-values = ["smc", "asmc-rbf"]
-[[axes]]
-key = "model_error.M"
-values = [-0.3, 0.0, 0.3]
-[[axes]]
-key = "model_error.c"
-values = [-0.5, 0.0, 0.5]
-[[axes]]
-key = "plant.motor.type"
-values = ["paper", "pololu-37d-10"]
-group = "actuator"
-[[axes]]
-key = "simulation.substeps"
-values = [1, 2]
-group = "actuator"
-"""
+def study_10k() -> str:
+    """The shipped ``paper-robustness`` study with 70 seeds instead of 30: 10,080 runs of
+    10 s (the memory row of :func:`bench_issue13`)."""
+    from importlib import resources
+
+    text = (resources.files("omnirobot") / "data/studies/paper-robustness.toml").read_text()
+    out, n = re.subn(r"(?m)^repetitions = 30$", "repetitions = 70", text)
+    out = out.replace('name = "paper-robustness"', 'name = "robustness-10k"', 1)
+    if n != 1:
+        raise RuntimeError("paper-robustness.toml: no 'repetitions = 30' line to change")
+    return out
 
 
 MEMORY_SCRIPT = textwrap.dedent(
@@ -672,7 +656,7 @@ def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
     if not quick:
         with tempfile.TemporaryDirectory() as tmp:
             design = Path(tmp) / "robustness-10k.toml"
-            design.write_text(STUDY_10K)
+            design.write_text(study_10k())
             peak, wall10k = peak_memory_of_command(
                 cli_command() + ["study", str(design), "--out", str(Path(tmp) / "s"),
                                  "--workers", "2"], env)  # fmt: skip
