@@ -158,8 +158,9 @@ class BatchRun:
 
     @property
     def metrics(self) -> dict | None:
-        """``result.metrics()`` (computed in the worker with ``keep="metrics"``, on first
-        access with ``keep="full"``); ``None`` for a failed run."""
+        """``result.metrics()`` (computed in the worker with ``keep="metrics"``, only
+        the asked groups with ``simulate_batch(..., metrics=...)``; on first access with
+        ``keep="full"``); ``None`` for a failed run."""
         if self._metrics is None and self.result is not None:
             self._metrics = self.result.metrics()
         return self._metrics
