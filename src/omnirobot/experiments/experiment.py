@@ -1151,10 +1151,7 @@ def _write_group(job: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, s
         # that now fails) would contradict this one, and read_run might prefer it
         keep = {TIMESERIES_FILES[f] for f in run["timeseries"]} if run["result"] else set()
         for name in set(TIMESERIES_FILES.values()) - keep:
-            try:
-                (folder / name).unlink()
-            except FileNotFoundError:
-                pass
+            (folder / name).unlink(missing_ok=True)
         if run["result"] is None:
             folder.mkdir(parents=True, exist_ok=True)
             failure = {"status": "failed", "error": run["error"]}

@@ -1141,15 +1141,23 @@ def _expand(
 # ---------------------------------------------------------------------------
 
 
+def _kept_column(col: str) -> tuple[str, str | None, int | None]:
+    """A kept column as ``(metric, axis, channel)``: ``POT_x`` -> ``("POT", "x", None)``,
+    ``rms_u1`` -> ``("rms", None, 0)``, ``energy`` -> ``("energy", None, None)``."""
+    m = re.fullmatch(r"(.+)_(x|y|phi)", col)
+    if m and m.group(1) in AXIS_METRICS:
+        return m.group(1), m.group(2), None
+    m = re.fullmatch(r"(.+)_u([123])", col)
+    if m:
+        return m.group(1), None, int(m.group(2)) - 1
+    return col, None, None
+
+
 def _metric_names(keep: Sequence[str]) -> set[str]:
     """The metrics of :func:`~omnirobot.analysis.metrics.compute_metrics` behind the
     kept columns (``POT_x`` -> ``POT``, ``rms_u1`` -> ``rms``): a worker computes only
     those (and the others of their groups)."""
-    names = set()
-    for col in keep:
-        m = re.fullmatch(r"(.+)_(x|y|phi)", col) or re.fullmatch(r"(.+)_u([123])", col)
-        names.add(m.group(1) if m else col)
-    return names
+    return {_kept_column(col)[0] for col in keep}
 
 
 def _row_metrics(metrics: dict[str, Any] | None, keep: Sequence[str]) -> dict[str, Any]:
@@ -1157,18 +1165,16 @@ def _row_metrics(metrics: dict[str, Any] | None, keep: Sequence[str]) -> dict[st
     for col in keep:
         value = None
         if metrics is not None:
-            m = re.fullmatch(r"(.+)_(x|y|phi)", col)
-            if m and m.group(1) in AXIS_METRICS:
-                row = metrics.get(m.group(2)) or {}
-                value = row.get(m.group(1))
-                if value is None and m.group(1) == "t_ss" and not row.get("note"):
+            name, axis, j = _kept_column(col)
+            if axis is not None:
+                row = metrics.get(axis) or {}
+                value = row.get(name)
+                if value is None and name == "t_ss" and not row.get("note"):
                     value = math.inf  # never settled (None with a note: undefined)
             else:
-                m = re.fullmatch(r"(.+)_u([123])", col)
                 control = metrics.get("control") or {}
-                if m:
-                    seq = control.get(m.group(1)) or []
-                    j = int(m.group(2)) - 1
+                if j is not None:
+                    seq = control.get(name) or []
                     value = seq[j] if j < len(seq) else None
                 else:
                     value = control.get(col)
