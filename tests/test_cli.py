@@ -244,7 +244,8 @@ def test_unknown_option_is_a_usage_error(tmp_path):
 @pytest.mark.parametrize(
     "args, words",
     [
-        (["run", "--duration"], ["--duration", "requires an argument"]),
+        # the parser raises this one without its command: the hint still names run's help
+        (["run", "--duration"], ["--duration", "requires an argument", "'omnirobot run --help'"]),
         (["run", "extra"], ["unexpected extra argument", "extra"]),
         (["study"], ["Missing argument"]),
         (["run", "--workers", "2"], ["No such option: --workers"]),

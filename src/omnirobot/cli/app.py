@@ -2341,6 +2341,15 @@ def serve(
         ) from None
 
 
+def _command_path(argv: list[str] | None) -> str:
+    """``omnirobot CMD`` for the first argument that names a command (click's parser
+    raises a missing option value without its context), else ``omnirobot``."""
+    names = typer.main.get_command(app).commands  # type: ignore[attr-defined]
+    args = sys.argv[1:] if argv is None else argv
+    first = next((a for a in args if not a.startswith("-")), None)
+    return f"omnirobot {first}" if first in names else "omnirobot"
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``omnirobot`` console script.
 
@@ -2371,7 +2380,7 @@ def main(argv: list[str] | None = None) -> None:
             sys.exit(exc.exit_code)
         if "UsageError" in kinds:
             ctx = getattr(exc, "ctx", None)
-            where = ctx.command_path if ctx is not None else "omnirobot"
+            where = ctx.command_path if ctx is not None else _command_path(argv)
             typer.echo(f"error: {one_line(exc.format_message())} (see '{where} --help')",
                        err=True)  # fmt: skip
             sys.exit(2)
