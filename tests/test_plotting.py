@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import os
 import subprocess
 import sys
@@ -432,6 +433,38 @@ def test_save_figure_png_and_svg(comparison, tmp_path):
         "fig5_errors.png",
         "fig5_errors.svg",
     ]
+
+
+def test_palette_png_is_the_quantised_image_matplotlib_draws(comparison, tmp_path):
+    """The palette PNG is quantised from the raw RGBA pixels (no PNG encoded and
+    decoded on the way): the same pixels as quantising matplotlib's own PNG."""
+    from PIL import Image
+
+    fig = comparison["path"]  # 3.5 in wide: 700 pixels per row at 200 dpi
+    (ours,) = save_figure(fig, tmp_path / "ours", formats=["png"], palette=True)
+    (plain,) = save_figure(fig, tmp_path / "plain", formats=["png"])
+    with Image.open(plain) as im:
+        expected = im.convert("RGB").quantize(plotting.PALETTE_COLOURS,
+                                              method=Image.Quantize.MEDIANCUT)  # fmt: skip
+        expected = np.asarray(expected.convert("RGB"))
+    with Image.open(ours) as im:
+        assert im.mode == "P" and im.size == (700, expected.shape[0])
+        got = np.asarray(im.convert("RGB"))
+    assert np.array_equal(got, expected)
+
+
+def test_tick_labels_are_plain_text_and_the_offset_math(smc_run):
+    """Tick labels are drawn as plain text (mathtext for each one costs a tenth of the
+    drawing) and the scientific offset keeps its x10^k in mathtext."""
+    run = replace(smc_run, u=smc_run.u * 1e-5)  # voltages of 1e-4 V: ticks with an offset
+    fig = plot_comparison({"SMC": run})["control"]
+    fig.savefig(io.BytesIO(), format="png", dpi=50)  # a Figure's own canvas draws nothing
+    ax = fig.axes[0]
+    labels = [t.get_text() for t in ax.get_yticklabels() if t.get_text()]
+    assert labels and not any("$" in s for s in labels), labels
+    assert any("\N{MINUS SIGN}" in s for s in labels)  # the same minus sign as mathtext's
+    offset = ax.yaxis.get_offset_text().get_text()
+    assert offset.startswith("$") and "10^{" in offset, offset
 
 
 def test_save_figure_appends_suffix_and_respects_order(comparison, tmp_path):

@@ -1045,8 +1045,8 @@ def run_experiment(
             progress("files", done_files, len(groups))
 
     # the files and figures of a group are written by spawned workers while the next
-    # groups run (past 2 x workers groups waiting, all are waited for), collected in
-    # group order; a failure (or a worker that dies) is raised here, as in-process
+    # groups run (at most 2 x workers groups waiting), collected in group order; a
+    # failure (or a worker that dies) is raised here, as in-process
     in_process = workers <= 1 or len(groups) <= 1
 
     def collect(outcomes: Iterable[Outcome]) -> None:
@@ -1070,8 +1070,10 @@ def run_experiment(
                 items.append((spec, record, result))
             job = _group_job(experiment, out, cond, ref, items)
             pool.submit(_write_group, job, key=(cond, ref))
-            if pool.pending > 2 * workers:
-                collect(pool.drain())
+            # past 2 x workers groups waiting, wait for the oldest only (not for all, which
+            # left a worker idle while the last of them was drawn)
+            while pool.pending > 2 * workers:
+                collect([pool.take()])
             collect(pool.ready())
         collect(pool.drain())
 

@@ -92,9 +92,26 @@ _RATE_UNITS = VELOCITY_UNITS
 # --------------------------------------------------------------------------
 
 
+class _PlainTicks(ScalarFormatter):
+    """:class:`~matplotlib.ticker.ScalarFormatter` with a mathtext offset
+    (``×10^-3``) but plain-text tick labels.  With ``useMathText`` matplotlib writes
+    every tick label as ``$\\mathdefault{...}$``, which the same font draws with the
+    same digits and minus sign, through a mathtext parse per label and renderer: a
+    tenth of a figure set's drawing time (docs/simulation.md §6)."""
+
+    _MATH = ("$\\mathdefault{", "}$")
+
+    def __call__(self, x: float, pos: int | None = None) -> str:
+        text = super().__call__(x, pos)
+        head, tail = self._MATH
+        if text.startswith(head) and text.endswith(tail):
+            return text[len(head) : -len(tail)]
+        return text
+
+
 def _tick_formatter() -> ScalarFormatter:
     """Scalar ticks with a scientific offset (``x10^-3``) outside ``[1e-3, 1e4)``."""
-    fmt = ScalarFormatter(useMathText=True)
+    fmt = _PlainTicks(useMathText=True)
     fmt.set_powerlimits((-3, 4))
     return fmt
 
@@ -1152,10 +1169,15 @@ def palette_png(fig: Figure, fh: Any, dpi: int = 200) -> None:
 
     from PIL import Image
 
+    # the raw RGBA pixels, not a PNG to decode again: the same image, one encoding less
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    buf.seek(0)
-    with Image.open(buf) as im:
-        rgb = im.convert("RGB")
+    fig.savefig(buf, format="rgba", dpi=dpi)
+    width = int(fig.get_figwidth() * dpi)  # as matplotlib's Agg canvas sizes it
+    raw = buf.getbuffer()
+    height, rest = divmod(len(raw), 4 * width)
+    if rest:  # pragma: no cover - matplotlib rounded the width another way
+        raise RuntimeError(f"palette_png: {len(raw)} bytes are not rows of {width} RGBA pixels")
+    rgb = Image.frombuffer("RGBA", (width, height), raw, "raw", "RGBA", 0, 1).convert("RGB")
+    del raw
     rgb.quantize(PALETTE_COLOURS, method=Image.Quantize.MEDIANCUT).save(fh, format="PNG",
                                                                         optimize=True)  # fmt: skip
