@@ -441,8 +441,13 @@ def test_palette_png_is_the_quantised_image_matplotlib_draws(comparison, tmp_pat
     from PIL import Image
 
     fig = comparison["path"]  # 3.5 in wide: 700 pixels per row at 200 dpi
+    engine, dpi = fig.get_layout_engine(), fig.dpi
     (ours,) = save_figure(fig, tmp_path / "ours", formats=["png"], palette=True)
     (plain,) = save_figure(fig, tmp_path / "plain", formats=["png"])
+    # laid out once without savefig's own layout draw (_laid_out), then put back as it was
+    assert fig.get_layout_engine() is engine and fig.dpi == dpi
+    fig.savefig(tmp_path / "matplotlib.png", dpi=200)  # matplotlib's own layout and draw
+    assert np.array_equal(mpimg.imread(plain), mpimg.imread(tmp_path / "matplotlib.png"))
     with Image.open(plain) as im:
         expected = im.convert("RGB").quantize(plotting.PALETTE_COLOURS,
                                               method=Image.Quantize.MEDIANCUT)  # fmt: skip

@@ -23,12 +23,14 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.layout_engine import PlaceHolderLayoutEngine
 from matplotlib.lines import Line2D
 from matplotlib.ticker import ScalarFormatter
 
@@ -1145,6 +1147,13 @@ def save_figure(
         metadata = {"Date": None} if fmt in ("svg", "pdf") else None
         if fmt == "png" and palette:
             atomic_write(target, lambda fh: palette_png(fig, fh), binary=True)
+        elif fmt == "png":
+
+            def write_png(fh):
+                with _laid_out(fig, 200):
+                    fig.savefig(fh, format="png", dpi=200)
+
+            atomic_write(target, write_png, binary=True)
         else:
             atomic_write(
                 target,
@@ -1153,6 +1162,35 @@ def save_figure(
             )
         written.append(target)
     return written
+
+
+@contextmanager
+def _laid_out(fig: Figure, dpi: float) -> Iterator[None]:
+    """Within: ``fig`` laid out by its layout engine at ``dpi`` and saved without it.
+
+    ``savefig`` with a layout engine first draws the whole figure without output to
+    lay it out, then draws it again; running the engine alone first spares the first
+    draw (an eighth of a figure set's time), and the image is the same to the pixel.
+    The engine and the figure's dpi are restored after."""
+    engine = fig.get_layout_engine()
+    if engine is None or isinstance(engine, PlaceHolderLayoutEngine):
+        yield
+        return
+    import matplotlib
+
+    old_dpi = fig.dpi
+    try:
+        fig.set_dpi(dpi)
+        engine.execute(fig)
+        # no engine at all (not "none", a placeholder savefig would still draw for):
+        # None means that only while these two settings are off
+        with matplotlib.rc_context({"figure.autolayout": False,
+                                    "figure.constrained_layout.use": False}):  # fmt: skip
+            fig.set_layout_engine(None)
+        yield
+    finally:
+        fig.set_layout_engine(engine)
+        fig.set_dpi(old_dpi)
 
 
 #: colours of a palette PNG (:func:`palette_png`)
@@ -1171,7 +1209,8 @@ def palette_png(fig: Figure, fh: Any, dpi: int = 200) -> None:
 
     # the raw RGBA pixels, not a PNG to decode again: the same image, one encoding less
     buf = io.BytesIO()
-    fig.savefig(buf, format="rgba", dpi=dpi)
+    with _laid_out(fig, dpi):
+        fig.savefig(buf, format="rgba", dpi=dpi)
     width = int(fig.get_figwidth() * dpi)  # as matplotlib's Agg canvas sizes it
     raw = buf.getbuffer()
     height, rest = divmod(len(raw), 4 * width)
