@@ -528,6 +528,71 @@ def _study_worker_cpu(name: str, sample: int, rounds: int) -> dict:
     return {**best, "same_rows": rows["all"] == rows["kept"], "sample": len(runs)}
 
 
+def _figure_group(cond: str = "noise", ref: str = "rose") -> dict:
+    """The results a reproduction draws for one (condition, reference) group of the
+    paper's experiment (its first seed's runs), simulated here."""
+    from omnirobot.experiments import experiment as exp_mod
+
+    experiment = exp_mod.load_experiment("paper")
+    first = experiment.config.seeds[0]
+    results = {}
+    for spec in experiment.runs_of(cond, ref):
+        if spec.seed == first:
+            _, res = exp_mod._run_one(spec)
+            if res is not None:
+                results[spec.controller.label] = res
+    return results
+
+
+def _figure_set_seconds(results: dict, before: bool, folder: Path) -> float:
+    """Wall time to draw and write one group's figure set as 200-dpi palette PNGs.
+
+    ``before``: as the figures were drawn before this round of issue 13, rebuilt here
+    from public matplotlib and Pillow calls: every tick label in mathtext
+    (``ScalarFormatter(useMathText=True)``), ``savefig`` to a PNG (its own layout draw
+    first), decoded again and quantised.  Otherwise ``save_figure`` as a reproduction
+    calls it (plain tick labels, one layout, the raw pixels quantised)."""
+    import io as _bio
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.ticker import ScalarFormatter
+    from PIL import Image
+
+    from omnirobot.figures import plotting
+
+    def math_ticks():
+        fmt = ScalarFormatter(useMathText=True)
+        fmt.set_powerlimits((-3, 4))
+        return fmt
+
+    own = plotting._tick_formatter
+    t0 = time.perf_counter()
+    try:
+        if before:
+            plotting._tick_formatter = math_ticks
+        figs = plotting.plot_comparison(results, title="Rose, noise")
+        for name, fig in figs.items():
+            if before:
+                buf = _bio.BytesIO()
+                fig.savefig(buf, format="png", dpi=200)
+                buf.seek(0)
+                with Image.open(buf) as im:
+                    rgb = im.convert("RGB")
+                rgb.quantize(plotting.PALETTE_COLOURS, method=Image.Quantize.MEDIANCUT).save(
+                    folder / f"{name}-before.png", format="PNG", optimize=True)  # fmt: skip
+            else:
+                plotting.save_figure(fig, folder / name, formats=["png"], palette=True)
+    finally:
+        plotting._tick_formatter = own
+    return time.perf_counter() - t0
+
+
+def _folder_bytes(folder: Path) -> int:
+    return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+
+
 def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
                   cli_cold: float | None = None) -> list[tuple]:  # fmt: skip
     """The figures of issue 13, every one measured in this call (best of N, the before
@@ -653,7 +718,25 @@ def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
                 cli_cold < 15.0,
             )
         )
+    group = _figure_group()
+    fig_best = {True: float("inf"), False: float("inf")}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(1 if quick else 3):  # interleaved, as the kernels above
+            for before in (True, False):
+                fig_best[before] = min(fig_best[before],
+                                       _figure_set_seconds(group, before, Path(tmp)))  # fmt: skip
+    rows.append(("figure set of one group (6 palette PNGs, rose/noise) (s): before -> now",
+                 fig_best[True], fig_best[False], fig_best[True] / fig_best[False], "",
+                 None))  # fmt: skip
     if not quick:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "paper"
+            wall = time_command(cli_command() + ["reproduce", "paper", "--out", str(out)], env)
+            size = _folder_bytes(out) / 1e6
+            n_png = len(list(out.rglob("*.png")))
+        rows.append((f"omnirobot reproduce paper, every figure ({n_png} PNGs), warm (s)",
+                     None, wall, None, "< 30 s", wall < 30.0))  # fmt: skip
+        rows.append(("  its output folder (MB)", None, size, None, "< 50 MB", size < 50.0))
         with tempfile.TemporaryDirectory() as tmp:
             design = Path(tmp) / "robustness-10k.toml"
             design.write_text(study_10k())
@@ -683,8 +766,8 @@ def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
         rtxt = "" if r is None else (f"{r:.2f}x" if r >= 0.01 else f"{r:.1e}")
         print(f"{text:<76} {cell(before):>9} {cell(after):>9} {rtxt:>8}  {target}{mark}")
     print("(before/after: the direct vs the factored Gaussians; ratio of the reference row: "
-          "circle evaluation / direct kernel; of the study: ideal / end to end; of the worker: "
-          "before / after)")  # fmt: skip
+          "circle evaluation / direct kernel; of the study: ideal / end to end; of the worker "
+          "and the figure set: before / after)")  # fmt: skip
     return rows
 
 
