@@ -467,6 +467,21 @@ def test_control_energy() -> None:
     assert control_energy(t, t[:, None]) == control_energy(t, t)
 
 
+def test_overflowing_integrals_are_inf_without_warnings() -> None:
+    """Finite samples whose squares exceed float64 give inf, silently (no NumPy
+    RuntimeWarning reaches a command's output), and NumPy's error state is restored."""
+    import warnings
+
+    t = np.linspace(0.0, 1.0, 5)
+    big = np.full(5, 1e200)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert error_integrals(t, big)["ise"] == math.inf
+        assert control_energy(t, big) == math.inf
+        assert error_integrals(t, big)["iae"] == pytest.approx(1e200, rel=1e-12)
+    assert np.geterr()["over"] == "warn"
+
+
 def test_chattering_index() -> None:
     n = 101
     t = np.linspace(0.0, 2.0, n)  # dt = 0.02, duration 2

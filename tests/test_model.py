@@ -143,6 +143,22 @@ def test_non_physical_parameters_are_rejected(field, value, match):
         RobotParams(**{field: value})
 
 
+@pytest.mark.parametrize(
+    "values, coefficient",
+    [({"k": 1e-320}, "b1"),  # k r / (3 Iw + 2 M r^2) a subnormal: 1 / (3 b1) is inf
+     ({"M": 1e308}, "b1"),  # 2 M r^2 overflows: b1 = 0
+     ({"Iv": 1e308, "Iw": 1e308}, "a2")],  # a2 = 3 Iw / (3 Iw + 2 M r^2) = inf / inf
+)  # fmt: skip
+def test_coefficients_beyond_float64_are_refused(values, coefficient):
+    """Values within each field's range whose eq. (1) coefficients are not finite, or
+    whose input gains are too small to invert, are refused naming the coefficient."""
+    with pytest.raises(ValueError, match=f"coefficient {coefficient} = "):
+        RobotParams(**values)
+    # the refusal is of the values, not of extreme ones as such: each alone with the
+    # others at their defaults may be fine
+    assert RobotParams(k=1e-300).coefficients()[3] > 0
+
+
 def test_numpy_numbers_are_accepted():
     p = RobotParams(M=np.int64(9), Iv=np.float32(11.25))
     assert p.M == 9.0 and isinstance(p.M, float)

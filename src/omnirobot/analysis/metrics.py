@@ -123,6 +123,11 @@ def _as_matrix(x: ArrayLike, n: int, name: str, ncols: int | None = None) -> NDA
     return arr
 
 
+#: squares and integrals of a finite run may exceed float64's range: they are then inf
+#: (docs/metrics.md §6), as NumPy computes them, without NumPy's RuntimeWarning
+_OVERFLOW_IS_INF = np.errstate(over="ignore")
+
+
 def _trapezoid(f: NDArray[np.float64], t: NDArray[np.float64]) -> float | NDArray[np.float64]:
     """Trapezoid rule along axis 0 (``np.trapz`` was renamed across NumPy versions)."""
     dt = np.diff(t)
@@ -444,6 +449,7 @@ def tracking_indicators(
     return result
 
 
+@_OVERFLOW_IS_INF
 def error_integrals(t: ArrayLike, e: ArrayLike) -> dict[str, float]:
     """Integral error criteria over the run (trapezoid rule on the sample grid).
 
@@ -487,6 +493,7 @@ def error_integrals(t: ArrayLike, e: ArrayLike) -> dict[str, float]:
 # ---------------------------------------------------------------------------
 
 
+@_OVERFLOW_IS_INF
 def control_energy(t: ArrayLike, u: ArrayLike) -> float:
     """Control energy ``int sum_i u_i(t)^2 dt`` (trapezoid rule).
 
@@ -603,6 +610,7 @@ def check_metric_names(only: Collection[str] | None) -> set[str]:
     return wanted
 
 
+@_OVERFLOW_IS_INF
 def compute_metrics(
     t: ArrayLike,
     q: ArrayLike,
@@ -773,6 +781,7 @@ def _limit(value: float | None, name: str) -> float | None:
     return None if v == 0 else v
 
 
+@_OVERFLOW_IS_INF
 def physical_figures(
     t: ArrayLike,
     u: ArrayLike,

@@ -48,6 +48,11 @@ __all__ = ["OmniRobot", "RobotParams", "WHEEL_ANGLES", "omni_coefficients"]
 _PAPER_L = 0.178
 
 
+#: the smallest input gain ``b1``, ``b2`` of eq. (1) whose ``1 / (3 b)`` (the input
+#: solve, :func:`omni_input_solve`) is finite in float64
+_MIN_GAIN = 1.0 / np.finfo(float).max / 3.0
+
+
 class RobotParams(PhysicalParams):
     """Physical parameters of an omnidirectional robot (SI units), the ``[robot]`` table
     of a run configuration: the platform (its wheels, docs/model.md §12) and the
@@ -157,6 +162,28 @@ class RobotParams(PhysicalParams):
         reason = singular_reason(self.wheel_table())
         if reason is not None:
             raise ValueError(f"wheels: {reason}")
+        return self
+
+    @model_validator(mode="after")
+    def _check_coefficients(self) -> RobotParams:
+        """Eq. (1)'s coefficients of the values given, in float64: each finite, and the
+        input gains ``b1``, ``b2`` not 0 (extreme values within the fields' ranges can
+        underflow or overflow them, e.g. ``k = 1e-320``: the wheels could then not move
+        the robot, and the controller's ``1 / (3 b1)`` is infinite)."""
+        if self.platform != "omni3":
+            return self
+        names = ("a1", "a2", "a3", "b1", "b2")
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+            values = self.coefficients()
+        for name, value in zip(names, values, strict=True):
+            gain = name in ("b1", "b2")
+            if not math.isfinite(value) or (gain and not abs(value) > _MIN_GAIN):
+                raise ValueError(
+                    f"these values give eq. (1)'s coefficient {name} = {value:g} in float64 "
+                    f"(M={self.M:g}, Iv={self.Iv:g}, Iw={self.Iw:g}, r={self.r:g}, "
+                    f"L={self.L:g}, c={self.c:g}, k={self.k:g}; docs/conventions.md §1): "
+                    "no robot has that; use values nearer physical ones"
+                )
         return self
 
     def wheel_table(self) -> np.ndarray:
