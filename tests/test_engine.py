@@ -219,7 +219,9 @@ DIVERGING = {
 
 
 @pytest.mark.parametrize("name", list(DIVERGING))
-@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+# the divergence is the one report: no NumPy RuntimeWarning from the Python path's
+# overflowing arithmetic on the way (engine.execute)
+@pytest.mark.filterwarnings("error::RuntimeWarning")
 def test_divergence_same_message(name):
     kwargs = {"plant": PLANT, "reference": CIRCLE, "duration": 0.1, **DIVERGING[name]}
     messages = []

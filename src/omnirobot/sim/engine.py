@@ -1081,7 +1081,12 @@ def execute(prep: Prepared):
     sw = np.zeros(_sensors.work_size(n, m))
     args = list(prep.args)
     args[23] = args[23].copy()  # z: updated in place
-    status, k = prep.kernel(*args, Q, QD, U, UC, S, Z, X, QM, QDM, SM, SR, fail, work, zdot, sw)
+    # a value that overflows or turns NaN inside the loop is a divergence, which the loop
+    # detects and reports (docs/simulation.md §3): no NumPy warning on the Python path
+    # either (a compiled loop gives none)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        status, k = prep.kernel(*args, Q, QD, U, UC, S, Z, X, QM, QDM, SM, SR, fail, work,
+                                zdot, sw)  # fmt: skip
     if status != 0:
         labels = list(prep.plant.coordinate_names) + [
             f"{c}dot" for c in prep.plant.coordinate_names
