@@ -1170,7 +1170,7 @@ def _laid_out(fig: Figure, dpi: float) -> Iterator[None]:
 
     ``savefig`` with a layout engine first draws the whole figure without output to
     lay it out, then draws it again; running the engine alone first spares the first
-    draw (an eighth of a figure set's time), and the image is the same to the pixel.
+    draw (a tenth of a figure set's time), and the image is the same to the pixel.
     The engine and the figure's dpi are restored after."""
     engine = fig.get_layout_engine()
     if engine is None or isinstance(engine, PlaceHolderLayoutEngine):

@@ -167,9 +167,10 @@ class RobotParams(PhysicalParams):
     @model_validator(mode="after")
     def _check_coefficients(self) -> RobotParams:
         """Eq. (1)'s coefficients of the values given, in float64: each finite, and the
-        input gains ``b1``, ``b2`` not 0 (extreme values within the fields' ranges can
-        underflow or overflow them, e.g. ``k = 1e-320``: the wheels could then not move
-        the robot, and the controller's ``1 / (3 b1)`` is infinite)."""
+        input gains ``b1``, ``b2`` above :data:`_MIN_GAIN` (extreme values within the
+        fields' ranges can overflow or underflow them, e.g. ``M = 1e308`` gives
+        ``b1 = 0`` and ``k = 1e-320`` a subnormal ``b1``: the controller's
+        ``1 / (3 b1)`` is then infinite and the run diverges at once)."""
         if self.platform != "omni3":
             return self
         names = ("a1", "a2", "a3", "b1", "b2")
