@@ -21,8 +21,10 @@ Prints one table, everything measured in this run:
 * the table of issue 13 (:func:`bench_issue13`; alone: ``--issue13-only``): the
   ASMC-RBF kernel with the direct and the factored Gaussians (docs/controllers.md
   §3.7), the reference's NumPy evaluation beside the kernel, the warm and cold
-  ``omnirobot run`` with the floor Numba sets (docs/architecture.md §5), and
-  ``omnirobot study paper-robustness`` end to end against its runs' kernel time;
+  ``omnirobot run`` with the floor Numba sets (docs/architecture.md §5),
+  ``omnirobot study paper-robustness`` end to end against its runs' kernel time, one
+  group's figure set before and after and ``omnirobot reproduce paper`` with its folder
+  size, and the batch rows against the JAX peer (``benchmarks/jax_peer.py``);
 
 with ratios against (b), (c) and (d), a check that (a), (b) and (c) agree on the
 trajectory, and the issue's targets marked met or missed.  Timings are best-of-N
@@ -593,6 +595,38 @@ def _folder_bytes(folder: Path) -> int:
     return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
 
 
+def _jax_rows(quick: bool) -> list[tuple]:
+    """Issue 13's batch rows against the JAX peer (``benchmarks/jax_peer.py``, measured
+    in this call), in M steps/s; none without JAX (the bench extra installs it).  The
+    lock-step batch mode the issue asks for is not built: its row says so."""
+    try:
+        import jax  # noqa: F401
+    except ImportError:
+        print("(issue 13's JAX rows skipped: no jax; pip install -e '.[bench]')")
+        return []
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from jax_peer import bench_jax_peer
+
+    d = bench_jax_peer(quick)
+    size = max(d["batch"], key=int)  # the largest batch measured (fewer with --quick)
+    one, big = d["single"], d["batch"][size]
+    mega = 1e-6
+    return [
+        ("SMC one 20 s run (M steps/s): JAX peer (lax.scan) -> omnirobot simulate",
+         one["jax"]["steps_per_s"] * mega, one["simulate"]["steps_per_s"] * mega,
+         one["simulate_vs_jax"], "peer", None),
+        (f"SMC {int(size):,} runs of 20 s (M steps/s): JAX peer on 2 devices -> "
+         "simulate_batch, 2 workers", big["jax_2_devices"]["steps_per_s"] * mega,
+         big["omnirobot"]["steps_per_s"] * mega, big["omnirobot_vs_jax_2_devices"], "peer",
+         None),
+        ("  the same runs' kernels alone on 2 processes (M steps/s)", None,
+         big["kernels_2_processes"]["steps_per_s"] * mega,
+         big["kernels_2_processes_vs_jax_2_devices"], "", None),
+        ("lock-step batch mode (runs in structure of arrays): speed-up over one at a time",
+         None, None, None, "not built", False),
+    ]  # fmt: skip
+
+
 def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
                   cli_cold: float | None = None) -> list[tuple]:  # fmt: skip
     """The figures of issue 13, every one measured in this call (best of N, the before
@@ -754,6 +788,8 @@ def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
         rows.append((f"study paper-robustness, {share['runs']} runs, {cores} workers (s): "
                      f"ideal (kernels only) -> end to end", ideal, wall, ideal / wall,
                      ">= 90 % of ideal", ideal / wall >= 0.9))  # fmt: skip
+
+    rows += _jax_rows(quick)
 
     # -- print ---------------------------------------------------------------------
     def cell(v):
