@@ -765,11 +765,17 @@ def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
     if not quick:
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "paper"
+            # first without figures: compiles (or loads) every kernel the experiment needs,
+            # so that the timed run is warm, as its row says
+            warmup = time_command(cli_command() + ["reproduce", "paper", "--no-figures",
+                                                   "--out", str(Path(tmp) / "warm")], env)  # fmt: skip
             wall = time_command(cli_command() + ["reproduce", "paper", "--out", str(out)], env)
             size = _folder_bytes(out) / 1e6
             n_png = len(list(out.rglob("*.png")))
         rows.append((f"omnirobot reproduce paper, every figure ({n_png} PNGs), warm (s)",
                      None, wall, None, "< 30 s", wall < 30.0))  # fmt: skip
+        rows.append(("  the same with --no-figures, first (compiles what is missing) (s)", None,
+                     warmup, None, "", None))  # fmt: skip
         rows.append(("  its output folder (MB)", None, size, None, "< 50 MB", size < 50.0))
         with tempfile.TemporaryDirectory() as tmp:
             design = Path(tmp) / "robustness-10k.toml"
