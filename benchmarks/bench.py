@@ -767,8 +767,8 @@ def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
             out = Path(tmp) / "paper"
             # first without figures: compiles (or loads) every kernel the experiment needs,
             # so that the timed run is warm, as its row says
-            warmup = time_command(cli_command() + ["reproduce", "paper", "--no-figures",
-                                                   "--out", str(Path(tmp) / "warm")], env)  # fmt: skip
+            first = ["reproduce", "paper", "--no-figures", "--out", str(Path(tmp) / "warm")]
+            warmup = time_command(cli_command() + first, env)
             wall = time_command(cli_command() + ["reproduce", "paper", "--out", str(out)], env)
             size = _folder_bytes(out) / 1e6
             n_png = len(list(out.rglob("*.png")))
