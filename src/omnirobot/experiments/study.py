@@ -1472,6 +1472,10 @@ def open_backend(
 ) -> _Backend:
     """A backend to run chunks on: ``"local"``, ``"processes"`` or ``"dask"``.
 
+    ``"processes"`` spawns its workers (fresh interpreters that import the caller's main
+    module): a script that uses it needs the ``if __name__ == "__main__":`` guard around
+    its work, as any ``multiprocessing`` spawn does.
+
     For ``"dask"``, ``address`` is a scheduler address (``tcp://host:8786``) or
     ``"local"`` (a :class:`dask.distributed.LocalCluster` of ``workers`` processes,
     one thread each).  Connecting happens here, so that an unreachable scheduler is a
