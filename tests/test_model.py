@@ -154,6 +154,18 @@ def test_coefficients_beyond_float64_are_refused(values, coefficient):
     whose input gains are too small to invert, are refused naming the coefficient."""
     with pytest.raises(ValueError, match=f"coefficient {coefficient} = "):
         RobotParams(**values)
+    # r^2 and L^2 underflow to 0: the rotational denominator is 0 (no ZeroDivisionError)
+    with pytest.raises(ValueError, match="3 Iw L\\^2 \\+ Iv r\\^2, underflow to 0"):
+        RobotParams(L=1e-200, r=1e-200)
+    # the wheel-table platforms: their model's matrices, where they are made (H = rows /
+    # r overflows; k = 1e-300 makes B B^T underflow to a singular 0)
+    from omnirobot.plant.wheeled import wheel_model
+
+    for platform in ("omni4", "mecanum4"):
+        for bad in ({"r": 1e-200}, {"k": 1e-300}):
+            with pytest.raises(ValueError, match=f"wheel-table model of platform '{platform}'"):
+                wheel_model(RobotParams(platform=platform, **bad))
+        assert np.isfinite(wheel_model(RobotParams(platform=platform, k=1e-100)).P).all()
     # the refusal is of the values, not of extreme ones as such: each alone with the
     # others at their defaults may be fine
     assert RobotParams(k=1e-300).coefficients()[3] > 0

@@ -166,24 +166,31 @@ class RobotParams(PhysicalParams):
 
     @model_validator(mode="after")
     def _check_coefficients(self) -> RobotParams:
-        """Eq. (1)'s coefficients of the values given, in float64: each finite, and the
+        """Eq. (1)'s coefficients of the values given (platform omni3; the other
+        platforms' matrices are checked where they are made, ``plant.wheeled.wheel_model``),
+        in float64: each finite, and the
         input gains ``b1``, ``b2`` above :data:`_MIN_GAIN` (extreme values within the
         fields' ranges can overflow or underflow them, e.g. ``M = 1e308`` gives
         ``b1 = 0`` and ``k = 1e-320`` a subnormal ``b1``: the controller's
         ``1 / (3 b1)`` is then infinite and the run diverges at once)."""
         if self.platform != "omni3":
             return self
-        names = ("a1", "a2", "a3", "b1", "b2")
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
-            values = self.coefficients()
-        for name, value in zip(names, values, strict=True):
+        values = (f"M={self.M:g}, Iv={self.Iv:g}, Iw={self.Iw:g}, r={self.r:g}, "
+                  f"L={self.L:g}, c={self.c:g}, k={self.k:g}; docs/conventions.md §1): no "
+                  "robot has that; use values nearer physical ones")  # fmt: skip
+        try:  # Python floats: an overflow is inf, a denominator that underflows raises
+            coefficients = self.coefficients()
+        except ZeroDivisionError:
+            raise ValueError(
+                "these values make a denominator of eq. (1)'s coefficients, 3 Iw + 2 M r^2 "
+                f"or 3 Iw L^2 + Iv r^2, underflow to 0 in float64 ({values}"
+            ) from None
+        for name, value in zip(("a1", "a2", "a3", "b1", "b2"), coefficients, strict=True):
             gain = name in ("b1", "b2")
             if not math.isfinite(value) or (gain and not abs(value) > _MIN_GAIN):
                 raise ValueError(
                     f"these values give eq. (1)'s coefficient {name} = {value:g} in float64 "
-                    f"(M={self.M:g}, Iv={self.Iv:g}, Iw={self.Iw:g}, r={self.r:g}, "
-                    f"L={self.L:g}, c={self.c:g}, k={self.k:g}; docs/conventions.md §1): "
-                    "no robot has that; use values nearer physical ones"
+                    f"({values}"
                 )
         return self
 

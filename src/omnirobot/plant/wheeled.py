@@ -65,19 +65,42 @@ class WheelModel(NamedTuple):
 
 
 def wheel_model(params: RobotParams) -> WheelModel:
-    """The matrices of :class:`WheelModel` for the platform and parameters ``params``."""
+    """The matrices of :class:`WheelModel` for the platform and parameters ``params``.
+
+    Raises
+    ------
+    ValueError
+        When extreme values (each within its field's range) make a matrix overflow,
+        underflow to a singular one, or not finite in float64, as
+        :class:`~omnirobot.plant.omni.RobotParams` refuses eq. (1)'s coefficients for
+        omni3 (``r = 1e-200`` overflows ``H``; ``k = 1e-300`` makes ``B B^T`` 0).
+    """
     table = params.wheel_table()
-    H = drive_rows(table) / params.r
-    A = H.T @ H
-    Mbar = np.diag([params.M, params.M, params.Iv]) + params.Iw * A
-    Minv = np.linalg.inv(Mbar)
-    K = -params.c * (Minv @ A)
-    J = np.array([[0.0, -1.0], [1.0, 0.0]])
-    E = -params.M * (Minv[:, :2] @ J)
-    B = params.k * (Minv @ H.T)
-    P = np.linalg.solve(B @ B.T, B).T
-    Q = np.linalg.solve(A, H.T)
-    return WheelModel(H, Mbar, K, E, B, P, Q)
+    try:
+        with np.errstate(all="ignore"):
+            H = drive_rows(table) / params.r
+            A = H.T @ H
+            Mbar = np.diag([params.M, params.M, params.Iv]) + params.Iw * A
+            Minv = np.linalg.inv(Mbar)
+            K = -params.c * (Minv @ A)
+            J = np.array([[0.0, -1.0], [1.0, 0.0]])
+            E = -params.M * (Minv[:, :2] @ J)
+            B = params.k * (Minv @ H.T)
+            P = np.linalg.solve(B @ B.T, B).T
+            Q = np.linalg.solve(A, H.T)
+        model = WheelModel(H, Mbar, K, E, B, P, Q)
+        finite = all(np.all(np.isfinite(m)) for m in model)
+    except np.linalg.LinAlgError:
+        finite = False
+    if not finite:
+        raise ValueError(
+            f"robot: these values give the wheel-table model of platform "
+            f"{params.platform!r} (docs/model.md §12) entries that are not finite in float64 "
+            f"(M={params.M:g}, Iv={params.Iv:g}, Iw={params.Iw:g}, r={params.r:g}, "
+            f"c={params.c:g}, k={params.k:g}): no robot has that; use values nearer "
+            "physical ones"
+        )
+    return model
 
 
 # -- the registered functions: flat float64 arrays, p = (K, E, B, P, H, Q, fc, omega_c) --
