@@ -168,11 +168,11 @@ class RobotParams(PhysicalParams):
     def _check_coefficients(self) -> RobotParams:
         """Eq. (1)'s coefficients of the values given (platform omni3; the other
         platforms' matrices are checked where they are made, ``plant.wheeled.wheel_model``),
-        in float64: each finite, and the
-        input gains ``b1``, ``b2`` above :data:`_MIN_GAIN` (extreme values within the
-        fields' ranges can overflow or underflow them, e.g. ``M = 1e308`` gives
-        ``b1 = 0`` and ``k = 1e-320`` a subnormal ``b1``: the controller's
-        ``1 / (3 b1)`` is then infinite and the run diverges at once)."""
+        in float64: each finite, and the input gains ``b1``, ``b2`` above
+        :data:`_MIN_GAIN`.  Extreme values within the fields' ranges can overflow or
+        underflow them: ``M = 1e308`` gives ``b1 = 0``, ``k = 1e-320`` a subnormal
+        ``b1`` (the controller's ``1 / (3 b1)`` is then infinite and the run diverges at
+        once), ``L = r = 1e-200`` a denominator of 0."""
         if self.platform != "omni3":
             return self
         values = (f"M={self.M:g}, Iv={self.Iv:g}, Iw={self.Iw:g}, r={self.r:g}, "
