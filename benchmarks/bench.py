@@ -22,7 +22,8 @@ Prints one table, everything measured in this run:
   ASMC-RBF kernel with the direct and the factored Gaussians (docs/controllers.md
   §3.7), the reference's NumPy evaluation beside the kernel, the warm and cold
   ``omnirobot run`` with the floor Numba sets (docs/architecture.md §5),
-  ``omnirobot study paper-robustness`` end to end against its runs' kernel time, one
+  ``omnirobot study paper-robustness`` end to end (the default backend before and after
+  its forked workers, and ``--workers``) against its runs' kernel time, one
   group's figure set before and after and ``omnirobot reproduce paper`` with its folder
   size, and the batch rows against the JAX peer (``benchmarks/jax_peer.py``);
 
@@ -503,6 +504,25 @@ def _study_kernel_share(name: str, sample: int = 64) -> dict:
     return {"runs": len(study.runs), "kernel_s_per_run": kernel / len(runs), "sample": len(runs)}
 
 
+def _study_before_seconds(name: str, out: Path, env) -> float:
+    """Wall time of the study ``name`` run into ``out`` with the default backend as it
+    was before issue 13's third round, rebuilt here: each chunk in the calling process,
+    its runs spread over the cores by ``simulate_batch`` (which forks its workers anew
+    for every chunk), while the workers waited for the process to build the next
+    chunk's runs.  A child process, like the command it is compared with."""
+    code = textwrap.dedent(f"""
+        from omnirobot.experiments import study as s
+
+        class Before(s._LocalBackend):
+            def run(self, chunks, progress):
+                for c in chunks:
+                    yield c, s.run_chunk(c.payload, workers=self.cores)
+
+        s.run_study(s.load_study({name!r}), {str(out)!r}, backend=Before())
+    """)
+    return time_command([sys.executable, "-c", code], env)
+
+
 def _study_worker_cpu(name: str, sample: int, rounds: int) -> dict:
     """A study worker's CPU time per run (``run_chunk`` on ``sample`` runs spread over
     the design, one process, best of ``rounds``): computing every metric (before) and
@@ -634,8 +654,9 @@ def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
     default) and the factored ones (``controller.rbf.gaussians = "factored"``,
     docs/controllers.md §3.7); the reference's evaluation beside the kernel; the floor a
     warm ``omnirobot run`` cannot go below (Python, NumPy, the CLI, Numba and its
-    target's first use); ``omnirobot study paper-robustness`` end to end on ``cores``
-    workers against cores x its runs' kernel time.  Returns the table's rows
+    target's first use); ``omnirobot study paper-robustness`` end to end with the default
+    backend before and after its forked workers (:func:`_study_before_seconds`), and
+    with it and ``--workers`` against cores x its runs' kernel time.  Returns the table's rows
     ``(measure, before, after, ratio, target, met)`` and prints them."""
     rep = 5 if quick else 20
     direct = om.AdaptiveRBFSlidingModeController()
@@ -781,19 +802,27 @@ def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
             design = Path(tmp) / "robustness-10k.toml"
             design.write_text(study_10k())
             peak, wall10k = peak_memory_of_command(
-                cli_command() + ["study", str(design), "--out", str(Path(tmp) / "s"),
-                                 "--workers", "2"], env)  # fmt: skip
-        rows.append((f"study of 10,080 runs of 10 s, 2 workers: peak memory (MB; {wall10k:.0f} s)",
-                     None, peak, None, "< 1 GB", peak < 1024))  # fmt: skip
+                cli_command() + ["study", str(design), "--out", str(Path(tmp) / "s")], env
+            )
+        rows.append((f"study of 10,080 runs of 10 s, {cores} forked workers: peak memory (MB; "
+                     f"{wall10k:.0f} s)", None, peak, None, "< 1 GB", peak < 1024))  # fmt: skip
         share = _study_kernel_share("paper-robustness")
-        with tempfile.TemporaryDirectory() as tmp:
-            wall = time_command(cli_command() + ["study", "paper-robustness", "--out",
-                                                 str(Path(tmp) / "s"), "--workers",
-                                                 str(cores)], env)  # fmt: skip
         ideal = share["kernel_s_per_run"] * share["runs"] / cores
-        rows.append((f"study paper-robustness, {share['runs']} runs, {cores} workers (s): "
-                     f"ideal (kernels only) -> end to end", ideal, wall, ideal / wall,
-                     ">= 90 % of ideal", ideal / wall >= 0.9))  # fmt: skip
+        with tempfile.TemporaryDirectory() as tmp:
+            before = _study_before_seconds("paper-robustness", Path(tmp) / "before", env)
+            wall = time_command(cli_command() + ["study", "paper-robustness", "--out",
+                                                 str(Path(tmp) / "s")], env)  # fmt: skip
+            spawned = time_command(cli_command() + ["study", "paper-robustness", "--out",
+                                                    str(Path(tmp) / "w"), "--workers",
+                                                    str(cores)], env)  # fmt: skip
+        rows.append((f"study paper-robustness, {share['runs']} runs, default backend (s): "
+                     "each chunk over the cores -> forked workers", before, wall, before / wall,
+                     "", None))  # fmt: skip
+        rows.append((f"  the same, {cores} cores: ideal (kernels only) -> end to end", ideal,
+                     wall, ideal / wall, ">= 90 % of ideal", ideal / wall >= 0.9))  # fmt: skip
+        met = ideal / spawned >= 0.9
+        rows.append((f"  --workers {cores} (spawned workers): ideal -> end to end", ideal,
+                     spawned, ideal / spawned, ">= 90 % of ideal", met))  # fmt: skip
 
     rows += _jax_rows(quick)
 
@@ -808,8 +837,9 @@ def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
         rtxt = "" if r is None else (f"{r:.2f}x" if r >= 0.01 else f"{r:.1e}")
         print(f"{text:<76} {cell(before):>9} {cell(after):>9} {rtxt:>8}  {target}{mark}")
     print("(before/after: the direct vs the factored Gaussians; ratio of the reference row: "
-          "circle evaluation / direct kernel; of the study: ideal / end to end; of the worker "
-          "and the figure set: before / after)")  # fmt: skip
+          "circle evaluation / direct kernel; of the study's backends and of the worker and "
+          "the figure set: before / after; of the study against its kernels: ideal / end to "
+          "end)")  # fmt: skip
     return rows
 
 

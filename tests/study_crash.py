@@ -1,7 +1,7 @@
 """A study worker that dies once, for the tests of lost workers.
 
 :func:`crash_once` makes a stand-in for ``omnirobot.experiments.study._worker_chunk``
-(what the "processes" and "dask" backends run in their worker processes); a test
+(what the "local", "processes" and "dask" backends run in their worker processes); a test
 monkeypatches it in.  While the file ``flag`` exists, the first worker to start a chunk
 removes it and dies at once (``os._exit(3)``); every other call runs the chunk as usual.
 
@@ -22,9 +22,10 @@ def _chunk_or_die(payload: dict[str, Any], flag: str) -> dict[str, Any]:
     try:
         os.unlink(flag)
     except FileNotFoundError:
-        from omnirobot.experiments import study  # the worker's own, unpatched module
+        from omnirobot.experiments import study
 
-        return study._worker_chunk(payload)
+        # what _worker_chunk does (a forked worker inherits the patched name itself)
+        return study.run_chunk(payload, workers=1)
     os._exit(3)
 
 

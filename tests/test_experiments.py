@@ -452,6 +452,25 @@ def test_two_invocations_give_identical_tables(tmp_path):
             assert (a / run.folder / name).read_bytes() == (b / run.folder / name).read_bytes()
 
 
+def test_the_workers_make_the_kernels_after_the_first(tmp_path):
+    """A reproduction sends each compiled kernel its runs need, but the first, to its
+    worker processes, which compile them side by side; the runs of those kernels wait
+    for their job (docs/simulation.md §6)."""
+    from omnirobot.experiments.experiment import _KernelJob, _submit_kernels
+    from omnirobot.sim.pool import WorkerPool
+
+    exp = load_experiment(str(write_tiny(tmp_path)))
+    with WorkerPool(2) as pool:
+        waits = _submit_kernels(exp, exp.groups(), pool)
+        outcomes = list(pool.drain())
+    # SMC's kernel comes first (this process makes it); GD-ASMC-RBF's runs, in all three
+    # conditions (a voltage limit is no other kernel), wait for the one worker job
+    assert set(waits) == {s.index for s in exp.runs if s.controller.name == "asmc-rbf"}
+    assert set(waits.values()) == {_KernelJob(1)}
+    assert [o.key for o in outcomes] == [_KernelJob(1)]
+    assert outcomes[0].ok, outcomes[0].error  # the job pickles and runs in a spawned worker
+
+
 def test_output_layout_and_provenance(tmp_path):
     import json
 

@@ -98,7 +98,8 @@ def table(out: Path) -> pd.DataFrame:
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
-    """The small study run with the default (in-process) backend."""
+    """The small study run with the default backend ("local": on this machine's two or
+    more cores, its chunks on forked worker processes)."""
     out = tmp_path_factory.mktemp("study") / "local"
     result = run_study(small_study(), out, chunk_size=5)
     return out, result
@@ -460,15 +461,21 @@ def test_timeseries_of_the_selected_runs(reference):
     np.testing.assert_allclose(np.diff(ts["t"]), 0.005)
 
 
-def test_processes_backend_gives_the_same_table(reference, tmp_path):
-    out_ref, _ = reference
-    backend = open_backend("processes", workers=2)
+@pytest.mark.parametrize("kind, workers", [("processes", 2), ("local", 1)])
+def test_other_backends_give_the_same_table(reference, tmp_path, kind, workers):
+    """The spawned workers, and the local backend on one core (every chunk in this
+    process), give the table of the default one (forked workers) to the bit."""
+    out_ref, result_ref = reference
+    assert result_ref.backend.startswith("local, ") and not result_ref.backend.endswith(" 1 worker")
+    backend = open_backend(kind, workers=workers)
     try:
-        result = run_study(small_study(), tmp_path / "proc", backend=backend, chunk_size=5)
+        result = run_study(small_study(), tmp_path / "other", backend=backend, chunk_size=5)
     finally:
         backend.close()
     assert result.complete
-    pd.testing.assert_frame_equal(table(tmp_path / "proc"), table(out_ref), check_exact=True)
+    if kind == "local":
+        assert backend.pool is None  # one worker: no process was forked
+    pd.testing.assert_frame_equal(table(tmp_path / "other"), table(out_ref), check_exact=True)
 
 
 def test_dask_local_cluster_gives_the_same_table_and_survives_a_lost_worker(
@@ -497,12 +504,13 @@ def test_dask_local_cluster_gives_the_same_table_and_survives_a_lost_worker(
         backend.close()
 
 
-def test_a_worker_that_dies_loses_no_finished_rows(reference, tmp_path, monkeypatch):
+@pytest.mark.parametrize("kind", ["processes", "local"])
+def test_a_worker_that_dies_loses_no_finished_rows(reference, tmp_path, monkeypatch, kind):
     out_ref, _ = reference
     flag = tmp_path / "crash-once"
     flag.write_text("")
     monkeypatch.setattr("omnirobot.experiments.study._worker_chunk", crash_once(flag))
-    backend = open_backend("processes", workers=2)
+    backend = open_backend(kind, workers=2)
     try:
         result = run_study(small_study(), tmp_path / "crash", backend=backend, chunk_size=4)
     finally:

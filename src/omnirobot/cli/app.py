@@ -1128,9 +1128,10 @@ def study(
         typer.Option(
             "--workers",
             metavar="N",
-            help="Run the chunks on N local worker processes (without --dask), or the "
-            "number of workers of --dask local (default: the cores available). Without "
-            "--workers and --dask: the compiled batch engine in this process, over the cores.",
+            help="Run the chunks on N local worker processes, fresh interpreters (without "
+            "--dask), or the number of workers of --dask local (default: the cores "
+            "available). Without --workers and --dask: the chunks on one forked copy of "
+            "this process per core (Linux; elsewhere in this process, over the cores).",
         ),
     ] = None,
     dask: Annotated[

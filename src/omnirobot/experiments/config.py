@@ -85,6 +85,8 @@ __all__ = [
     "config_to_toml",
     "controller_clashes",
     "describe_error",
+    "kernel_of",
+    "load_kernel",
     "load_config",
     "load_config_data",
     "model_for",
@@ -1177,6 +1179,35 @@ def model_for(data: Any) -> type[BaseModel]:
             f"plant.type: must be one of {listed} (got {_num(kind)})" + _plugin_note()
         )
     return run_config_class(kind)
+
+
+def kernel_of(cfg: RunConfig | dict[str, Any]) -> tuple | None:
+    """What picks the compiled kernel of the run ``cfg`` (a :class:`RunConfig` or its
+    mapping; :func:`omnirobot.sim.engine.kernel_key`): runs with equal values share one.
+    ``None`` for a run on the Python path, or one that cannot be built (its run reports
+    what is wrong)."""
+    from omnirobot.sim.engine import kernel_key
+
+    try:
+        valid = cfg if isinstance(cfg, _RunConfigBase) else validate_config(cfg)
+        plant, controller, _, kw = valid.build()
+        return kernel_key(plant, controller, kw.get("sensors"))
+    except Exception:  # noqa: BLE001 - reported by the run itself
+        return None
+
+
+def load_kernel(cfg: RunConfig | dict[str, Any]) -> None:
+    """Load the compiled kernel of the run ``cfg`` from Numba's on-disk cache, or
+    compile it there (a worker process's task, so that kernels compile side by side);
+    a configuration that cannot be built is left to its run."""
+    from omnirobot.sim.engine import ensure_compiled
+
+    try:
+        valid = cfg if isinstance(cfg, _RunConfigBase) else validate_config(cfg)
+        plant, controller, _, kw = valid.build()
+    except Exception:  # noqa: BLE001 - reported by the run itself
+        return
+    ensure_compiled([(plant, controller, kw.get("sensors"))])
 
 
 def validate_config(data: dict[str, Any], *, source: str | None = None) -> RunConfig:

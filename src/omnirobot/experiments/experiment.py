@@ -1049,9 +1049,18 @@ def run_experiment(
     # failure (or a worker that dies) is raised here, as in-process
     in_process = workers <= 1 or len(groups) <= 1
 
+    made: set[int] = set()  # the kernels the workers have made (_KernelJob.number)
+
     def collect(outcomes: Iterable[Outcome]) -> None:
         nonlocal done_files
         for outcome in outcomes:
+            if isinstance(outcome.key, _KernelJob):
+                # made, or lost with its worker (the run compiles it then); an error of
+                # the call itself is raised, as in-process
+                if not outcome.ok and not outcome.lost:
+                    outcome.get()
+                made.add(outcome.key.number)
+                continue
             figures[outcome.key], new_images = outcome.get()
             images.update(new_images)
             done_files += 1
@@ -1059,10 +1068,14 @@ def run_experiment(
 
     with WorkerPool(workers, in_process=in_process) as pool:
         report_progress()
+        waits = {} if in_process else _submit_kernels(experiment, groups, pool)
         for cond, ref in groups:
             runs = experiment.runs_of(cond, ref)
             items = []
             for spec in runs:
+                job = waits.get(spec.index)
+                while job is not None and job.number not in made:
+                    collect([pool.take()])  # the oldest calls are the kernel jobs
                 record, result = _run_one(spec)
                 records.append(record)
                 done_runs += 1
@@ -1098,6 +1111,41 @@ def run_experiment(
     )
     write_json(out / "provenance.json", _public(prov))
     return result
+
+
+@dataclass(frozen=True)
+class _KernelJob:
+    """The key of a worker's call that makes a kernel (:func:`_submit_kernels`)."""
+
+    number: int
+
+
+def _submit_kernels(experiment: Experiment, groups, pool) -> dict[int, _KernelJob]:
+    """Send every compiled kernel the runs need, but the first, to the worker processes
+    to load from Numba's cache or compile there (side by side, while this process
+    makes the first and runs its runs; docs/simulation.md §6).  Returns, for each run
+    whose kernel a worker makes, that call's key: the run waits for it, then loads the
+    kernel from the cache."""
+    from omnirobot.experiments.config import kernel_of, load_kernel
+
+    jobs: dict[Any, _KernelJob | None] = {}
+    waits: dict[int, _KernelJob] = {}
+    for cond, ref in groups:
+        for spec in experiment.runs_of(cond, ref):
+            key = kernel_of(spec.config)
+            if key is None:
+                continue
+            if key not in jobs:
+                if not jobs:
+                    jobs[key] = None  # this process makes the first, by running it
+                    continue
+                jobs[key] = _KernelJob(len(jobs))
+                # as plain data: a validated configuration's model classes are made at
+                # run time, so they do not pickle
+                pool.submit(load_kernel, spec.config.model_dump(mode="json"), key=jobs[key])
+            if jobs[key] is not None:
+                waits[spec.index] = jobs[key]
+    return waits
 
 
 def _public(prov: dict[str, Any]) -> dict[str, Any]:

@@ -1326,7 +1326,14 @@ class _Backend:
 
 
 class _LocalBackend(_Backend):
-    """The compiled batch engine in this process (simulate_batch over the cores)."""
+    """The compiled batch engine on this machine, over ``workers`` cores.
+
+    Several chunks (a study): each runs whole (build, simulate, metrics) on one of
+    ``workers`` worker processes forked from this one (Linux), which live as long as
+    the backend, so a worker loads each kernel once and the chunks keep both cores
+    busy; the parent only writes the rows.  One chunk at a time (a tuning trial, a
+    calibration step), one worker, or no ``fork``: the chunk runs in this process,
+    spread over the cores by :func:`omnirobot.sim.batch.simulate_batch`."""
 
     name = "local"
 
@@ -1335,8 +1342,14 @@ class _LocalBackend(_Backend):
 
         self.cores = workers
         self.workers = workers or default_workers()
+        self.pool = None
 
     def run(self, chunks, progress):
+        from omnirobot.sim.batch import _fork_available
+
+        if self.workers > 1 and len(chunks) > 1 and _fork_available():
+            yield from self._run_forked(chunks)
+            return
         for chunk in chunks:
 
             def inner(done, total, _c=chunk):
@@ -1347,6 +1360,47 @@ class _LocalBackend(_Backend):
             except Exception as exc:  # noqa: BLE001 - reported as runs not done
                 result = exc
             yield chunk, result
+
+    def _run_forked(self, chunks):
+        import warnings
+
+        from omnirobot.sim.pool import WorkerPool
+
+        with warnings.catch_warnings():
+            # Python >= 3.12 warns about fork() in a multi-threaded process; a worker
+            # runs only load_kernel and run_chunk (they take no lock another thread may
+            # hold)
+            warnings.filterwarnings("ignore", message=".*fork.*", category=DeprecationWarning)
+            if self.pool is None:
+                self.pool = WorkerPool(self.workers, start_method="fork")
+                self._load_kernels(chunks)
+            for c in chunks:
+                self.pool.submit(_worker_chunk, c.payload, key=c)
+        for outcome in self.pool.drain(ordered=False):
+            yield outcome.key, (outcome.value if outcome.ok else outcome.error)
+
+    def _load_kernels(self, chunks) -> None:
+        """The kernels of the first run of each chunk, each loaded from Numba's cache or
+        compiled on one worker, side by side, before any chunk starts (a chunk would
+        otherwise compile a kernel another worker is compiling); a worker loads the
+        others' from the cache when it needs them.  A call that fails is left to the
+        chunks' runs, which report it."""
+        from omnirobot.experiments.config import kernel_of, load_kernel
+
+        seen: set = set()
+        for chunk in chunks:
+            cfg = chunk.payload["runs"][0]["config"]
+            key = kernel_of(cfg)
+            if key is not None and key not in seen:
+                seen.add(key)
+                self.pool.submit(load_kernel, cfg)
+        for _ in self.pool.drain():
+            pass
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.close()
+            self.pool = None
 
 
 class _ProcessBackend(_Backend):

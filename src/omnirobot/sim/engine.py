@@ -85,6 +85,7 @@ __all__ = [
     "ensure_compiled",
     "execute",
     "kernel_for",
+    "kernel_key",
     "law_constants",
     "prepare",
     "python_control_step",
@@ -1237,6 +1238,17 @@ def compile_engine(warm: bool = False) -> list:
     return kernels
 
 
+def kernel_key(plant, controller, sensors=None) -> tuple | None:
+    """What picks the compiled kernel of a run (:func:`kernel_for`): runs with equal
+    keys share one kernel; ``None`` for a run the compiled engine does not run."""
+    if unsupported_reason(plant, controller, sensors) is not None:
+        return None
+    return _key(_registered_plant(plant), _registered_controller(controller),
+                _registered_plant(controller.model), actuator_of(plant),
+                _sensors.sensing_kind(sensors), _inputs_of(plant),
+                law_constants(controller))  # fmt: skip
+
+
 def ensure_compiled(pairs) -> None:
     """Call the kernels of ``(plant, controller)`` pairs, or ``(plant, controller,
     sensors)`` triples, once (compile or load them from the cache) before threads or
@@ -1244,14 +1256,10 @@ def ensure_compiled(pairs) -> None:
     seen = set()
     for plant, controller, *rest in pairs:
         sensors = rest[0] if rest else None
-        if unsupported_reason(plant, controller, sensors) is not None:
+        key = kernel_key(plant, controller, sensors)
+        if key is None or key in seen:
             continue
         kind = _sensors.sensing_kind(sensors)
-        key = _key(_registered_plant(plant), _registered_controller(controller),
-                   _registered_plant(controller.model), actuator_of(plant), kind,
-                   _inputs_of(plant), law_constants(controller))  # fmt: skip
-        if key in seen:
-            continue
         seen.add(key)
         from omnirobot.plant.references import StepReference
 
@@ -1264,10 +1272,16 @@ def ensure_compiled(pairs) -> None:
             encoder = _sensors.Encoder(counts=1)
             probe = {"ideal": None, "sampled": _sensors.Sensors(delay=1),
                      "encoders": _sensors.Sensors(encoder=encoder)}[kind]  # fmt: skip
-            try:
-                run(plant, controller, ref, duration=1e-3, dt=1e-3, engine="auto", sensors=probe)
-            except ValueError:  # the probe's own timing (e.g. a motor whose L/R needs
-                continue  # more substeps than 1 at 1 ms): the run itself reports it
+            # the period does not pick the kernel: a probe whose own timing is refused
+            # (a motor whose L/R needs more than 1 RK4 substep at 1 ms) runs one
+            # 1 us period instead; a plant refused at both is reported by its run
+            for dt in (1e-3, 1e-6):
+                try:
+                    run(plant, controller, ref, duration=dt, dt=dt, engine="auto",
+                        sensors=probe)  # fmt: skip
+                    break
+                except ValueError:
+                    continue
 
 
 def simulate_compiled(
