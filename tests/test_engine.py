@@ -21,6 +21,7 @@ loop's modest error amplification) are compared with ``rtol=atol=1e-9``, and
 from __future__ import annotations
 
 import math
+import os
 import subprocess
 import sys
 
@@ -318,6 +319,30 @@ def test_import_does_not_import_numba():
         "assert 'numba' not in sys.modules\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_kernel_cached_tells_an_empty_cache_from_a_filled_one(tmp_path):
+    """engine.kernel_cached reads Numba's cache index: False in an empty cache (and for
+    the Python path), True once the kernel has been compiled there, and the kernel then
+    loads from it in a new process (no compilation: nothing saved)."""
+    code = (
+        "import omnirobot as om\n"
+        "from omnirobot.sim import engine\n"
+        "p, c = om.OmniRobot(), om.SlidingModeController()\n"
+        "first = engine.kernel_cached(p, c)\n"
+        "om.simulate(p, c, om.make_reference('circle'), duration=0.01)\n"
+        "print(first, engine.kernel_cached(p, c),"
+        " engine.kernel_cached(p, c, om.Sensors(delay=1)))\n"
+    )
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    runs = [subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                           capture_output=True, text=True) for _ in range(2)]  # fmt: skip
+    # compiled in the first process; the sampled-sensors kernel is another one, never made
+    assert runs[0].stdout.split() == ["False", "True", "False"]
+    assert runs[1].stdout.split() == ["True", "True", "False"]
+    python_path = om.SlidingModeController()
+    python_path.describe = lambda: {**om.SlidingModeController.describe(python_path), "x": 1}
+    assert not engine.kernel_cached(PLANT, python_path)
 
 
 def test_warm_up_command():

@@ -452,14 +452,22 @@ def test_two_invocations_give_identical_tables(tmp_path):
             assert (a / run.folder / name).read_bytes() == (b / run.folder / name).read_bytes()
 
 
-def test_the_workers_make_the_kernels_after_the_first(tmp_path):
-    """A reproduction sends each compiled kernel its runs need, but the first, to its
-    worker processes, which compile them side by side; the runs of those kernels wait
-    for their job (docs/simulation.md §6)."""
+def test_the_workers_make_the_kernels_after_the_first(tmp_path, monkeypatch):
+    """A reproduction sends each compiled kernel its runs need that is not in the cache,
+    but the first, to its worker processes, which compile them side by side; the runs of
+    those kernels wait for their job (docs/simulation.md §5)."""
+    from omnirobot.experiments import config as config_mod
     from omnirobot.experiments.experiment import _KernelJob, _submit_kernels
     from omnirobot.sim.pool import WorkerPool
 
     exp = load_experiment(str(write_tiny(tmp_path)))
+    # the kernels in the cache are loaded by the runs themselves: no job
+    monkeypatch.setattr(config_mod, "kernel_cached", lambda cfg: True)
+    with WorkerPool(2) as pool:
+        assert _submit_kernels(exp, exp.groups(), pool) == {}
+        assert pool.pending == 0
+    # none in the cache (as on a fresh machine)
+    monkeypatch.setattr(config_mod, "kernel_cached", lambda cfg: False)
     with WorkerPool(2) as pool:
         waits = _submit_kernels(exp, exp.groups(), pool)
         outcomes = list(pool.drain())

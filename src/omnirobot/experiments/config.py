@@ -85,6 +85,7 @@ __all__ = [
     "config_to_toml",
     "controller_clashes",
     "describe_error",
+    "kernel_cached",
     "kernel_of",
     "load_kernel",
     "load_config",
@@ -1194,6 +1195,19 @@ def kernel_of(cfg: RunConfig | dict[str, Any]) -> tuple | None:
         return kernel_key(plant, controller, kw.get("sensors"))
     except Exception:  # noqa: BLE001 - reported by the run itself
         return None
+
+
+def kernel_cached(cfg: RunConfig | dict[str, Any]) -> bool:
+    """Whether the compiled kernel of the run ``cfg`` is in Numba's on-disk cache
+    (:func:`omnirobot.sim.engine.kernel_cached`); False for a run that cannot be built."""
+    from omnirobot.sim.engine import kernel_cached as cached
+
+    try:
+        valid = cfg if isinstance(cfg, _RunConfigBase) else validate_config(cfg)
+        plant, controller, _, kw = valid.build()
+    except Exception:  # noqa: BLE001 - reported by the run itself
+        return False
+    return cached(plant, controller, kw.get("sensors"))
 
 
 def load_kernel(cfg: RunConfig | dict[str, Any]) -> None:

@@ -1121,23 +1121,28 @@ class _KernelJob:
 
 
 def _submit_kernels(experiment: Experiment, groups, pool) -> dict[int, _KernelJob]:
-    """Send every compiled kernel the runs need, but the first, to the worker processes
-    to load from Numba's cache or compile there (side by side, while this process
-    makes the first and runs its runs; docs/simulation.md §6).  Returns, for each run
-    whose kernel a worker makes, that call's key: the run waits for it, then loads the
-    kernel from the cache."""
-    from omnirobot.experiments.config import kernel_of, load_kernel
+    """Send every compiled kernel the runs need that is not in Numba's on-disk cache,
+    but the first, to the worker processes to compile there (side by side, while this
+    process makes the first and runs its runs; docs/simulation.md §5).  Returns, for
+    each run whose kernel a worker makes, that call's key: the run waits for it, then
+    loads the kernel from the cache.  A kernel in the cache is loaded by the run that
+    needs it (faster than a worker's start)."""
+    from omnirobot.experiments.config import kernel_cached, kernel_of, load_kernel
 
     jobs: dict[Any, _KernelJob | None] = {}
     waits: dict[int, _KernelJob] = {}
+    first = True
     for cond, ref in groups:
         for spec in experiment.runs_of(cond, ref):
             key = kernel_of(spec.config)
             if key is None:
                 continue
             if key not in jobs:
-                if not jobs:
-                    jobs[key] = None  # this process makes the first, by running it
+                if first or kernel_cached(spec.config):
+                    # this process makes the first (by running it), and loads any kernel
+                    # the cache holds
+                    jobs[key] = None
+                    first = False
                     continue
                 jobs[key] = _KernelJob(len(jobs))
                 # as plain data: a validated configuration's model classes are made at

@@ -78,8 +78,10 @@ study (another hash) is refused, naming what changed.  A folder without
 that holds any file: ``fresh`` removes only what a study wrote (docs/architecture.md
 §6).
 
-Backends: ``"local"`` (the compiled batch engine in this process, over the cores),
-``"processes"`` (``workers`` local worker processes, one chunk at a time each) and
+Backends: ``"local"`` (the compiled batch engine on this machine: one forked worker
+process per core, one chunk at a time each, on Linux; elsewhere in this process, over
+the cores), ``"processes"`` (``workers`` spawned worker processes, one chunk at a time
+each) and
 ``"dask"`` (a Dask distributed cluster, one task per chunk, ``retries=2``).  All give
 the same table: every run is deterministic (same configuration and seed, same result).
 """

@@ -84,6 +84,7 @@ __all__ = [
     "compile_engine",
     "ensure_compiled",
     "execute",
+    "kernel_cached",
     "kernel_for",
     "kernel_key",
     "law_constants",
@@ -1247,6 +1248,30 @@ def kernel_key(plant, controller, sensors=None) -> tuple | None:
                 _registered_plant(controller.model), actuator_of(plant),
                 _sensors.sensing_kind(sensors), _inputs_of(plant),
                 law_constants(controller))  # fmt: skip
+
+
+def kernel_cached(plant, controller, sensors=None) -> bool:
+    """Whether the compiled kernel of this run (:func:`kernel_key`) is in Numba's
+    on-disk cache for its current source, so that its first call loads it instead of
+    compiling it.  False for a run the compiled engine does not run, and when it cannot
+    be told (Numba's cache index is read through its private API, which may change)."""
+    if unsupported_reason(plant, controller, sensors) is not None:
+        return False
+    pspec = _registered_plant(plant)
+    cspec = _registered_controller(controller)
+    nspec = _registered_plant(controller.model)
+    constants = law_constants(controller)
+    try:
+        if pspec.stepper is not None:  # a plant that steps itself: the control step
+            compiled = _compiled_step(cspec, nspec, constants)
+        else:
+            compiled = kernel_for(pspec, cspec, nspec, actuator_of(plant),
+                                  _sensors.sensing_kind(sensors), _inputs_of(plant),
+                                  constants)  # fmt: skip
+        # an empty index: no file, another Numba, or another source stamp
+        return bool(compiled._cache._cache_file._load_index())
+    except Exception:  # noqa: BLE001 - unknown: as if not cached
+        return False
 
 
 def ensure_compiled(pairs) -> None:
