@@ -815,9 +815,8 @@ def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
             spawned = time_command(cli_command() + ["study", "paper-robustness", "--out",
                                                     str(Path(tmp) / "w"), "--workers",
                                                     str(cores)], env)  # fmt: skip
-        rows.append((f"study paper-robustness, {share['runs']} runs, default backend (s): "
-                     "each chunk over the cores -> forked workers", before, wall, before / wall,
-                     "", None))  # fmt: skip
+        rows.append((f"study paper-robustness, {share['runs']} runs (s): old default backend "
+                     "-> today's", before, wall, before / wall, "", None))  # fmt: skip
         rows.append((f"  the same, {cores} cores: ideal (kernels only) -> end to end", ideal,
                      wall, ideal / wall, ">= 90 % of ideal", ideal / wall >= 0.9))  # fmt: skip
         met = ideal / spawned >= 0.9
