@@ -504,6 +504,35 @@ def test_dask_local_cluster_gives_the_same_table_and_survives_a_lost_worker(
         backend.close()
 
 
+def test_one_chunk_is_cut_over_the_forked_workers(monkeypatch, tmp_path):
+    """A single chunk (a tuning trial's runs) on the default backend is cut into one part
+    per forked worker and merged again: the rows of the chunk run in this process, in
+    order; a part whose worker dies makes the chunk's result that error."""
+    from omnirobot.experiments.study import _Chunk, run_chunk
+
+    study = small_study()
+    runs = study.runs[:5]  # diverging and finishing runs (failed rows are rows too)
+    payload = {"runs": [{"run_id": r.run_id, "config": r.config, "timeseries": False}
+                        for r in runs], "keep": study.keep, "every": 1}  # fmt: skip
+    chunk = _Chunk(0, [], payload)
+    backend = open_backend("local", workers=2)
+    try:
+        [(back, result)] = list(backend.run([chunk], lambda c, n: None))
+        assert backend.pool is not None  # the parts went to forked workers
+        flag = tmp_path / "crash-once"
+        flag.write_text("")
+        monkeypatch.setattr("omnirobot.experiments.study._worker_chunk", crash_once(flag))
+        [(_, crashed)] = list(backend.run([chunk], lambda c, n: None))
+    finally:
+        backend.close()
+    assert back is chunk
+    expected = run_chunk(payload, workers=1)
+    assert [row["run_id"] for row in result["rows"]] == [r.run_id for r in runs]
+    pd.testing.assert_frame_equal(pd.DataFrame(result["rows"]), pd.DataFrame(expected["rows"]))
+    assert result["lost"] == [] and result["timeseries"] == {}
+    assert not flag.exists() and "BrokenProcessPool" in type(crashed).__name__
+
+
 @pytest.mark.parametrize("kind", ["processes", "local"])
 def test_a_worker_that_dies_loses_no_finished_rows(reference, tmp_path, monkeypatch, kind):
     out_ref, _ = reference

@@ -1835,7 +1835,7 @@ def tune(
             metavar="N",
             help="Run N trials at a time on N local worker processes (each trial's runs on "
             "one core), or the workers of --dask local. Without --workers and --dask: one "
-            "trial at a time, its runs over the cores in this process.",
+            "trial at a time, its runs spread over one forked worker per core.",
         ),
     ] = None,
     dask: Annotated[
@@ -2050,8 +2050,8 @@ def calibrate(
         typer.Option(
             "--workers",
             metavar="N",
-            help="Run each round's runs on N local worker processes (default: in this "
-            "process, over the cores). The trials do not depend on N.",
+            help="Run each round's runs on N local worker processes (default: one forked "
+            "worker per core). The trials do not depend on N.",
         ),
     ] = None,
     seed: Annotated[

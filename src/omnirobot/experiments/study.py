@@ -1330,12 +1330,13 @@ class _Backend:
 class _LocalBackend(_Backend):
     """The compiled batch engine on this machine, over ``workers`` cores.
 
-    Several chunks (a study): each runs whole (build, simulate, metrics) on one of
-    ``workers`` worker processes forked from this one (Linux), which live as long as
-    the backend, so a worker loads each kernel once and the chunks keep both cores
-    busy; the parent only writes the rows.  One chunk at a time (a tuning trial, a
-    calibration step), one worker, or no ``fork``: the chunk runs in this process,
-    spread over the cores by :func:`omnirobot.sim.batch.simulate_batch`."""
+    Its chunks run whole (build, simulate, metrics) on ``workers`` worker processes
+    forked from this one (Linux), which live as long as the backend, so a worker loads
+    each kernel once and the chunks keep the cores busy; the parent only writes the
+    rows.  Several chunks (a study) go one per worker at a time; a single chunk (a
+    tuning trial, a calibration round) is cut into one contiguous part per worker and
+    merged again in order.  With one worker or no ``fork``, the chunks run in this
+    process, spread over the cores by :func:`omnirobot.sim.batch.simulate_batch`."""
 
     name = "local"
 
@@ -1349,9 +1350,13 @@ class _LocalBackend(_Backend):
     def run(self, chunks, progress):
         from omnirobot.sim.batch import _fork_available
 
-        if self.workers > 1 and len(chunks) > 1 and _fork_available():
-            yield from self._run_forked(chunks)
-            return
+        if self.workers > 1 and _fork_available():
+            if len(chunks) > 1:
+                yield from self._run_forked(chunks)
+                return
+            if len(chunks) == 1 and len(chunks[0].payload["runs"]) > 1:
+                yield chunks[0], self._run_split(chunks[0])
+                return
         for chunk in chunks:
 
             def inner(done, total, _c=chunk):
@@ -1380,6 +1385,29 @@ class _LocalBackend(_Backend):
                 self.pool.submit(_worker_chunk, c.payload, key=c)
         for outcome in self.pool.drain(ordered=False):
             yield outcome.key, (outcome.value if outcome.ok else outcome.error)
+
+    def _run_split(self, chunk):
+        """One chunk (a tuning trial's runs, a calibration round's) in contiguous parts,
+        one per worker, merged in order: what :func:`run_chunk` gives for the whole
+        chunk (its ``seconds`` the parts' sum: the time the runs took on the workers),
+        or the error of a part that failed (the chunk's runs were not done)."""
+        runs = chunk.payload["runs"]
+        n = min(self.workers, len(runs))
+        cut = [round(i * len(runs) / n) for i in range(n + 1)]
+        parts = [_Chunk(i, [], {**chunk.payload, "runs": runs[cut[i] : cut[i + 1]]})
+                 for i in range(n)]  # fmt: skip
+        done = {part.number: result for part, result in self._run_forked(parts)}
+        merged: dict[str, Any] = {"rows": [], "lost": [], "timeseries": {}, "seconds": 0.0,
+                                  "host": platform.node(), "pid": os.getpid()}  # fmt: skip
+        for i in range(n):
+            result = done[i]
+            if isinstance(result, BaseException):
+                return result
+            merged["rows"] += result["rows"]
+            merged["lost"] += result["lost"]
+            merged["timeseries"].update(result["timeseries"])
+            merged["seconds"] += result["seconds"]
+        return merged
 
     def _load_kernels(self, chunks) -> None:
         """The kernels of the first run of each chunk, each loaded from Numba's cache or
