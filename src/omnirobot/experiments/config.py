@@ -1182,6 +1182,17 @@ def model_for(data: Any) -> type[BaseModel]:
     return run_config_class(kind)
 
 
+def _run_objects(cfg: RunConfig | dict[str, Any]) -> tuple[Any, Any, Any] | None:
+    """The plant, controller and sensors of the run ``cfg`` (a :class:`RunConfig` or its
+    mapping), or ``None`` if it cannot be built (its run reports what is wrong)."""
+    try:
+        valid = cfg if isinstance(cfg, _RunConfigBase) else validate_config(cfg)
+        plant, controller, _, kw = valid.build()
+    except Exception:  # noqa: BLE001 - reported by the run itself
+        return None
+    return plant, controller, kw.get("sensors")
+
+
 def kernel_of(cfg: RunConfig | dict[str, Any]) -> tuple | None:
     """What picks the compiled kernel of the run ``cfg`` (a :class:`RunConfig` or its
     mapping; :func:`omnirobot.sim.engine.kernel_key`): runs with equal values share one.
@@ -1189,12 +1200,8 @@ def kernel_of(cfg: RunConfig | dict[str, Any]) -> tuple | None:
     what is wrong)."""
     from omnirobot.sim.engine import kernel_key
 
-    try:
-        valid = cfg if isinstance(cfg, _RunConfigBase) else validate_config(cfg)
-        plant, controller, _, kw = valid.build()
-        return kernel_key(plant, controller, kw.get("sensors"))
-    except Exception:  # noqa: BLE001 - reported by the run itself
-        return None
+    run = _run_objects(cfg)
+    return None if run is None else kernel_key(*run)
 
 
 def kernel_cached(cfg: RunConfig | dict[str, Any]) -> bool:
@@ -1202,12 +1209,8 @@ def kernel_cached(cfg: RunConfig | dict[str, Any]) -> bool:
     (:func:`omnirobot.sim.engine.kernel_cached`); False for a run that cannot be built."""
     from omnirobot.sim.engine import kernel_cached as cached
 
-    try:
-        valid = cfg if isinstance(cfg, _RunConfigBase) else validate_config(cfg)
-        plant, controller, _, kw = valid.build()
-    except Exception:  # noqa: BLE001 - reported by the run itself
-        return False
-    return cached(plant, controller, kw.get("sensors"))
+    run = _run_objects(cfg)
+    return run is not None and cached(*run)
 
 
 def load_kernel(cfg: RunConfig | dict[str, Any]) -> None:
@@ -1216,12 +1219,9 @@ def load_kernel(cfg: RunConfig | dict[str, Any]) -> None:
     a configuration that cannot be built is left to its run."""
     from omnirobot.sim.engine import ensure_compiled
 
-    try:
-        valid = cfg if isinstance(cfg, _RunConfigBase) else validate_config(cfg)
-        plant, controller, _, kw = valid.build()
-    except Exception:  # noqa: BLE001 - reported by the run itself
-        return
-    ensure_compiled([(plant, controller, kw.get("sensors"))])
+    run = _run_objects(cfg)
+    if run is not None:
+        ensure_compiled([run])
 
 
 def validate_config(data: dict[str, Any], *, source: str | None = None) -> RunConfig:

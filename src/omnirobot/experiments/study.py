@@ -1327,6 +1327,13 @@ class _Backend:
         return f"{self.name}, {self.workers} worker{'s' if self.workers != 1 else ''}"
 
 
+def _outcomes(pool) -> Iterator[tuple[_Chunk, Any]]:
+    """``(chunk, result)`` of every chunk submitted to ``pool`` (keyed by its chunk), as
+    they finish: :func:`run_chunk`'s dict, or the exception (a lost worker included)."""
+    for outcome in pool.drain(ordered=False):
+        yield outcome.key, (outcome.value if outcome.ok else outcome.error)
+
+
 class _LocalBackend(_Backend):
     """The compiled batch engine on this machine, over ``workers`` cores.
 
@@ -1383,8 +1390,7 @@ class _LocalBackend(_Backend):
                 self._load_kernels(chunks)
             for c in chunks:
                 self.pool.submit(_worker_chunk, c.payload, key=c)
-        for outcome in self.pool.drain(ordered=False):
-            yield outcome.key, (outcome.value if outcome.ok else outcome.error)
+        yield from _outcomes(self.pool)
 
     def _run_split(self, chunk):
         """One chunk (a tuning trial's runs, a calibration round's) in contiguous parts,
@@ -1453,8 +1459,7 @@ class _ProcessBackend(_Backend):
     def run(self, chunks, progress):
         for c in chunks:
             self.pool.submit(_worker_chunk, c.payload, key=c)
-        for outcome in self.pool.drain(ordered=False):
-            yield outcome.key, (outcome.value if outcome.ok else outcome.error)
+        yield from _outcomes(self.pool)
 
     def close(self):
         self.pool.close()

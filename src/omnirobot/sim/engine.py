@@ -616,6 +616,21 @@ def _build_kernel(key, pspec, cspec, nspec, actuator, sensing, m, mode, constant
     return kernel
 
 
+def _compiled_code(plant, controller, sensing: str):
+    """What a run of the compiled engine calls (:func:`prepare`): the kernel of
+    :func:`kernel_for`, or for a plant that steps itself (``PlantSpec.stepper``) the
+    compiled control step of :func:`_compiled_step`; ``sensing`` is the kind of sensing
+    (:func:`~omnirobot.sim.sensors.sensing_kind`)."""
+    pspec = _registered_plant(plant)
+    cspec = _registered_controller(controller)
+    nspec = _registered_plant(controller.model)
+    constants = law_constants(controller)
+    if pspec.stepper is not None:
+        return _compiled_step(cspec, nspec, constants)
+    return kernel_for(pspec, cspec, nspec, actuator_of(plant), sensing, _inputs_of(plant),
+                      constants)  # fmt: skip
+
+
 def _actuator_states(actuator: str, m: int) -> int:
     return {"own": 0, "motor": 1, "motor-L": m + 1}[actuator]
 
@@ -999,9 +1014,7 @@ def prepare(
         physics = own_spec.stepper(plant, q0, qd0, float(dt), n_periods + 1, kind,
                                    _actuator_states(actuator, m))  # fmt: skip
         if compiled:
-            step = _compiled_step(_registered_controller(controller),
-                                  _registered_plant(controller.model),
-                                  law_constants(controller))  # fmt: skip
+            step = _compiled_code(plant, controller, kind)
             lp, lw, nom = controller.law_params(), controller.law_work(), controller.model.packed()
         else:
             step, lp, lw, nom = _python_controller_step(controller)
@@ -1012,10 +1025,7 @@ def prepare(
         measure = _python_measure(kind, n, m, _actuator_states(actuator, m), from_wheels)
         kernel = _physics_loop(physics.period, step, n, m, nx, kind, measure)
     elif compiled:
-        pspec = _registered_plant(plant)
-        cspec = _registered_controller(controller)
-        nspec = _registered_plant(controller.model)
-        kernel = kernel_for(pspec, cspec, nspec, actuator, kind, m, law_constants(controller))
+        kernel = _compiled_code(plant, controller, kind)
         lp, lw, nom = controller.law_params(), controller.law_work(), controller.model.packed()
     else:
         step, lp, lw, nom = _python_controller_step(controller)
@@ -1257,17 +1267,8 @@ def kernel_cached(plant, controller, sensors=None) -> bool:
     be told (Numba's cache index is read through its private API, which may change)."""
     if unsupported_reason(plant, controller, sensors) is not None:
         return False
-    pspec = _registered_plant(plant)
-    cspec = _registered_controller(controller)
-    nspec = _registered_plant(controller.model)
-    constants = law_constants(controller)
     try:
-        if pspec.stepper is not None:  # a plant that steps itself: the control step
-            compiled = _compiled_step(cspec, nspec, constants)
-        else:
-            compiled = kernel_for(pspec, cspec, nspec, actuator_of(plant),
-                                  _sensors.sensing_kind(sensors), _inputs_of(plant),
-                                  constants)  # fmt: skip
+        compiled = _compiled_code(plant, controller, _sensors.sensing_kind(sensors))
         # an empty index: no file, another Numba, or another source stamp
         return bool(compiled._cache._cache_file._load_index())
     except Exception:  # noqa: BLE001 - unknown: as if not cached
