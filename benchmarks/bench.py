@@ -221,6 +221,20 @@ def time_command(cmd, env) -> float:
     return time.perf_counter() - t0
 
 
+def cold_runs(cmd) -> tuple[float, float]:
+    """Wall time of ``cmd`` (an ``omnirobot run``) on an empty kernel cache, each in its
+    own: before, compiling the fastest kernel (``OMNIROBOT_JIT_INLINE=always``, what a
+    single run compiled until 2026-12-25), and now, the mode the command picks itself
+    (the quicker-to-compile kernel, docs/simulation.md §5)."""
+    env = {k: v for k, v in os.environ.items() if k != "OMNIROBOT_JIT_INLINE"}
+    times = []
+    for mode in ("always", None):
+        with tempfile.TemporaryDirectory() as cache:
+            extra = {} if mode is None else {"OMNIROBOT_JIT_INLINE": mode}
+            times.append(time_command(cmd, {**env, **extra, "NUMBA_CACHE_DIR": cache}))
+    return times[0], times[1]
+
+
 def _tree_pss_mb(pid: int) -> float:
     """Proportional set size (MB) of process ``pid`` and all its descendants (shared
     pages split between the processes that map them; Linux /proc)."""
@@ -648,7 +662,7 @@ def _jax_rows(quick: bool) -> list[tuple]:
 
 
 def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
-                  cli_cold: float | None = None) -> list[tuple]:  # fmt: skip
+                  cli_cold: tuple[float, float] | None = None) -> list[tuple]:  # fmt: skip
     """The figures of issue 13, every one measured in this call (best of N, the before
     and after interleaved): the ASMC-RBF kernel with the direct Gaussians (today's
     default) and the factored ones (``controller.rbf.gaussians = "factored"``,
@@ -763,14 +777,15 @@ def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
             )
         )
     if cli_cold is not None:
+        before, after = cli_cold
         rows.append(
             (
-                "omnirobot run, cold (empty kernel cache) (s)",
-                None,
-                cli_cold,
-                None,
+                "omnirobot run, cold (empty kernel cache) (s): fastest -> quick kernel",
+                before,
+                after,
+                before / after,
                 "< 15 s",
-                cli_cold < 15.0,
+                after < 15.0,
             )
         )
     group = _figure_group()
@@ -863,8 +878,7 @@ def main() -> int:
         cores = len(os.sched_getaffinity(0))
         print(f"load average at start {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {cores} cores")
         cmd = cli_command() + ["run", "--duration", str(DURATION), "--controller", "asmc-rbf"]
-        with tempfile.TemporaryDirectory() as cache:
-            cold = time_command(cmd, {**os.environ, "NUMBA_CACHE_DIR": cache})
+        cold = cold_runs(cmd)
         time_command(cmd, dict(os.environ))
         warm = min(time_command(cmd, dict(os.environ)) for _ in range(5))
         bench_issue13(args.quick, cores, warm, cold)
@@ -1009,9 +1023,10 @@ def main() -> int:
     cmd = cli_command() + [
         "run", "--duration", str(DURATION), "--controller", "asmc-rbf",
     ]  # fmt: skip
+    cold_before, cold = cold_runs(cmd)
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
-        cold = time_command(cmd, env)
+        time_command(cmd, env)  # compiles the kernel the warm runs load
         warm = min(time_command(cmd, env) for _ in range(3))
     warm_default = min(time_command(cmd, dict(os.environ)) for _ in range(5))
     no_engine = min(
@@ -1110,8 +1125,9 @@ def main() -> int:
         f"{s2 / s1:.2f}x; 2 threads {s2t:.1f} runs/s: {s2t / s1:.2f}x"
     )
     print(
-        f"omnirobot run (20 s, asmc-rbf, no plot): cold (empty Numba cache, compiles) "
-        f"{cold:.2f} s, warm {warm:.2f} s (default cache: {warm_default:.2f} s); "
+        f"omnirobot run (20 s, asmc-rbf, no plot): cold (empty Numba cache, compiles the "
+        f"quick kernel) {cold:.2f} s ({cold_before:.2f} s compiling the fastest), warm "
+        f"{warm:.2f} s (default cache: {warm_default:.2f} s); "
         f"of which importing the CLI and its configuration {no_engine:.2f} s"
     )
     full_mb = (mem_full["after_mb"] - mem_full["base_mb"]) / n_full
@@ -1165,7 +1181,9 @@ def main() -> int:
     print(line)
 
     # -- issue 13 ------------------------------------------------------------------------
-    data["issue13"] = [list(r) for r in bench_issue13(quick, cores, warm_default, cold)]
+    data["issue13"] = [
+        list(r) for r in bench_issue13(quick, cores, warm_default, (cold_before, cold))
+    ]
     print(line)
 
     # -- targets ------------------------------------------------------------------------
@@ -1195,7 +1213,12 @@ def main() -> int:
     load = os.getloadavg()
     print(f"load average at end {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     data["batch"] = {"runs": n_batch, "runs_per_s": batch_rate}
-    data["cli"] = {"cold_s": cold, "warm_s": warm, "warm_default_s": warm_default}
+    data["cli"] = {
+        "cold_s": cold,
+        "cold_fastest_kernel_s": cold_before,
+        "warm_s": warm,
+        "warm_default_s": warm_default,
+    }
     data["memory"] = {"metrics": mem_metrics, "full": mem_full, "full_mb_per_run": full_mb}
     data["app"] = app_times
     data["machine"]["loadavg_end"] = load

@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -139,6 +140,44 @@ def test_same_seed_same_timeseries_other_seed_differs(runs):
     assert a == b
     assert a != c
     assert runs["a"][0].stdout == runs["b"][0].stdout
+
+
+def test_a_single_run_compiles_the_quick_kernel_when_the_fast_one_is_not_cached(tmp_path):
+    """omnirobot run without OMNIROBOT_JIT_INLINE, on an empty kernel cache, compiles the
+    kernel of the "never" mode (docs/simulation.md §5) and only that one, and gives the
+    bits of the run in the test suite's mode; a second run loads it (nothing compiled)."""
+    env = {k: v for k, v in os.environ.items() if k != "OMNIROBOT_JIT_INLINE"}
+    env["NUMBA_CACHE_DIR"] = str(tmp_path / "cache")
+    paths = [str(Path(omnirobot.__file__).parents[1]), env.get("PYTHONPATH", "")]
+    env["PYTHONPATH"] = os.pathsep.join(p for p in paths if p)
+    args = [sys.executable, "-m", "omnirobot.cli", "run", *RUN_ARGS, "--json"]
+    first = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
+    assert first.returncode == 0, first.stderr
+    loops = sorted(p.name for p in (tmp_path / "cache").rglob("loop.run_loop_*.nbi"))
+    assert len(loops) == 1 and "_inline_never_" in loops[0], loops
+    stamp = [p.stat().st_mtime_ns for p in (tmp_path / "cache").rglob("*.nbi")]
+    second = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
+    assert second.returncode == 0, second.stderr
+    assert [p.stat().st_mtime_ns for p in (tmp_path / "cache").rglob("*.nbi")] == stamp
+    # the same metrics as this suite's (the "never" mode, set in conftest), to the bit
+    here = cli_in("run", *RUN_ARGS, "--json")
+    assert json.loads(first.stdout) == json.loads(second.stdout) == json.loads(here.stdout)
+
+
+def test_one_run_inline_keeps_a_cached_kernel_and_a_chosen_mode(monkeypatch):
+    """The rule of config.one_run_inline: the quick kernel only when the current mode's
+    kernel is not cached, and never over a mode the user set."""
+    from omnirobot.experiments import config as config_module
+
+    cfg = validate_config({})
+    monkeypatch.delenv("OMNIROBOT_JIT_INLINE", raising=False)
+    monkeypatch.setattr(config_module, "kernel_cached", lambda c: False)
+    assert config_module.one_run_inline(cfg) == "never"
+    monkeypatch.setattr(config_module, "kernel_cached", lambda c: True)
+    assert config_module.one_run_inline(cfg) is None
+    monkeypatch.setattr(config_module, "kernel_cached", lambda c: False)
+    monkeypatch.setenv("OMNIROBOT_JIT_INLINE", "always")
+    assert config_module.one_run_inline(cfg) is None
 
 
 # ---------------------------------------------------------------------------

@@ -27,6 +27,7 @@ run that diverges exits with code 1.  Nothing is written unless the run succeeds
 
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Annotated, Any
@@ -429,6 +430,7 @@ def run(
     from omnirobot.experiments.config import (
         config_to_toml,
         load_config_data,
+        one_run_inline,
         run_config,
         validate_config,
     )
@@ -470,6 +472,11 @@ def run(
             raise _fail("--figures: needs --out DIR (the folder the figure is written to)")
         if mat and out_dir is None:
             raise _fail("--mat: needs --out DIR (the folder run.mat is written to)")
+        # one run: with its fastest kernel not yet compiled, the one that compiles in
+        # about a third of the time (same bits, docs/simulation.md §5)
+        mode = one_run_inline(cfg)
+        if mode is not None:
+            os.environ["OMNIROBOT_JIT_INLINE"] = mode
         result = _run_or_fail(run_config, cfg)
     except ConfigError as exc:
         raise _fail(str(exc)) from None

@@ -91,6 +91,7 @@ __all__ = [
     "load_config",
     "load_config_data",
     "model_for",
+    "one_run_inline",
     "parse_value",
     "run_config",
     "run_config_class",
@@ -1211,6 +1212,20 @@ def kernel_cached(cfg: RunConfig | dict[str, Any]) -> bool:
 
     run = _run_objects(cfg)
     return run is not None and cached(*run)
+
+
+def one_run_inline(cfg: RunConfig | dict[str, Any]) -> str | None:
+    """The inlining mode of the kernels (docs/simulation.md §5) for a command that makes
+    the single run ``cfg`` (``omnirobot run``): ``"never"`` when the kernel of the
+    current mode (by default the fastest, ``"always"``) is not in Numba's on-disk cache,
+    because that run would spend seconds compiling it and milliseconds running it, and
+    the quicker-to-compile kernel gives the same bits; ``None`` (keep the current mode)
+    when that kernel is cached or ``OMNIROBOT_JIT_INLINE`` chooses the mode."""
+    import os
+
+    if os.environ.get("OMNIROBOT_JIT_INLINE", "").strip():
+        return None
+    return None if kernel_cached(cfg) else "never"
 
 
 def load_kernel(cfg: RunConfig | dict[str, Any]) -> None:
