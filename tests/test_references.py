@@ -1,5 +1,7 @@
 """References: analytic derivatives against finite differences, shapes and parameters."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -54,6 +56,26 @@ def test_curve_shapes_closed_forms():
         np.hypot(rose.q[:, 0], rose.q[:, 1]), np.abs(np.cos(2 * t)), atol=1e-12
     )
     np.testing.assert_array_equal(circle.q[:, 2], 0.0)  # default heading: constant zero
+
+
+def test_the_astroid_cubes_are_the_c_librarys_on_every_cpu():
+    """The astroid's cubes are the C library's pow, bit for bit, element by element (on a
+    CPU with AVX-512 NumPy's own float64 power differs in the last bit for about 3 % of
+    these samples, and runs of the paper's astroid then differ: docs/simulation.md §7;
+    on a CPU without it, NumPy calls the C library and this holds either way)."""
+    from omnirobot.plant.references import libm_cube
+
+    t = np.arange(20001) * 1e-3
+    ref = CurveReference("astroid", amplitude=1.3, omega=0.7, phase=0.1)
+    s = 0.7 * t + 0.1
+    c, si = np.cos(s), np.sin(s)
+    q, qdd = ref.evaluate(t).q, ref.evaluate(t).qdd
+    cube = np.array([math.pow(v, 3) for v in c.tolist()])
+    assert np.array_equal(q[:, 0], 0.0 + 1.3 * cube)
+    sine_cube = np.array([math.pow(v, 3) for v in si.tolist()])
+    assert np.array_equal(qdd[:, 1], 1.3 * 0.7 * 0.7 * (6.0 * si * c * c - 3.0 * sine_cube))
+    grid = c.reshape(3, -1)[:, :5]
+    assert np.array_equal(libm_cube(grid), np.vectorize(lambda v: math.pow(v, 3))(grid))
 
 
 def test_spline_passes_through_points_and_derivatives_are_exact():

@@ -636,7 +636,11 @@ def _draw(spec: dict[str, Any], key: str, design_seed: int) -> list[Any]:
     elif dist == "normal":
         values = rng.normal(spec["mean"], spec["std"], n)
     elif dist == "loguniform":
-        values = np.exp(rng.uniform(math.log(spec["low"]), math.log(spec["high"]), n))
+        # the C library's exp, as NumPy's on a CPU without AVX-512 (on one with it NumPy
+        # runs its own, whose last bit differs): the same design on every machine
+        # (docs/simulation.md §7)
+        logs = rng.uniform(math.log(spec["low"]), math.log(spec["high"]), n)
+        values = np.array([math.exp(v) for v in logs.tolist()], dtype=np.float64)
     else:
         choices = spec["choices"]
         return [copy.deepcopy(choices[int(i)]) for i in rng.integers(0, len(choices), n)]

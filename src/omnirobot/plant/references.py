@@ -127,14 +127,24 @@ def _curve_rose(s, n):
     return (X, Xs, Xss), (Y, Ys, Yss)
 
 
+def libm_cube(x):
+    """``x**3`` element by element with the C library's ``pow``, as NumPy computes it on
+    a CPU without AVX-512.  On one with AVX-512, NumPy's float64 ``power`` runs its own
+    SIMD routine, whose last bit differs for about 3 % of the elements; a reference
+    feeds the loop, so its cubes are the same on every machine (docs/simulation.md §7)."""
+    arr = np.asarray(x, dtype=np.float64)
+    return np.array([v**3 for v in arr.ravel().tolist()], dtype=np.float64).reshape(arr.shape)
+
+
 def _curve_astroid(s, n):
     c, si = np.cos(s), np.sin(s)
-    X = c**3
+    c3, s3 = libm_cube(c), libm_cube(si)
+    X = c3
     Xs = -3.0 * c * c * si
-    Xss = 6.0 * c * si * si - 3.0 * c**3
-    Y = si**3
+    Xss = 6.0 * c * si * si - 3.0 * c3
+    Y = s3
     Ys = 3.0 * si * si * c
-    Yss = 6.0 * si * c * c - 3.0 * si**3
+    Yss = 6.0 * si * c * c - 3.0 * s3
     return (X, Xs, Xss), (Y, Ys, Yss)
 
 
