@@ -1128,8 +1128,12 @@ def _expand(
         text = ", ".join(f"{k} = {format_number(v)}" for k, v in raw.items())
         cell = _validate(data, f"run ({text}): " if text else "run: ")
         for seed in seeds:
-            cfg = _copy_json(cell)
-            cfg["simulation"]["seed"] = seed
+            # the runs of a cell differ only in their seed: each has its own top level
+            # and simulation table, and shares the other (read-only) tables of the cell
+            # with them (whoever changes a run's configuration copies it first, as
+            # tune.Tuning.config_with does)
+            cfg = dict(cell)
+            cfg["simulation"] = {**cell["simulation"], "seed": seed}
             run_id = _hash(cfg)
             if run_id in seen:  # the same configuration twice (e.g. repeated draws)
                 seen[run_id] += 1
