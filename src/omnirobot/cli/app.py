@@ -425,6 +425,10 @@ def run(
     The table shows per axis POT (%), e_ss (m, rad), t_ss (s) and the RMSE.
     Exit codes: 0 ok, 1 the run diverged or the results could not be written,
     2 bad input.
+
+    The first run of a controller on a plant compiles its kernel: the
+    quicker-to-compile one, unless the fastest is already cached or
+    OMNIROBOT_JIT_INLINE says which (the same results either way).
     """
     from omnirobot.errors import ConfigError
     from omnirobot.experiments.config import (
