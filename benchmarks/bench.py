@@ -499,19 +499,24 @@ def _kernel_seconds(law, repeats: int, reference=REFERENCE) -> tuple[float, floa
     return wall, cpu
 
 
-def _study_kernel_share(name: str, sample: int = 64) -> dict:
-    """The kernel time of a study's runs: ``sample`` runs spread over the design, each
-    built from its configuration, prepared and executed (best of 2); their mean times
-    the study's run count is what its runs cost in the kernels alone on one core."""
+def _study_kernel_share(name: str, sample: int = 160) -> dict:
+    """The kernel time of a study's runs: one run of each cell of the design (the runs
+    of its first seed; at most ``sample``, evenly spread), each built from its
+    configuration, prepared and executed (best of 2); their mean times the study's run
+    count is what its runs cost in the kernels alone on one core.  (Until 2026-12-25
+    this took every ``n / 64``-th run, a stride that aliased with the design's axes:
+    for paper-robustness it read 6.8 ms per run, where every fifth run gives 4.7 ms.)"""
     from omnirobot.experiments.config import validate_config
     from omnirobot.experiments.study import load_study
 
     study = load_study(name)
-    runs = study.runs[:: max(1, len(study.runs) // sample)][:sample]
+    cells = [r for r in study.runs if r.seed == study.runs[0].seed]
+    runs = cells[:: max(1, -(-len(cells) // sample))]
+    built = [validate_config(run.config).build() for run in runs]
+    for plant, law, ref, kw in built:  # every kernel compiled or loaded before timing
+        om.simulate(plant, law, ref, **{**kw, "duration": 0.01})
     kernel = 0.0
-    for run in runs:
-        plant, law, ref, kw = validate_config(run.config).build()
-        om.simulate(plant, law, ref, **{**kw, "duration": 0.01})  # compiled or loaded
+    for plant, law, ref, kw in built:
         prep = engine.prepare(plant, law, ref, **kw)
         wall, _, _ = best_of(lambda p=prep: engine.execute(p), 2)
         kernel += wall
@@ -821,8 +826,11 @@ def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
             )
         rows.append((f"study of 10,080 runs of 10 s, {cores} forked workers: peak memory (MB; "
                      f"{wall10k:.0f} s)", None, peak, None, "< 1 GB", peak < 1024))  # fmt: skip
+        # the kernels alone before and after the commands: the machine's speed drifts
+        # (as much as a third within minutes here), so the ideal is their mean and the
+        # table shows both
         share = _study_kernel_share("paper-robustness")
-        ideal = share["kernel_s_per_run"] * share["runs"] / cores
+        ideal_first = share["kernel_s_per_run"] * share["runs"] / cores
         with tempfile.TemporaryDirectory() as tmp:
             before = _study_before_seconds("paper-robustness", Path(tmp) / "before", env)
             wall = time_command(cli_command() + ["study", "paper-robustness", "--out",
@@ -830,6 +838,9 @@ def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
             spawned = time_command(cli_command() + ["study", "paper-robustness", "--out",
                                                     str(Path(tmp) / "w"), "--workers",
                                                     str(cores)], env)  # fmt: skip
+        again = _study_kernel_share("paper-robustness")
+        ideal_last = again["kernel_s_per_run"] * again["runs"] / cores
+        ideal = 0.5 * (ideal_first + ideal_last)
         rows.append((f"study paper-robustness, {share['runs']} runs (s): old default backend "
                      "-> today's", before, wall, before / wall, "", None))  # fmt: skip
         rows.append((f"  the same, {cores} cores: ideal (kernels only) -> end to end", ideal,
@@ -837,6 +848,8 @@ def bench_issue13(quick: bool, cores: int, cli_warm: float | None = None,
         met = ideal / spawned >= 0.9
         rows.append((f"  --workers {cores} (spawned workers): ideal -> end to end", ideal,
                      spawned, ideal / spawned, ">= 90 % of ideal", met))  # fmt: skip
+        rows.append((f"  the ideal measured before / after the commands ({share['sample']} runs,"
+                     " one per cell)", ideal_first, ideal_last, None, "", None))  # fmt: skip
 
     rows += _jax_rows(quick)
 
