@@ -504,6 +504,32 @@ def test_dask_local_cluster_gives_the_same_table_and_survives_a_lost_worker(
         backend.close()
 
 
+def test_runs_that_differ_in_their_seed_share_one_build(monkeypatch):
+    """run_chunk validates and builds a configuration once for the runs that differ only
+    in simulation.seed, and gives each the rows it gets alone; a run whose seed is not
+    a valid one is validated on its own, and its row says why."""
+    from omnirobot.experiments import study as study_module
+
+    study = small_study()
+    runs = study.runs[:6]  # two cells, three seeds each
+    assert len({r.seed for r in runs}) == 3 and len({str(r.values) for r in runs}) == 2
+    payload = {"runs": [{"run_id": r.run_id, "config": r.config, "timeseries": False}
+                        for r in runs], "keep": study.keep, "every": 1}  # fmt: skip
+    bad = copy.deepcopy(runs[0].config)
+    bad["simulation"]["seed"] = -1
+    payload["runs"].append({"run_id": "bad-seed", "config": bad, "timeseries": False})
+    calls = []
+    real = study_module.validate_config
+    monkeypatch.setattr(study_module, "validate_config", lambda c: calls.append(1) or real(c))
+    together = study_module.run_chunk(payload, workers=1)["rows"]
+    assert len(calls) == 3  # one per cell, and the bad seed's own
+    alone = [study_module.run_chunk({**payload, "runs": [r]}, workers=1)["rows"][0]
+             for r in payload["runs"]]  # fmt: skip
+    pd.testing.assert_frame_equal(pd.DataFrame(together), pd.DataFrame(alone), check_exact=True)
+    assert together[-1]["status"] == "failed" and "simulation.seed" in together[-1]["reason"]
+    assert len({row["rmse_x"] for row in together[:3]}) == 3  # the seeds do differ
+
+
 def test_one_chunk_is_cut_over_the_forked_workers(monkeypatch, tmp_path):
     """A single chunk (a tuning trial's runs) on the default backend is cut into one part
     per forked worker and merged again: the rows of the chunk run in this process, in

@@ -1227,10 +1227,21 @@ def run_chunk(
     keep = payload["keep"]
     every = int(payload.get("every", 1))
     items: list[tuple[dict, Any, Scenario | None, str | None]] = []
+    # runs that differ only in their seed (a study's cell, its repetitions) share one
+    # validated configuration and its objects, as monte_carlo's runs do
+    built: dict[str, tuple[Any, Any, Any, Any, dict[str, Any]]] = {}
     for run in payload["runs"]:
         try:
-            cfg = validate_config(run["config"])
-            plant, controller, reference, kw = cfg.build()
+            key, seed = _seedless_key(run["config"])
+            hit = built.get(key) if key is not None else None
+            if hit is None:
+                cfg = validate_config(run["config"])
+                plant, controller, reference, kw = cfg.build()
+                if key is not None:
+                    built[key] = (cfg, plant, controller, reference, kw)
+            else:
+                cfg, plant, controller, reference, kw = hit
+                kw = {**kw, "seed": seed}
             # the resolved config goes with the run: its metrics options are applied
             scn = Scenario(
                 plant, controller, reference, **kw, config=run["config"], name=run["run_id"]
@@ -1295,6 +1306,18 @@ def run_chunk(
         "host": platform.node(),
         "pid": os.getpid(),
     }
+
+
+def _seedless_key(config: Any) -> tuple[str | None, int | None]:
+    """``(key, seed)``: the canonical text of a run configuration without its
+    ``simulation.seed``, and that seed, for a seed that is a valid one (an integer >=
+    0); ``(None, None)`` otherwise (the run is then validated on its own, which reports
+    what is wrong)."""
+    sim = config.get("simulation") if isinstance(config, dict) else None
+    seed = sim.get("seed") if isinstance(sim, dict) else None
+    if type(seed) is not int or seed < 0:
+        return None, None
+    return _canonical({**config, "simulation": {**sim, "seed": 0}}), seed
 
 
 def _worker_chunk(payload: dict[str, Any]) -> dict[str, Any]:
