@@ -434,7 +434,6 @@ def run(
     from omnirobot.experiments.config import (
         config_to_toml,
         load_config_data,
-        one_run_inline,
         run_config,
         validate_config,
     )
@@ -476,11 +475,7 @@ def run(
             raise _fail("--figures: needs --out DIR (the folder the figure is written to)")
         if mat and out_dir is None:
             raise _fail("--mat: needs --out DIR (the folder run.mat is written to)")
-        # one run: with its fastest kernel not yet compiled, the one that compiles in
-        # about a third of the time (same bits, docs/simulation.md §5)
-        mode = one_run_inline(cfg)
-        if mode is not None:
-            os.environ["OMNIROBOT_JIT_INLINE"] = mode
+        _few_runs_kernels(cfg)
         result = _run_or_fail(run_config, cfg)
     except ConfigError as exc:
         raise _fail(str(exc)) from None
@@ -572,6 +567,18 @@ def _merge_options(
         if value is not None:
             set_field(data, key, value)
     return apply_overrides(data, overrides)
+
+
+def _few_runs_kernels(cfg) -> None:
+    """For a command that makes a few runs (``run``, ``demo``), before the run ``cfg``:
+    while its fastest kernel is not compiled, the one that compiles in about a third of
+    the time (the same bits, docs/simulation.md §5; ``config.one_run_inline``), for the
+    rest of this process."""
+    from omnirobot.experiments.config import one_run_inline
+
+    mode = one_run_inline(cfg)
+    if mode is not None:
+        os.environ["OMNIROBOT_JIT_INLINE"] = mode
 
 
 def _run_or_fail(run_config, cfg):
@@ -676,6 +683,7 @@ def demo(
     for ref, ctrl, cfg in configs:
         if show_progress:
             typer.echo(f"running {ctrl} on {ref} ...", err=True)
+        _few_runs_kernels(cfg)
         result = _run_or_fail(run_config, cfg)
         metrics = result.metrics(band=cfg.metrics.band, ss_fraction=cfg.metrics.ss_fraction)
         if out_root is not None:
