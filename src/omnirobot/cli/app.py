@@ -658,6 +658,9 @@ def demo(
     The robot starts at rest at the origin; amplitudes, frequencies and duration are
     this project's defaults (the paper does not give them), so the numbers are ours,
     not the paper's.
+
+    Kernels not yet compiled are compiled in the quicker-to-compile mode, as by
+    `omnirobot run` (the same results).
     """
     from omnirobot.errors import ConfigError
     from omnirobot.experiments.config import run_config, validate_config
