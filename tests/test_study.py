@@ -518,15 +518,20 @@ def test_runs_that_differ_in_their_seed_share_one_build(monkeypatch):
     bad = copy.deepcopy(runs[0].config)
     bad["simulation"]["seed"] = -1
     payload["runs"].append({"run_id": "bad-seed", "config": bad, "timeseries": False})
+    # a value JSON cannot hold (no shared key): the run is validated on its own
+    odd = copy.deepcopy(runs[0].config)
+    odd["simulation"]["duration"] = float("nan")
+    payload["runs"].append({"run_id": "nan", "config": odd, "timeseries": False})
     calls = []
     real = study_module.validate_config
     monkeypatch.setattr(study_module, "validate_config", lambda c: calls.append(1) or real(c))
     together = study_module.run_chunk(payload, workers=1)["rows"]
-    assert len(calls) == 3  # one per cell, and the bad seed's own
+    assert len(calls) == 4  # one per cell, and the bad seed's and the NaN's own
     alone = [study_module.run_chunk({**payload, "runs": [r]}, workers=1)["rows"][0]
              for r in payload["runs"]]  # fmt: skip
     pd.testing.assert_frame_equal(pd.DataFrame(together), pd.DataFrame(alone), check_exact=True)
-    assert together[-1]["status"] == "failed" and "simulation.seed" in together[-1]["reason"]
+    assert together[-2]["status"] == "failed" and "simulation.seed" in together[-2]["reason"]
+    assert together[-1]["status"] == "failed" and "simulation.duration" in together[-1]["reason"]
     assert len({row["rmse_x"] for row in together[:3]}) == 3  # the seeds do differ
 
 

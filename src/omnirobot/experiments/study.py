@@ -1317,7 +1317,10 @@ def _seedless_key(config: Any) -> tuple[str | None, int | None]:
     seed = sim.get("seed") if isinstance(sim, dict) else None
     if type(seed) is not int or seed < 0:
         return None, None
-    return _canonical({**config, "simulation": {**sim, "seed": 0}}), seed
+    try:
+        return _canonical({**config, "simulation": {**sim, "seed": 0}}), seed
+    except (TypeError, ValueError):  # not JSON (e.g. a NaN): validated on its own
+        return None, None
 
 
 def _worker_chunk(payload: dict[str, Any]) -> dict[str, Any]:
