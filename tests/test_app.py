@@ -154,23 +154,22 @@ def test_run_job_reports_divergence_as_the_cli():
     assert out.message == proc.stderr.strip()
 
 
-def test_a_worker_picks_the_kernel_mode_of_omnirobot_run(monkeypatch):
-    """Before each job a worker sets the inlining mode omnirobot run would pick for that
-    run (the quick kernel while the fastest is not cached), and leaves a mode the user
-    chose alone."""
-    from omnirobot.app import runner
+def test_each_run_picks_the_kernel_mode_of_omnirobot_run(monkeypatch):
+    """Before each run (an app worker's job, each of omnirobot demo's) the inlining mode
+    omnirobot run would pick for that run is set (the quick kernel while the fastest is
+    not cached; an earlier run's choice removed), and a mode the user chose is left."""
     from omnirobot.experiments import config as config_module
 
     data = {"controller": {"type": "smc"}}
-    monkeypatch.setenv("OMNIROBOT_JIT_INLINE", "never")  # as set by an earlier job
+    monkeypatch.setenv("OMNIROBOT_JIT_INLINE", "never")  # as set for an earlier run
     monkeypatch.setattr(config_module, "kernel_cached", lambda c: True)
-    runner._single_run_mode(data, chosen="")
+    config_module.use_one_run_kernels(data, chosen="")
     assert "OMNIROBOT_JIT_INLINE" not in os.environ  # the fastest, cached, is used
     monkeypatch.setattr(config_module, "kernel_cached", lambda c: False)
-    runner._single_run_mode(data, chosen="")
+    config_module.use_one_run_kernels(data, chosen="")
     assert os.environ["OMNIROBOT_JIT_INLINE"] == "never"
     monkeypatch.setenv("OMNIROBOT_JIT_INLINE", "always")
-    runner._single_run_mode(data, chosen="always")
+    config_module.use_one_run_kernels(data, chosen="always")
     assert os.environ["OMNIROBOT_JIT_INLINE"] == "always"
 
 

@@ -121,28 +121,15 @@ WARM_UP: tuple[dict[str, Any], ...] = (
 )
 
 
-def _single_run_mode(data: dict[str, Any], chosen: str) -> None:
-    """Before a worker's job: the inlining mode of the kernels that ``omnirobot run``
-    picks for this one run (:func:`~omnirobot.experiments.config.one_run_inline`: the
-    quicker-to-compile kernel while the fastest is not cached, docs/simulation.md §5),
-    unless the user chose one (``chosen``, ``OMNIROBOT_JIT_INLINE`` as the worker
-    started)."""
-    if chosen:
-        return
-    from omnirobot.experiments.config import one_run_inline
-
-    os.environ.pop("OMNIROBOT_JIT_INLINE", None)
-    mode = one_run_inline(data)
-    if mode is not None:
-        os.environ["OMNIROBOT_JIT_INLINE"] = mode
-
-
 def _worker_main(conn: Any, warm: bool) -> None:
     """A worker's loop: receive a mapping, send back its :class:`Outcome`."""
-    chosen = os.environ.get("OMNIROBOT_JIT_INLINE", "").strip()
+    from omnirobot.experiments.config import use_one_run_kernels
+
+    # each job is one run: the kernels as omnirobot run picks them (docs/app.md §4)
+    chosen = os.environ.get("OMNIROBOT_JIT_INLINE", "")
     if warm:
         for data in WARM_UP:
-            _single_run_mode(data, chosen)
+            use_one_run_kernels(data, chosen)
             run_job(data)
     conn.send("ready")
     while True:
@@ -151,7 +138,7 @@ def _worker_main(conn: Any, warm: bool) -> None:
         except (EOFError, OSError):
             return
         try:
-            _single_run_mode(data, chosen)
+            use_one_run_kernels(data, chosen)
             outcome = run_job(data, page)
         except Exception as exc:  # noqa: BLE001 - a bug must not end the worker silently
             outcome = Outcome("error", message=f"error: {type(exc).__name__}: {exc}", code=1)

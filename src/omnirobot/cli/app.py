@@ -435,6 +435,7 @@ def run(
         config_to_toml,
         load_config_data,
         run_config,
+        use_one_run_kernels,
         validate_config,
     )
 
@@ -475,7 +476,8 @@ def run(
             raise _fail("--figures: needs --out DIR (the folder the figure is written to)")
         if mat and out_dir is None:
             raise _fail("--mat: needs --out DIR (the folder run.mat is written to)")
-        _few_runs_kernels(cfg)
+        # a single run: the quick kernel while its fastest is not compiled (same bits)
+        use_one_run_kernels(cfg, os.environ.get("OMNIROBOT_JIT_INLINE", ""))
         result = _run_or_fail(run_config, cfg)
     except ConfigError as exc:
         raise _fail(str(exc)) from None
@@ -569,18 +571,6 @@ def _merge_options(
     return apply_overrides(data, overrides)
 
 
-def _few_runs_kernels(cfg) -> None:
-    """For a command that makes a few runs (``run``, ``demo``), before the run ``cfg``:
-    while its fastest kernel is not compiled, the one that compiles in about a third of
-    the time (the same bits, docs/simulation.md §5; ``config.one_run_inline``), for the
-    rest of this process."""
-    from omnirobot.experiments.config import one_run_inline
-
-    mode = one_run_inline(cfg)
-    if mode is not None:
-        os.environ["OMNIROBOT_JIT_INLINE"] = mode
-
-
 def _run_or_fail(run_config, cfg):
     from omnirobot.sim.result import SimulationDiverged
 
@@ -663,7 +653,7 @@ def demo(
     `omnirobot run` (the same results).
     """
     from omnirobot.errors import ConfigError
-    from omnirobot.experiments.config import run_config, validate_config
+    from omnirobot.experiments.config import run_config, use_one_run_kernels, validate_config
 
     try:
         configs = [
@@ -683,10 +673,11 @@ def demo(
 
     rows = []
     show_progress = sys.stderr.isatty() and not json_output
+    chosen = os.environ.get("OMNIROBOT_JIT_INLINE", "")
     for ref, ctrl, cfg in configs:
         if show_progress:
             typer.echo(f"running {ctrl} on {ref} ...", err=True)
-        _few_runs_kernels(cfg)
+        use_one_run_kernels(cfg, chosen)  # a few runs: as omnirobot run picks
         result = _run_or_fail(run_config, cfg)
         metrics = result.metrics(band=cfg.metrics.band, ss_fraction=cfg.metrics.ss_fraction)
         if out_root is not None:

@@ -99,6 +99,7 @@ __all__ = [
     "toml_key",
     "toml_string",
     "toml_value",
+    "use_one_run_kernels",
     "validate_config",
 ]
 
@@ -1226,6 +1227,21 @@ def one_run_inline(cfg: RunConfig | dict[str, Any]) -> str | None:
     if os.environ.get("OMNIROBOT_JIT_INLINE", "").strip():
         return None
     return None if kernel_cached(cfg) else "never"
+
+
+def use_one_run_kernels(cfg: RunConfig | dict[str, Any], chosen: str = "") -> None:
+    """Before the single run ``cfg`` of a command that makes a few (``omnirobot run``,
+    ``demo``) or of a web-app worker's job: set this process's ``OMNIROBOT_JIT_INLINE``
+    to :func:`one_run_inline`'s choice for it (removing the choice made for an earlier
+    run), unless ``chosen``, the variable as the process started, names a mode."""
+    import os
+
+    if chosen.strip():
+        return
+    os.environ.pop("OMNIROBOT_JIT_INLINE", None)
+    mode = one_run_inline(cfg)
+    if mode is not None:
+        os.environ["OMNIROBOT_JIT_INLINE"] = mode
 
 
 def load_kernel(cfg: RunConfig | dict[str, Any]) -> None:
